@@ -1,0 +1,184 @@
+"""The teacher's knowledge (SPEC 3): distance fields, the expert primitive, the valid chain of an
+intention instance, the T* table and the expert rollout.  All jittable and vmappable.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import bits
+from . import rules as R
+from . import tasks as T
+from . import world as W
+
+MAX_DIST = R.N_INTERIOR - 1  # a shortest path over at most 64 floor cells has <= 63 moves
+UNREACHABLE = MAX_DIST + 1  # distance reported where no target is reachable
+
+_PRODUCT = jnp.asarray(T.PRODUCT)
+_CHILDREN = jnp.asarray(T.CHILDREN)
+_OWN_OBJECT = jnp.asarray(T.OWN_OBJECT)
+_OWN_ACTION = jnp.asarray(T.OWN_ACTION)
+_IS_TOOL = jnp.asarray(R.IS_TOOL)
+_MOVES = jnp.asarray(R.MOVES)
+
+
+def _passable_bits(cells):
+    return bits.pack(cells < R.BLOCK)
+
+
+def distance_field(cells, target_code):
+    """BFS distance int32 [10, 10] from every cell to the nearest cell holding ``target_code``,
+    through passable cells, by MAX_DIST fixed relaxation steps; UNREACHABLE elsewhere (and on
+    impassable cells)."""
+    passable = _passable_bits(cells)
+    reach0 = bits.pack(cells == target_code) & passable
+
+    def body(_, c):
+        reach, dist = c
+        return bits.spread(reach, passable), dist + (~bits.unpack(reach)).astype(jnp.int32)
+
+    _, dist = jax.lax.fori_loop(0, UNREACHABLE, body, (reach0, jnp.zeros((R.SIZE, R.SIZE), jnp.int32)))
+    return dist
+
+
+def neighbour_distances(cells, agent, target_code):
+    """Distances int32 [4] from the agent's UP, DOWN, LEFT, RIGHT neighbours to the nearest
+    ``target_code`` cell (UNREACHABLE for blocked or cut-off neighbours).  Same relaxation as
+    ``distance_field``, tracking only four bits."""
+    passable = _passable_bits(cells)
+    reach0 = bits.pack(cells == target_code) & passable
+    nb = agent[None, :] + _MOVES  # [4, 2]; the agent is inside the wall ring, so these are on-grid
+    rows, cols = nb[:, 0], nb[:, 1].astype(jnp.uint32)
+
+    def body(_, c):
+        reach, dist = c
+        hit = ((reach[rows] >> cols) & 1) != 0
+        return bits.spread(reach, passable), dist + (~hit).astype(jnp.int32)
+
+    _, dist = jax.lax.fori_loop(0, UNREACHABLE, body, (reach0, jnp.zeros(4, jnp.int32)), unroll=8)
+    return dist
+
+
+def expert_primitive(cells, agent, task):
+    """The expert's primitive for ``task``'s own step: the own action when the agent stands on the
+    target object, else the move to the neighbour nearest to one (ties: UP, DOWN, LEFT, RIGHT).
+    With no reachable target every distance ties and the answer is UP."""
+    code = _OWN_OBJECT[task]
+    on_target = cells[agent[0], agent[1]] == code
+    move = jnp.argmin(neighbour_distances(cells, agent, code)).astype(jnp.int32)
+    return jnp.where(on_target, _OWN_ACTION[task], move)
+
+
+def chain_of(inventory, task):
+    """The valid chain's task ids int32 [8] (-1 padded), its length, and the deepest task (whose
+    own step gives the expert primitive), from ``inventory`` uint8 [19] alone."""
+    copy = inventory.astype(jnp.int32)
+    chain = jnp.full(T.MAX_DEPTH, -1, jnp.int32)
+    cur, length, walking = jnp.asarray(task, jnp.int32), jnp.int32(0), jnp.array(True)
+    for d in range(T.MAX_DEPTH):
+        unmet = jnp.int32(-1)
+        for k in range(T.MAX_CHILDREN):
+            c = _CHILDREN[cur, k]
+            look = walking & (c >= 0) & (unmet < 0)
+            p = _PRODUCT[jnp.maximum(c, 0)]
+            met = copy[p] >= 1
+            take = look & met & ~_IS_TOOL[p]
+            copy = copy.at[p].add(-take.astype(jnp.int32))
+            unmet = jnp.where(look & ~met, c, unmet)
+        found = walking & (unmet >= 0)
+        chain = chain.at[d].set(jnp.where(found, unmet, -1))
+        cur = jnp.where(found, unmet, cur)
+        length = length + found.astype(jnp.int32)
+        walking = found
+    return chain, length, cur
+
+
+def valid_chain(state: W.WorldState, task, base_count):
+    """Valid chain of the intention instance (``task``, product count ``base_count`` at push).
+
+    Returns (chain int32 [8] padded with -1, length int32, expert_action int32 0..8,
+    satisfied bool: the product count is above ``base_count``)."""
+    task = jnp.asarray(task, jnp.int32)
+    chain, length, deepest = chain_of(state.inventory, task)
+    action = expert_primitive(state.cells, state.agent, deepest)
+    satisfied = state.inventory[_PRODUCT[task]].astype(jnp.int32) > base_count
+    return chain, length, action, satisfied
+
+
+def expert_action(state: W.WorldState):
+    """The top-down expert's primitive for the state's main task (instance pushed at count 0)."""
+    return valid_chain(state, state.task, 0)[2]
+
+
+def solve(key, task, params: W.LayoutParams, max_steps):
+    """The expert rollout: reset a layout and take ``a*`` until the main task is done or
+    ``max_steps`` primitives were taken.  Returns (success bool, steps int32)."""
+    state = W.reset(key, task, params)
+
+    def cond(s):
+        return ~W.success(s) & (s.steps < max_steps)
+
+    def body(s):
+        return W.step(s, expert_action(s))
+
+    state = jax.lax.while_loop(cond, body, state)
+    return W.success(state), state.steps
+
+
+def expert_trajectory(state: W.WorldState, length: int):
+    """The expert's actions int32 [length] from ``state`` (-1 once the main task is done) and the
+    states after each of them (a batched WorldState)."""
+
+    def body(s, _):
+        a = jnp.where(W.success(s), -1, expert_action(s))
+        s = W.step(s, a)
+        return s, (a, s)
+
+    _, (actions, states) = jax.lax.scan(body, state, None, length=length)
+    return actions, states
+
+
+T_STAR_LAYOUTS = 1000
+T_STAR_SEED = 20240101
+T_STAR_MAX_STEPS = 1000
+
+
+@functools.partial(jax.jit, static_argnums=(2,))
+def _expert_lengths(key, params, n):
+    keys = jax.random.split(key, n)
+    per_task = jax.vmap(lambda t: jax.vmap(solve, in_axes=(0, None, None, None))(keys, t, params, T_STAR_MAX_STEPS))
+    ok, steps = per_task(jnp.arange(T.N_TASKS))
+    return ok, steps
+
+
+def _params_key(params: W.LayoutParams):
+    return tuple(tuple(np.asarray(x).tolist()) for x in (params.rocks, params.water, params.extra_min, params.extra_max)) + (params.tries,)
+
+
+_CACHE: dict = {}
+
+
+def expert_lengths(params: W.LayoutParams | None = None, n: int = T_STAR_LAYOUTS, seed: int = T_STAR_SEED):
+    """Mean expert length float64 [19] of every task as the main task over ``n`` layouts of
+    ``params`` (default ``train``) from a fixed key, and the expert's success rate [19].
+    Computed once per (params, n, seed) and cached for the process."""
+    params = W.LayoutParams.train() if params is None else params
+    k = (_params_key(params), n, seed)
+    if k not in _CACHE:
+        key = W.stream(jax.random.PRNGKey(seed), "train")
+        ok, steps = jax.device_get(_expert_lengths(key, params, n))
+        _CACHE[k] = (steps.mean(axis=1).astype(np.float64), ok.mean(axis=1).astype(np.float64))
+    return _CACHE[k]
+
+
+def t_star(params: W.LayoutParams | None = None) -> np.ndarray:
+    """T*_u for the 19 tasks (SPEC 3): the expert's mean primitive count from an empty inventory.
+    Primitives (T* = 1) and [done] (T* = 0) are added by the protocol's decision space."""
+    lengths, ok = expert_lengths(params)
+    if not np.all(ok == 1.0):
+        bad = [T.NAMES[i] for i in np.flatnonzero(ok < 1.0)]
+        raise RuntimeError(f"the expert failed some layouts of {bad}; T* would be biased")
+    return lengths
