@@ -44,22 +44,33 @@ def distance_field(cells, target_code):
     return dist
 
 
-def neighbour_distances(cells, agent, target_code):
-    """Distances int32 [4] from the agent's UP, DOWN, LEFT, RIGHT neighbours to the nearest
-    ``target_code`` cell (UNREACHABLE for blocked or cut-off neighbours).  Same relaxation as
-    ``distance_field``, tracking only four bits."""
+def nearest_move(cells, agent, target_code):
+    """The move (0..3) to the agent's neighbour nearest to a ``target_code`` cell; ties go to the
+    first of UP, DOWN, LEFT, RIGHT; 0 (UP) when no target is reachable.
+
+    Same relaxation as ``distance_field`` grown from the targets, stopped as soon as it reaches
+    one of the four neighbours (the first neighbours reached are exactly the nearest), when it
+    stops growing, or after MAX_DIST steps.  Under vmap the loop runs until the slowest lane is
+    done, typically ~15 steps instead of 64."""
     passable = _passable_bits(cells)
     reach0 = bits.pack(cells == target_code) & passable
     nb = agent[None, :] + _MOVES  # [4, 2]; the agent is inside the wall ring, so these are on-grid
     rows, cols = nb[:, 0], nb[:, 1].astype(jnp.uint32)
 
-    def body(_, c):
-        reach, dist = c
-        hit = ((reach[rows] >> cols) & 1) != 0
-        return bits.spread(reach, passable), dist + (~hit).astype(jnp.int32)
+    def hits(reach):
+        return ((reach[rows] >> cols) & 1) != 0
 
-    _, dist = jax.lax.fori_loop(0, UNREACHABLE, body, (reach0, jnp.zeros(4, jnp.int32)), unroll=8)
-    return dist
+    def cond(c):
+        reach, k, growing = c
+        return (k < MAX_DIST) & growing & ~jnp.any(hits(reach))
+
+    def body(c):
+        reach, k, _ = c
+        nxt = bits.spread(reach, passable)
+        return nxt, k + 1, jnp.any(nxt != reach)
+
+    reach, _, _ = jax.lax.while_loop(cond, body, (reach0, jnp.int32(0), jnp.array(True)))
+    return jnp.argmax(hits(reach)).astype(jnp.int32)
 
 
 def expert_primitive(cells, agent, task):
@@ -68,7 +79,7 @@ def expert_primitive(cells, agent, task):
     With no reachable target every distance ties and the answer is UP."""
     code = _OWN_OBJECT[task]
     on_target = cells[agent[0], agent[1]] == code
-    move = jnp.argmin(neighbour_distances(cells, agent, code)).astype(jnp.int32)
+    move = nearest_move(cells, agent, code)
     return jnp.where(on_target, _OWN_ACTION[task], move)
 
 

@@ -276,3 +276,17 @@ def take(bank: WorldState, index) -> WorldState:
 def where(pred, a: WorldState, b: WorldState) -> WorldState:
     """Per-leaf select: ``a`` where ``pred`` else ``b`` (pred a scalar bool)."""
     return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+def reset_done(states: WorldState, done, bank: WorldState, cursor):
+    """Replace the finished worlds of a batch with fresh layouts from ``bank``.
+
+    states: batched WorldState [B]; done: bool [B]; bank: batched WorldState [M]; cursor: int32,
+    the next unused bank entry.  Finished worlds take consecutive entries, so no two share a
+    layout until the bank wraps.  Returns (states, cursor)."""
+    size = bank.steps.shape[0]
+    slot = cursor + jnp.cumsum(done.astype(jnp.int32)) - 1
+    fresh = take(bank, slot % size)
+    mask = lambda x: done.reshape(done.shape + (1,) * (x.ndim - 1))  # noqa: E731
+    states = jax.tree.map(lambda f, s: jnp.where(mask(s), f, s), fresh, states)
+    return states, cursor + jnp.sum(done.astype(jnp.int32))
