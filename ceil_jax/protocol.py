@@ -456,7 +456,7 @@ def make_evaluator(proto: Protocol, policy, n_layouts: int, chunk: int = 64):
         is_prim = (u >= PRIM0) & (u < DO)
         push = is_task & (d < DEPTH)
         slot = jnp.minimum(d, DEPTH - 1)
-        base = w.inventory[T.PRODUCT[jnp.clip(u, 0, T.N_TASKS - 1)]].astype(jnp.int32)
+        base = w.inventory[jnp.asarray(T.PRODUCT)[jnp.clip(u, 0, T.N_TASKS - 1)]].astype(jnp.int32)
         w2 = W.step(w, jnp.where(is_prim, u - PRIM0, -1))
         depth = d + push.astype(jnp.int32) - (u == DONE).astype(jnp.int32)
         c2 = c.replace(world=w2, depth=depth, decisions=c.decisions + 1,

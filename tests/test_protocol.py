@@ -1,0 +1,240 @@
+"""The protocol (SPEC 4-5) on scripted policies: hand-counted requests and costs on a hand-built
+corridor layout, the paper's example, follow options, the full-stack refusal and evaluation."""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ceil_jax import Config, Values
+from ceil_jax import policies as Pol
+from ceil_jax import protocol as P
+from ceil_jax import rules as R
+from ceil_jax import tasks as T
+from ceil_jax import world as W
+
+N = T.index
+VALUES = Values.make()
+
+# A snake corridor of 12 cells; everything else in the interior is rock.
+PATH = [(1, c) for c in range(1, 9)] + [(2, 8), (3, 8), (3, 7), (3, 6)]
+CORRIDOR = ["", "stone", "tree", "lumbershop", "workspace", "coal", "tree", "stone", "tree", "grass", "pig", "furnace"]
+
+
+def corridor_world(task="bake_pork", agent_index=0):
+    cells = np.full((10, 10), R.BLOCK, np.uint8)
+    for (r, c), name in zip(PATH, CORRIDOR):
+        cells[r, c] = R.OBJECT_ID[name] if name else R.EMPTY
+    return W.WorldState(cells=jnp.asarray(cells), agent=jnp.asarray(PATH[agent_index], jnp.int32),
+                        inventory=jnp.zeros(R.N_ITEMS, jnp.uint8), task=jnp.int32(N(task)), steps=jnp.int32(0))
+
+
+# Walking bake_pork's tree by hand on the corridor (agent at index 0), the expert acts at:
+# stone@1 (1 move), tree@2 (1), lumbershop@3 (1), workspace@4 (1), coal@5 (1), tree@6 (1),
+# stone@7 (1), lumbershop@3 (4), tree@8 (5), grass@9 (1), lumbershop@3 (6), pig@10 (7),
+# furnace@11 (1): 31 moves + 13 own-step actions = 44 primitives.  The top-down talker also pushes
+# get_coal, make_stone_pickaxe, get_stone, make_stick, get_wood, hit_pig, make_arrow, get_wood,
+# get_stone, make_bow, get_wood, get_string (12) and says [done] 13 times: 69 decisions.
+HAND = {"primitives": 44, "talker_decisions": 69}
+
+
+def _batch(tree, n):
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), tree)
+
+
+def start_on(proto, world, n=2, key=0):
+    """A ProtocolState whose conversations all start on ``world``."""
+    s = proto.init(jax.random.PRNGKey(key))
+    return s.replace(conv=jax.vmap(proto.new_conversation)(_batch(world, n)))
+
+
+@functools.lru_cache(maxsize=None)
+def _proto(config):
+    return P.make(config)
+
+
+def proto_for(**kw):
+    return _proto(Config(**kw))
+
+
+POLICIES = {"talker": Pol.oracle_talker(), "flat_talker": Pol.oracle_talker(teacher_tasks=False),
+            "executor": Pol.oracle_executor(), "random": Pol.random_policy()}
+
+
+@functools.lru_cache(maxsize=None)
+def _roll(config, policy):
+    return jax.jit(functools.partial(P.rollout, _proto(config), POLICIES[policy], None), static_argnums=(3,))
+
+
+def run(proto, policy, state, steps, key=1):
+    """``steps`` micro-steps of the named scripted policy (one compiled rollout per pair)."""
+    return _roll(proto.config, policy)(state, jax.random.PRNGKey(key), VALUES, steps)
+
+
+def first_episode(em, world_index=0):
+    ep = jax.tree.map(lambda x: np.asarray(x)[:, world_index], em.episode)
+    i = int(np.argmax(ep.valid))
+    assert ep.valid[i], "no episode finished"
+    return {k: getattr(ep, k)[i] for k in ("success", "requests", "cost", "steps")}, i
+
+
+@pytest.mark.parametrize("algo, teacher", [("ceil", "top_down"), ("ceil", "language"), ("ceil", "performance"),
+                                           ("hil", "top_down")])
+def test_oracle_talker_hand_counted_corridor(algo, teacher):
+    proto = proto_for(algo=algo, teacher=teacher, n_worlds=2)
+    s, em = run(proto, "talker", start_on(proto, corridor_world()), 80)
+    ep, i = first_episode(em)
+    assert ep["success"]
+    assert ep["steps"] == HAND["primitives"]
+    assert ep["requests"] == HAND["talker_decisions"]
+    assert ep["cost"] == pytest.approx(0.01 * HAND["talker_decisions"], abs=1e-5)
+    assert i == HAND["talker_decisions"] - 1  # the episode ended on its 69th micro-step
+    assert int(np.asarray(em.evaluative).sum()) == 0
+
+
+def test_flat_talker_hand_counted_corridor():
+    """fil utters a* for each of the 44 primitives, then [done]: 45 requests, all correct."""
+    proto = proto_for(algo="fil", n_worlds=2)
+    _, em = run(proto, "flat_talker", start_on(proto, corridor_world()), 60)
+    ep, _ = first_episode(em)
+    assert ep["success"] and ep["steps"] == 44 and ep["requests"] == 45
+    assert ep["cost"] == pytest.approx(0.45, abs=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["ceil", "ahil"])
+def test_oracle_executor_hand_counted_corridor(algo):
+    """[do], 44 silent primitives, [done]: one evaluative request, cost 0.2, score 1."""
+    proto = proto_for(algo=algo, n_worlds=2)
+    _, em = run(proto, "executor", start_on(proto, corridor_world()), 60)
+    ep, i = first_episode(em)
+    assert ep["success"] and ep["steps"] == 44 and ep["requests"] == 1
+    assert ep["cost"] == pytest.approx(0.2, abs=1e-6)
+    assert i == 44 + 1  # [do] + 44 primitives + [done] = 46 micro-steps
+    out = jax.tree.map(lambda x: np.asarray(x)[:, 0], em.outcome)
+    assert out.valid.sum() >= 1 and out.score[np.argmax(out.valid)] == 1.0
+    assert np.asarray(em.instructive)[: i + 1, 0].sum() == 0
+    ex = jax.tree.map(lambda x: np.asarray(x)[: i + 1, 0], em.exec)
+    assert ex.valid.sum() == 45 and (ex.decision[ex.valid] != P.DO).all()
+
+
+@pytest.mark.parametrize("teacher", ["top_down", "language", "performance"])
+def test_oracle_talker_solves_every_random_episode(teacher):
+    proto = proto_for(algo="ceil", teacher=teacher, n_worlds=128)
+    s = proto.init(jax.random.PRNGKey(3))
+    _, em = run(proto, "talker", s, 400)
+    ep = jax.tree.map(np.asarray, em.episode)
+    assert ep.valid.sum() >= 256
+    assert ep.success[ep.valid].all()
+    # every request is correct: cost = 0.01 per request, and requests = primitives + 25
+    np.testing.assert_allclose(ep.cost[ep.valid], 0.01 * ep.requests[ep.valid], rtol=1e-5)
+    assert (ep.requests[ep.valid] == ep.steps[ep.valid] + 25).all()
+
+
+def test_oracle_executor_solves_every_random_episode():
+    proto = proto_for(algo="ceil", teacher="top_down", n_worlds=128)
+    _, em = run(proto, "executor", proto.init(jax.random.PRNGKey(4)), 300)
+    ep = jax.tree.map(np.asarray, em.episode)
+    assert ep.valid.sum() >= 256 and ep.success[ep.valid].all()
+    assert (ep.requests[ep.valid] == 1).all()
+    np.testing.assert_allclose(ep.cost[ep.valid], 0.2, rtol=1e-6)
+
+
+@functools.lru_cache(maxsize=None)
+def _step(config):
+    return jax.jit(_proto(config).micro_step)
+
+
+def _one_step(proto, state, u, key=0):
+    n = state.conv.depth.shape[0]
+    return _step(proto.config)(state, jnp.full(n, u, jnp.int32), jnp.ones(n, bool), jax.random.PRNGKey(key), VALUES)
+
+
+@pytest.mark.parametrize("follow, pushed", [("learner", "get_iron"), ("teacher", "get_coal")])
+def test_paper_example_wrong_get_iron(follow, pushed):
+    """Fresh bake_pork: the top-down teacher answers get_coal; get_iron is wrong (0.05)."""
+    proto = proto_for(follow=follow, n_worlds=2)
+    s0 = start_on(proto, corridor_world())
+    s1, em = _one_step(proto, s0, N("get_iron"))
+    assert np.asarray(em.instructive).tolist() == [1, 1]
+    np.testing.assert_allclose(np.asarray(em.cost), 0.05)
+    pend = s1.conv.pending
+    assert np.asarray(pend.valid).all() and (np.asarray(pend.label) == N("get_coal")).all()
+    assert (np.asarray(pend.decision) == N("get_iron")).all()
+    np.testing.assert_allclose(np.asarray(pend.reward), -0.05)
+    assert (np.asarray(s1.conv.depth) == 2).all()
+    assert (np.asarray(s1.conv.stack_task[:, 1]) == N(pushed)).all()
+    # the transition comes out at the next micro-step, with that state as its next state
+    s2, em2 = _one_step(proto, s1, P.DONE)
+    t = jax.tree.map(np.asarray, em2.transition)
+    assert t.valid.all() and not t.terminal.any()
+    assert (t.intention == N("bake_pork")).all() and (t.next_intention == N(pushed)).all()
+    assert t.has_label.all() and (t.label == N("get_coal")).all()
+
+
+@pytest.mark.parametrize("u, correct", [
+    (N("get_coal"), True), (N("make_stone_pickaxe"), True), (N("get_stone"), True),
+    (P.PRIM0 + R.ACTION_ID["RIGHT"], True),  # a*: the stone is to the right
+    (P.PRIM0 + R.ACTION_ID["LEFT"], False), (P.DONE, False), (N("hit_pig"), False),
+])
+def test_correctness_rule_at_fresh_bake_pork(u, correct):
+    proto = proto_for(n_worlds=2)
+    s1, em = _one_step(proto, start_on(proto, corridor_world()), u)
+    np.testing.assert_allclose(np.asarray(em.cost), 0.01 if correct else 0.05)
+    label = np.asarray(s1.conv.pending.label)
+    assert (label == (u if correct else N("get_coal"))).all()
+
+
+def test_done_is_the_only_correct_answer_when_satisfied():
+    proto = proto_for(n_worlds=2)
+    w = corridor_world().replace(inventory=jnp.zeros(R.N_ITEMS, jnp.uint8).at[R.ITEM_ID["baked_pork"]].set(1))
+    s0 = start_on(proto, w)
+    s1, em = _one_step(proto, s0, N("get_coal"))
+    np.testing.assert_allclose(np.asarray(em.cost), 0.05)
+    assert (np.asarray(s1.conv.pending.label) == P.DONE).all()
+    s1, em = _one_step(proto, s0, P.DONE)
+    np.testing.assert_allclose(np.asarray(em.cost), 0.01)
+    assert np.asarray(em.episode.valid).all() and np.asarray(em.episode.success).all()
+    assert (np.asarray(s1.conv.pending.terminal)).all()
+
+
+def test_full_stack_refuses_pushes():
+    proto = proto_for(follow="teacher", n_worlds=2)
+    s0 = start_on(proto, corridor_world())
+    conv = s0.conv
+    full = jnp.asarray([N("bake_pork")] + [N("get_coal")] * 7, jnp.int32)
+    conv = conv.replace(stack_task=jnp.broadcast_to(full, (2, 8)), depth=jnp.full(2, 8, jnp.int32))
+    s0 = s0.replace(conv=conv)
+    legal = np.asarray(proto.legal(s0))
+    assert not legal[:, : T.N_TASKS].any() and legal[:, P.PRIM0:P.DO].all() and legal[:, P.DONE].all()
+    # a wrong primitive; the teacher's answer (make_stone_pickaxe) cannot be pushed: wasted
+    s1, em = _one_step(proto, s0, P.PRIM0 + R.ACTION_ID["USE_4"])
+    assert (np.asarray(s1.conv.depth) == 8).all()
+    assert (np.asarray(s1.conv.pending.label) == N("make_stone_pickaxe")).all()
+    assert (np.asarray(s1.conv.decisions) == 1).all() and (np.asarray(s1.conv.world.steps) == 0).all()
+
+
+def test_unknown_task_enters_the_known_set_when_the_teacher_utters_it():
+    proto = proto_for(n_worlds=2, known=("bake_pork", "get_iron"))
+    s0 = start_on(proto, corridor_world())
+    assert not np.asarray(s0.known)[N("get_coal")]
+    legal = np.asarray(proto.legal(s0))
+    assert legal[:, N("get_iron")].all() and not legal[:, N("get_coal")].any()
+    s1, _ = _one_step(proto, s0, N("get_iron"))
+    known = np.asarray(s1.known)
+    assert known[N("get_coal")] and known.sum() == 3
+
+
+def test_evaluation_is_deterministic_and_separates_policies():
+    proto = proto_for(n_worlds=8)
+    keys = P.eval_keys(0, 64)
+    ev = P.make_evaluator(proto, Pol.oracle_executor(), 64)
+    known = jnp.asarray(np.ones(T.N_TASKS, bool))
+    rate, ok, steps = ev(None, known, keys, jax.random.PRNGKey(0))
+    assert rate == 1.0 and ok.all() and (steps > 0).all()
+    rnd = P.make_evaluator(proto, Pol.random_policy(), 64)
+    r1 = rnd(None, known, keys, jax.random.PRNGKey(1))
+    r2 = rnd(None, known, keys, jax.random.PRNGKey(1))
+    assert r1[0] == r2[0] and np.array_equal(r1[2], r2[2])
+    assert r1[0] < 0.2
+    assert (r1[2] <= proto.episode_cap).all()
