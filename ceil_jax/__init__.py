@@ -1,5 +1,10 @@
-"""ceil_jax: CEIL (Communication-Efficient Interactive Learning) in pure JAX."""
+"""ceil_jax: CEIL (Communication-Efficient Interactive Learning) in pure JAX.
+
+Top-level API: ``Config``, ``Values``, ``train(config, key)``, ``sweep(config, costs, seeds)``,
+``make_train(config)``; the modules hold the pieces (see README)."""
 from . import rules, tasks, world, oracle, config, protocol, policies  # noqa: F401
 from .config import Config, Values  # noqa: F401
+from . import network, replay, losses, training  # noqa: F401
+from .training import make_train, sweep, train  # noqa: F401
 
 __version__ = "0.1.0"

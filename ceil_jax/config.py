@@ -7,12 +7,17 @@ import dataclasses
 import math
 
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from . import tasks as T
 from . import world as W
 
 ALGOS = ("ceil", "ahil", "hil", "fil", "frl")
+# The paper's learning rates (P): 5e-5 for ceil and ahil, 1e-4 for the imitation baselines;
+# frl is not given one and uses 1e-4 as well.
+DEFAULT_LR = {"ceil": 5e-5, "ahil": 5e-5, "hil": 1e-4, "fil": 1e-4, "frl": 1e-4}
+LANE_MAPS = ("unroll", "vmap")
 TEACHERS = ("top_down", "language", "performance")
 FOLLOWS = ("learner", "teacher")
 
@@ -62,6 +67,32 @@ class Config:
     known: tuple[str, ...] | None = None
     rho_rate: float = 0.01
     rho_floor: float = 0.01
+    # Learner and trainer fields (SPEC 6):
+    #   budget: feedback requests per learner; seeds: independent learners in one program;
+    #   batch_size: records per update; replay_capacity: records per learner;
+    #   chunk: micro-steps per jitted acting chunk; replay_ratio: gradient samples per micro-step;
+    #   learning_starts: records in the replay before the first update; target_every: updates
+    #   between hard target-network copies; eval_every: requests between evaluations;
+    #   eval_layouts / eval_seed: the fixed set of unseen evaluation layouts;
+    #   lane_map: how learners (seeds x swept values) share the network's convolutions:
+    #   'unroll' (one convolution per learner inside the compiled program) or 'vmap'
+    #   (batched weights; measured 2-3x slower on XLA:CPU, see README);
+    #   frl_eps_*: frl's epsilon decays from start to end over the first fraction of the budget.
+    budget: int = 100_000
+    seeds: int = 1
+    batch_size: int = 128
+    replay_capacity: int = 1_000_000
+    chunk: int = 32
+    replay_ratio: float = 1.0
+    learning_starts: int = 1_000
+    target_every: int = 1_000
+    eval_every: int = 20_000
+    eval_layouts: int = 100
+    eval_seed: int = 0
+    lane_map: str = "unroll"
+    frl_eps_start: float = 1.0
+    frl_eps_end: float = 0.05
+    frl_eps_fraction: float = 0.1
 
     def __post_init__(self):
         _choice("algorithm", self.algo, ALGOS)
@@ -75,6 +106,8 @@ class Config:
         _positive_int("n_worlds", self.n_worlds)
         for name in ("episode_cap", "decision_cap", "exec_cap", "bank_size"):
             _positive_int(name, getattr(self, name), allow_none=True)
+        if isinstance(self.known, str):
+            raise ValueError(f"known must be a sequence of task names, not the string {self.known!r}")
         if self.known is not None:
             object.__setattr__(self, "known", tuple(self.known))
             for k in self.known:
@@ -83,6 +116,18 @@ class Config:
             raise ValueError(f"rho_rate must lie in (0, 1], got {self.rho_rate}")
         if not (self.rho_floor > 0.0 and math.isfinite(self.rho_floor)):
             raise ValueError(f"rho_floor must be a positive finite number, got {self.rho_floor}")
+        for name in ("budget", "seeds", "batch_size", "replay_capacity", "chunk", "target_every",
+                     "eval_every", "eval_layouts"):
+            _positive_int(name, getattr(self, name))
+        if self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+        if self.batch_size > self.replay_capacity:
+            raise ValueError(f"batch_size {self.batch_size} is larger than the replay ({self.replay_capacity} records)")
+        if not (self.replay_ratio > 0 and math.isfinite(self.replay_ratio)):
+            raise ValueError(f"replay_ratio must be a positive finite number, got {self.replay_ratio}")
+        _choice("lane_map", self.lane_map, LANE_MAPS)
+        if not (0 <= self.frl_eps_end <= self.frl_eps_start <= 1 and 0 < self.frl_eps_fraction <= 1):
+            raise ValueError("frl epsilon schedule needs 0 <= end <= start <= 1 and 0 < fraction <= 1")
 
     @property
     def task_id(self) -> int:
@@ -99,17 +144,31 @@ class Config:
     def replace(self, **kw) -> "Config":
         return dataclasses.replace(self, **kw)
 
+    def values(self, **kw) -> "Values":
+        """Default Values for this algorithm (its paper learning rate), with overrides."""
+        return Values.make(**({"lr": DEFAULT_LR[self.algo]} | kw))
+
 
 @struct.dataclass
 class Values:
     """Sweepable numbers (a pytree of float32 scalars, so they can be vmapped).
 
     cost_correct / cost_wrong: an instructive request on a correct / wrong decision;
-    cost_evaluate: an evaluative request (one per ended execution)."""
+    cost_evaluate: an evaluative request (one per ended execution); lr: Adam's learning rate;
+    gamma: discount; margin: the max-margin lambda; eps_talk / eps_exec: epsilon-greedy rates when
+    talking / executing; eps_do: chance to open the [do] gate anyway; tau: the gate's threshold
+    on sigmoid(success logit)."""
 
-    cost_correct: jnp.ndarray = 0.01
-    cost_wrong: jnp.ndarray = 0.05
-    cost_evaluate: jnp.ndarray = 0.2
+    cost_correct: jnp.ndarray = np.float32(0.01)
+    cost_wrong: jnp.ndarray = np.float32(0.05)
+    cost_evaluate: jnp.ndarray = np.float32(0.2)
+    lr: jnp.ndarray = np.float32(5e-5)
+    gamma: jnp.ndarray = np.float32(0.99)
+    margin: jnp.ndarray = np.float32(0.8)
+    eps_talk: jnp.ndarray = np.float32(0.05)
+    eps_exec: jnp.ndarray = np.float32(0.03)
+    eps_do: jnp.ndarray = np.float32(0.03)
+    tau: jnp.ndarray = np.float32(0.5)
 
     @classmethod
     def make(cls, **kw) -> "Values":
@@ -122,5 +181,9 @@ class Values:
                 raise ValueError(f"{k} must be finite, got {v}")
             if k.startswith("cost_") and float(v) < 0:
                 raise ValueError(f"{k} must be >= 0, got {v}")
-        full = {f.name: f.default for f in dataclasses.fields(cls)} | kw
+            if k in ("eps_talk", "eps_exec", "eps_do", "tau", "gamma") and not 0 <= float(v) <= 1:
+                raise ValueError(f"{k} must lie in [0, 1], got {v}")
+            if k == "lr" and float(v) <= 0:
+                raise ValueError(f"lr must be > 0, got {v}")
+        full = {f.name: float(f.default) for f in dataclasses.fields(cls)} | kw
         return cls(**{k: jnp.float32(v) for k, v in full.items()})

@@ -228,14 +228,16 @@ def make(config: Config) -> Protocol:
         task_ok = jnp.concatenate([known & (c.depth < DEPTH), jnp.ones(N_DECISIONS - T.N_TASKS, bool)])
         return base & task_ok
 
-    def teacher_choice(key, chain, length, a_star, satisfied, u, rho):
-        """The teacher's answer u* for a wrong decision u (SPEC 5)."""
+    def teacher_choice(key, chain, length, a_star, satisfied, u, rho, full):
+        """The teacher's answer u* for a wrong decision u (SPEC 5).  Candidates are what the
+        learner can utter: on a full stack no task can be pushed, so the answer is a*."""
         prim = PRIM0 + a_star
         onehot = lambda i: jnp.arange(N_DECISIONS) == i  # noqa: E731
         if algo.teacher_tasks:
             chain_mask = jnp.any(jnp.arange(N_DECISIONS)[None, :] == chain[:, None], axis=0)
-            cand = jnp.where(length > 0, chain_mask, onehot(prim))
-            top_down = jnp.where(length > 0, chain[0], prim)
+            tasks_ok = (length > 0) & ~full
+            cand = jnp.where(tasks_ok, chain_mask, onehot(prim))
+            top_down = jnp.where(tasks_ok, chain[0], prim)
         else:
             cand, top_down = onehot(prim), prim
         if config.teacher == "top_down":
@@ -271,7 +273,7 @@ def make(config: Config) -> Protocol:
         in_chain = jnp.any(chain == u)
         correct = jnp.where(satisfied, u == DONE, in_chain | (u == PRIM0 + a_star))
         ask = talking & ok & (u != DO) & (not algo.silent)
-        u_star = jnp.where(correct, u, teacher_choice(key, chain, length, a_star, satisfied, u, rho))
+        u_star = jnp.where(correct, u, teacher_choice(key, chain, length, a_star, satisfied, u, rho, d >= DEPTH))
         cost_i = jnp.where(correct, values.cost_correct, values.cost_wrong)
 
         # 3. apply the learner's decision (or the teacher's answer with follow="teacher")
@@ -401,7 +403,7 @@ def make(config: Config) -> Protocol:
         return s.replace(bank=W.make_bank(key, main, params, bank_size), cursor=jnp.int32(0))
 
     return Protocol(config=config, algo=algo, t_star=t_star, episode_cap=episode_cap, decision_cap=decision_cap,
-                    exec_cap=exec_cap, init=init, legal=legal, micro_step=micro_step, refresh_bank=refresh_bank,
+                    exec_cap=exec_cap, init=jax.jit(init), legal=legal, micro_step=micro_step, refresh_bank=refresh_bank,
                     new_conversation=new_conversation)
 
 
@@ -452,7 +454,7 @@ def make_evaluator(proto: Protocol, policy, n_layouts: int, chunk: int = 64):
         """Apply a decision inside the execution; returns (conversation, episode ended)."""
         w = c.world
         d = c.depth
-        is_task = u < T.N_TASKS
+        is_task = (u >= 0) & (u < T.N_TASKS)  # an illegal decision arrives as -1: a no-op
         is_prim = (u >= PRIM0) & (u < DO)
         push = is_task & (d < DEPTH)
         slot = jnp.minimum(d, DEPTH - 1)

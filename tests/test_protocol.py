@@ -207,11 +207,17 @@ def test_full_stack_refuses_pushes():
     s0 = s0.replace(conv=conv)
     legal = np.asarray(proto.legal(s0))
     assert not legal[:, : T.N_TASKS].any() and legal[:, P.PRIM0:P.DO].all() and legal[:, P.DONE].all()
-    # a wrong primitive; the teacher's answer (make_stone_pickaxe) cannot be pushed: wasted
-    s1, em = _one_step(proto, s0, P.PRIM0 + R.ACTION_ID["USE_4"])
-    assert (np.asarray(s1.conv.depth) == 8).all()
-    assert (np.asarray(s1.conv.pending.label) == N("make_stone_pickaxe")).all()
+    # a push anyway is refused: a wasted decision, no request, nothing changes but the count
+    s1, em = _one_step(proto, s0, N("make_stone_pickaxe"))
+    assert (np.asarray(s1.conv.depth) == 8).all() and (np.asarray(em.instructive) == 0).all()
     assert (np.asarray(s1.conv.decisions) == 1).all() and (np.asarray(s1.conv.world.steps) == 0).all()
+    assert not np.asarray(s1.conv.pending.valid).any()
+    # a wrong primitive: the teacher answers what can be uttered, a* (RIGHT, toward the stone),
+    # not the chain's make_stone_pickaxe; follow="teacher" applies it
+    s1, em = _one_step(proto, s0, P.PRIM0 + R.ACTION_ID["USE_4"])
+    np.testing.assert_allclose(np.asarray(em.cost), 0.05)
+    assert (np.asarray(s1.conv.pending.label) == P.PRIM0 + R.ACTION_ID["RIGHT"]).all()
+    assert (np.asarray(s1.conv.world.agent) == [1, 2]).all() and (np.asarray(s1.conv.depth) == 8).all()
 
 
 def test_unknown_task_enters_the_known_set_when_the_teacher_utters_it():

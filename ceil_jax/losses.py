@@ -1,0 +1,40 @@
+"""The learner's loss terms (SPEC 6), each a mean over the records it applies to.
+
+Shapes: q, q_next [B, 30]; logit [B]; masks bool [B, 30]; per-record vectors [B]."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .protocol import DO, N_DECISIONS
+
+NEG = -1e9
+
+
+def masked_mean(x, mask):
+    """Mean of x over mask (0 where the mask is empty); masked-out entries, even NaN, are ignored."""
+    return jnp.sum(jnp.where(mask, x, 0.0)) / jnp.maximum(jnp.sum(mask.astype(x.dtype)), 1.0)
+
+
+def td_errors(q, decision, reward, q_next_target, next_legal, terminal, gamma):
+    """Squared TD errors [B]: (Q(s,u) - (r + gamma * max_{legal u'} Q_target(s',u')))^2, with the
+    bootstrap 0 past the end (terminal) or when the next state has no legal decision."""
+    q_sa = jnp.take_along_axis(q, decision[:, None], axis=1)[:, 0]
+    has_next = jnp.any(next_legal, axis=1) & ~terminal
+    next_max = jnp.max(jnp.where(next_legal, q_next_target, NEG), axis=1)
+    target = reward + gamma * jnp.where(has_next, next_max, 0.0)
+    return (q_sa - jax.lax.stop_gradient(target)) ** 2
+
+
+def margins(q, label, legal, lam):
+    """Max-margin losses [B]: max(0, lam + max_{u in legal, u not in {[do], label}} Q(s,u) - Q(s,label));
+    0 where no competitor is legal."""
+    comp = legal & (jnp.arange(N_DECISIONS) != DO) & (jnp.arange(N_DECISIONS)[None, :] != label[:, None])
+    best = jnp.max(jnp.where(comp, q, NEG), axis=1)
+    q_label = jnp.take_along_axis(q, label[:, None], axis=1)[:, 0]
+    return jnp.where(jnp.any(comp, axis=1), jax.nn.relu(lam + best - q_label), 0.0)
+
+
+def bce(logit, target):
+    """Binary cross-entropy [B] of a logit against targets in [0, 1]."""
+    return jnp.maximum(logit, 0) - logit * target + jnp.log1p(jnp.exp(-jnp.abs(logit)))

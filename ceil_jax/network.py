@@ -1,0 +1,56 @@
+"""The learner's network (SPEC 6): the paper's CNN encoder on the grid planes; inventory and the
+one-hot current intention concatenated after it; a 256 ReLU layer; a Q head over the 30
+decisions and a success logit (the execution classifier)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import linen as nn
+
+from . import rules as R
+from . import tasks as T
+from . import world as W
+
+N_DECISIONS = T.N_TASKS + R.N_ACTIONS + 2  # 30
+
+
+class QNetwork(nn.Module):
+    """(grid uint8 [B, 10, 10, 16], inventory uint8 [B, 19], intention int32 [B]) ->
+    (q float32 [B, 30], success logit float32 [B])."""
+
+    success_bias: float = -3.0  # starts by predicting failure, so an untrained learner talks
+
+    @nn.compact
+    def __call__(self, grid, inventory, intention):
+        x = grid.astype(jnp.float32)
+        x = nn.relu(nn.Conv(16, (1, 1))(x))
+        x = nn.relu(nn.Conv(32, (3, 3), strides=(2, 2), padding="VALID")(x))  # 10x10 -> 4x4
+        x = nn.relu(nn.Conv(64, (3, 3), padding="SAME")(x))
+        x = nn.relu(nn.Conv(96, (3, 3), padding="SAME")(x))
+        x = nn.relu(nn.Conv(128, (3, 3), padding="SAME")(x))
+        x = nn.relu(nn.Conv(64, (1, 1))(x))
+        x = nn.Dense(256)(x.reshape(x.shape[:-3] + (-1,)))  # flatten 1024 -> 256
+        z = jnp.concatenate([x, inventory.astype(jnp.float32), jax.nn.one_hot(intention, T.N_TASKS)], axis=-1)
+        z = nn.relu(nn.Dense(256)(z))
+        q = nn.Dense(N_DECISIONS)(z)
+        logit = nn.Dense(1, bias_init=nn.initializers.constant(self.success_bias))(z)[..., 0]
+        return q, logit
+
+
+def dummy_inputs(batch: int = 1):
+    return (jnp.zeros((batch, R.SIZE, R.SIZE, W.N_PLANES), jnp.uint8), jnp.zeros((batch, R.N_ITEMS), jnp.uint8),
+            jnp.zeros((batch,), jnp.int32))
+
+
+def init_params(key, net: QNetwork | None = None):
+    net = net or QNetwork()
+    return net.init(key, *dummy_inputs())["params"]
+
+
+def apply(params, grid, inventory, intention, net: QNetwork | None = None):
+    return (net or QNetwork()).apply({"params": params}, grid, inventory, intention)
+
+
+def planes_batch(cells, agent):
+    """Observation planes uint8 [B, 10, 10, 16] from compact states (cells [B,10,10], agent [B,2])."""
+    return jax.vmap(W.planes)(cells, agent)

@@ -1,0 +1,142 @@
+"""On-device replay (SPEC 6): one ring buffer of fixed-size records holding compact states, and a
+small ring of execution outcomes looked up by execution id at sampling time.
+
+Record kinds: TRANSITION (TD on costs, margin on instructive labels), EXEC (a decision inside an
+execution: self-imitation weighted by its execution's score), OUTCOME (state and intention at
+[do] with the execution's score: the success head).  Planes are rebuilt inside the update.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from . import protocol as P
+from . import rules as R
+
+EMPTY, TRANSITION, EXEC, OUTCOME = 0, 1, 2, 3
+
+
+@struct.dataclass
+class Records:
+    """Fields of records, each with a leading record axis."""
+
+    kind: jax.Array  # uint8
+    cells: jax.Array  # uint8 [10, 10]
+    agent: jax.Array  # uint8 [2]
+    inventory: jax.Array  # uint8 [19]
+    intention: jax.Array  # int32
+    legal: jax.Array  # bool [30]
+    decision: jax.Array  # int32
+    reward: jax.Array  # float32
+    label: jax.Array  # int32
+    has_label: jax.Array  # bool
+    next_cells: jax.Array
+    next_agent: jax.Array
+    next_inventory: jax.Array
+    next_intention: jax.Array
+    next_legal: jax.Array
+    terminal: jax.Array  # bool
+    exec_id: jax.Array  # int32 (EXEC)
+    score: jax.Array  # float32 (OUTCOME)
+
+
+@struct.dataclass
+class Replay:
+    records: Records  # [capacity]
+    pos: jax.Array  # int32 next write slot
+    size: jax.Array  # int32 filled records
+    outcome_id: jax.Array  # int32 [outcomes] execution id held in each slot (-1 none)
+    outcome_score: jax.Array  # float32 [outcomes]
+
+
+def _zeros(n):
+    z = lambda shape, dt: jnp.zeros((n,) + shape, dt)  # noqa: E731
+    return Records(kind=z((), jnp.uint8), cells=z((R.SIZE, R.SIZE), jnp.uint8), agent=z((2,), jnp.uint8),
+                   inventory=z((R.N_ITEMS,), jnp.uint8), intention=z((), jnp.int32),
+                   legal=z((P.N_DECISIONS,), bool), decision=z((), jnp.int32), reward=z((), jnp.float32),
+                   label=z((), jnp.int32), has_label=z((), bool), next_cells=z((R.SIZE, R.SIZE), jnp.uint8),
+                   next_agent=z((2,), jnp.uint8), next_inventory=z((R.N_ITEMS,), jnp.uint8),
+                   next_intention=z((), jnp.int32), next_legal=z((P.N_DECISIONS,), bool), terminal=z((), bool),
+                   exec_id=z((), jnp.int32), score=z((), jnp.float32))
+
+
+def init(capacity: int, outcomes: int | None = None) -> Replay:
+    """An empty replay of ``capacity`` records and ``outcomes`` outcome slots (default capacity)."""
+    outcomes = outcomes or capacity
+    return Replay(records=_zeros(capacity), pos=jnp.int32(0), size=jnp.int32(0),
+                  outcome_id=jnp.full(outcomes, -1, jnp.int32), outcome_score=jnp.zeros(outcomes, jnp.float32))
+
+
+def bytes_per_record() -> int:
+    r = jax.eval_shape(lambda: _zeros(1))
+    return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(r)))
+
+
+def nbytes(capacity: int, outcomes: int | None = None) -> int:
+    """Device memory of a replay (records plus outcome ring)."""
+    return capacity * bytes_per_record() + 8 * (outcomes or capacity)
+
+
+def from_emission(em: P.Emission) -> Records:
+    """The three record kinds of an Emission batch (any leading shape) as one flat Records."""
+    t, x, o = em.transition, em.exec, em.outcome
+    flat = lambda a: a.reshape((-1,) + a.shape[em.levels.ndim - 1:])  # noqa: E731
+    t, x, o = jax.tree.map(flat, t), jax.tree.map(flat, x), jax.tree.map(flat, o)
+    n = t.valid.shape[0]
+    i32, f32 = jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.float32)
+    fls, nolegal = jnp.zeros(n, bool), jnp.zeros((n, P.N_DECISIONS), bool)
+    snap = lambda s: (s.cells, s.agent.astype(jnp.uint8), s.inventory)  # noqa: E731
+    tc, ta, ti = snap(t.obs)
+    nc, na, ni = snap(t.next_obs)
+    xc, xa, xi = snap(x.obs)
+    oc, oa, oi = snap(o.obs)
+    kind = lambda valid, k: jnp.where(valid, k, EMPTY).astype(jnp.uint8)  # noqa: E731
+    trans = Records(kind(t.valid, TRANSITION), tc, ta, ti, t.intention, t.legal, t.decision, t.reward, t.label,
+                    t.has_label, nc, na, ni, t.next_intention, t.next_legal, t.terminal, i32, f32)
+    execs = Records(kind(x.valid, EXEC), xc, xa, xi, x.intention, x.legal, x.decision, f32, i32, fls,
+                    xc, xa, xi, x.intention, nolegal, fls, x.exec_id, f32)
+    outs = Records(kind(o.valid, OUTCOME), oc, oa, oi, o.intention, nolegal, i32 + P.DO, f32, i32, fls,
+                   oc, oa, oi, o.intention, nolegal, fls, o.exec_id, o.score)
+    return jax.tree.map(lambda *a: jnp.concatenate(a), trans, execs, outs)
+
+
+def insert(replay: Replay, recs: Records, outcome_ids=None, outcome_scores=None, outcome_valid=None) -> Replay:
+    """Write the non-empty ``recs`` into the ring (in order, wrapping) and the given outcomes
+    into the outcome ring (slot = id mod size)."""
+    cap = replay.records.kind.shape[0]
+    valid = recs.kind != EMPTY
+    offset = jnp.cumsum(valid.astype(jnp.int32)) - 1
+    n = jnp.sum(valid.astype(jnp.int32))
+    # A batch larger than the ring keeps its newest ``cap`` records.
+    keep = valid & (offset >= n - cap)
+    slot = jnp.where(keep, (replay.pos + offset) % cap, cap)  # cap: out of bounds, dropped
+    records = jax.tree.map(lambda buf, new: buf.at[slot].set(new, mode="drop"), replay.records, recs)
+    out_id, out_score = replay.outcome_id, replay.outcome_score
+    if outcome_ids is not None:
+        m = out_id.shape[0]
+        oslot = jnp.where(outcome_valid, outcome_ids % m, m)
+        out_id = out_id.at[oslot].set(outcome_ids, mode="drop")
+        out_score = out_score.at[oslot].set(outcome_scores, mode="drop")
+    return replay.replace(records=records, pos=(replay.pos + n) % cap, size=jnp.minimum(replay.size + n, cap),
+                          outcome_id=out_id, outcome_score=out_score)
+
+
+def insert_emission(replay: Replay, em: P.Emission) -> Replay:
+    o = em.outcome
+    return insert(replay, from_emission(em), o.exec_id.reshape(-1), o.score.reshape(-1), o.valid.reshape(-1))
+
+
+def exec_weight(replay: Replay, exec_id):
+    """Score of execution ``exec_id`` once it has ended, 0 while pending (or forgotten)."""
+    m = replay.outcome_id.shape[0]
+    slot = exec_id % m
+    return jnp.where(replay.outcome_id[slot] == exec_id, replay.outcome_score[slot], 0.0)
+
+
+def sample(replay: Replay, key, batch: int):
+    """``batch`` records drawn uniformly from the filled part, and their self-imitation weights."""
+    idx = jax.random.randint(key, (batch,), 0, jnp.maximum(replay.size, 1))
+    recs = jax.tree.map(lambda a: a[idx], replay.records)
+    return recs, exec_weight(replay, recs.exec_id)

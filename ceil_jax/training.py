@@ -1,0 +1,491 @@
+"""The learner and trainer (SPEC 6): one learner configured per algorithm, trained end to end.
+
+``make_train(config)`` builds pure jitted pieces over a leading *lane* axis L (one lane = one
+independent learner: a seed, or a seed x swept-values pair):
+
+  init(keys [L], values [L]) -> Learner [L]
+  act(learner, values, eps_frl, active) -> (learner, stats)      a chunk of micro-steps (scan,
+        forward passes only) for every world of every lane, inserted into the replay
+  update(learner, values, active) -> (learner, losses)           one fused update per lane
+
+A Python driver (``Run``) calls them between progress reports, evaluations and checkpoints: on
+XLA:CPU a convolution's backward pass inside ``lax.scan`` ran 13-20x slower than the same update
+called from Python (measured on the pinned JAX, see README), so updates are never scanned.
+The network's convolutions are unrolled per lane (``Config.lane_map='unroll'``): vmapping them
+over per-lane weights ran 2-3x slower.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from . import losses as L
+from . import network as N
+from . import protocol as P
+from . import replay as RB
+from . import tasks as T
+from . import world as W
+from .config import Config, Values
+
+
+class Terms(NamedTuple):
+    """Which loss terms an algorithm trains (SPEC 6 table)."""
+
+    td: bool
+    margin: bool
+    self_imitation: bool
+    success: bool
+
+
+LOSS_TERMS = {
+    "ceil": Terms(True, True, True, True),
+    "ahil": Terms(False, True, True, True),
+    "hil": Terms(False, True, False, False),
+    "fil": Terms(False, True, False, False),
+    "frl": Terms(True, False, False, False),
+}
+LOSS_NAMES = ("td", "margin", "self_imitation", "success", "total")
+STAT_NAMES = ("episodes", "successes", "episode_requests", "episode_cost", "episode_steps", "requests",
+              "instructive", "evaluative", "micro_steps")
+
+
+@struct.dataclass
+class Learner:
+    """One learner's complete state (leading lane axis L when batched)."""
+
+    params: Any
+    target: Any
+    opt_state: Any
+    proto: P.ProtocolState
+    replay: RB.Replay
+    key: jax.Array
+    updates: jax.Array  # int32
+
+
+def _top(conv):
+    return jnp.take_along_axis(conv.stack_task, (conv.depth - 1)[..., None], axis=-1)[..., 0]
+
+
+def choose(q, logit, legal, executing, values: Values, eps, key, *, gated: bool, greedy: bool = False):
+    """Decisions [B] from Q-values [B, 30] over the legal mask [B, 30]: greedy, with epsilon-greedy
+    exploration (``eps`` [B]) and, for gated algorithms, [do] only where sigmoid(logit) >= tau or
+    (exploring the gate) with probability eps_do.  Returns (u int32 [B], gate bool [B])."""
+    k_gate, k_rand, k_eps = jax.random.split(key, 3)
+    b = q.shape[0]
+    if gated:
+        gate = jax.nn.sigmoid(logit) >= values.tau
+        if not greedy:
+            gate = gate | (jax.random.uniform(k_gate, (b,)) < values.eps_do)
+    else:
+        gate = jnp.zeros(b, bool)
+    mask = legal & ((jnp.arange(P.N_DECISIONS) != P.DO)[None, :] | gate[:, None])
+    best = jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1)
+    if greedy:
+        return best.astype(jnp.int32), gate
+    rand = jax.random.categorical(k_rand, jnp.where(mask, 0.0, -jnp.inf), axis=-1)
+    u = jnp.where(jax.random.uniform(k_eps, (b,)) < eps, rand, best)
+    return u.astype(jnp.int32), gate
+
+
+def lane_losses_for(terms: Terms):
+    """The fused loss of one lane's batch for an algorithm's ``terms``:
+    ``(q [B,30], logit [B], q_next_target [B,30], records, self-imitation weight [B], values) ->
+    [td, margin, self_imitation, success, total]``; every term is a mean over the records it
+    applies to (TRANSITION for TD; labelled TRANSITION for the margin; EXEC, weighted by its
+    execution's score, for self-imitation; OUTCOME for the success head)."""
+
+    def lane_losses(q, logit, q_next, recs, weight, v: Values):
+        """Loss terms [5] of one lane's batch."""
+        kind = recs.kind
+        is_t, is_x, is_o = kind == RB.TRANSITION, kind == RB.EXEC, kind == RB.OUTCOME
+        zero = jnp.float32(0)
+        td = L.masked_mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
+                           is_t) if terms.td else zero
+        margin = L.masked_mean(L.margins(q, recs.label, recs.legal, v.margin), is_t & recs.has_label) \
+            if terms.margin else zero
+        if terms.self_imitation:
+            si = jnp.sum(jnp.where(is_x, weight * L.margins(q, recs.decision, recs.legal, v.margin), 0.0)) \
+                / jnp.maximum(jnp.sum(is_x.astype(jnp.float32)), 1.0)
+        else:
+            si = zero
+        succ = L.masked_mean(L.bce(logit, recs.score), is_o) if terms.success else zero
+        return jnp.stack([td, margin, si, succ, td + margin + si + succ])
+
+    return lane_losses
+
+
+class Trainer(NamedTuple):
+    config: Config
+    proto: P.Protocol
+    terms: Terms
+    lanes: int
+    updates_per_chunk: int
+    init: Callable
+    act: Callable
+    update: Callable
+    sync_target: Callable
+    evaluate: Callable  # (learner, lane) -> (success rate, success [n])
+
+
+def make_train(config: Config, lanes: int | None = None) -> Trainer:
+    """Build the jitted pieces of ``config`` for ``lanes`` learners (default ``config.seeds``)."""
+    lanes = lanes or config.seeds
+    proto = P.make(config)
+    algo, terms = proto.algo, LOSS_TERMS[config.algo]
+    net = N.QNetwork()
+    adam = optax.scale_by_adam()
+    n_worlds, chunk, batch = config.n_worlds, config.chunk, config.batch_size
+    updates_per_chunk = max(1, int(round(config.replay_ratio * n_worlds * chunk / batch)))
+    vmap_lanes = config.lane_map == "vmap"
+
+    def net_lanes(params, grid, inventory, intention):
+        """The network for every lane: params [L, ...], inputs [L, B, ...]."""
+        if vmap_lanes:
+            return jax.vmap(lambda p, g, i, t: net.apply({"params": p}, g, i, t))(params, grid, inventory, intention)
+        outs = [net.apply({"params": jax.tree.map(lambda x: x[l], params)}, grid[l], inventory[l], intention[l])
+                for l in range(lanes)]
+        return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
+
+    planes = jax.vmap(jax.vmap(W.planes))  # [L, B, 10, 10] cells, [L, B, 2] agent -> [L, B, 10, 10, 16]
+
+    def init_one(key, values):
+        k_net, k_proto, k_run = jax.random.split(key, 3)
+        params = net.init(k_net, *N.dummy_inputs())["params"]
+        return Learner(params=params, target=params, opt_state=adam.init(params), proto=proto.init(k_proto),
+                       replay=RB.init(config.replay_capacity), key=k_run, updates=jnp.int32(0))
+
+    @jax.jit
+    def init(keys, values):
+        learner = jax.vmap(init_one)(keys, values)
+        return learner.replace(target=jax.tree.map(jnp.copy, learner.params))
+
+    def lane_select(active, new, old):
+        return jax.tree.map(lambda a, b: jnp.where(active.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+
+    @functools.partial(jax.jit, donate_argnums=(0,))
+    def act(learner: Learner, values: Values, eps_frl, active):
+        keys = jax.vmap(lambda k: jax.random.split(k, 3))(learner.key)  # [L, 3, 2]
+        next_key, k_roll, k_bank = keys[:, 0], keys[:, 1], keys[:, 2]
+
+        def body(carry, k):
+            ps = carry
+            conv = ps.conv
+            legal = jax.vmap(proto.legal)(ps)
+            q, logit = net_lanes(learner.params, planes(conv.world.cells, conv.world.agent), conv.world.inventory,
+                                 _top(conv))
+            if algo.silent:
+                eps = jnp.broadcast_to(eps_frl, (lanes, n_worlds))
+            else:
+                eps = jnp.where(conv.executing, values.eps_exec[:, None], values.eps_talk[:, None])
+            ks = jax.vmap(jax.random.split)(k)
+            u, gate = jax.vmap(functools.partial(choose, gated=algo.gated))(
+                q, logit, legal, conv.executing, values, eps, ks[:, 0])
+            ps, em = jax.vmap(proto.micro_step)(ps, u, gate, ks[:, 1], values)
+            return ps, em
+
+        step_keys = jax.vmap(lambda k: jax.random.split(k, chunk))(k_roll).transpose(1, 0, 2)  # [chunk, L, 2]
+        ps, em = jax.lax.scan(body, learner.proto, step_keys)
+        em = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), em)  # [L, chunk, B, ...]
+        # inactive lanes (budget spent) keep their state and write nothing
+        em = em.replace(transition=em.transition.replace(valid=em.transition.valid & active[:, None, None]),
+                        exec=em.exec.replace(valid=em.exec.valid & active[:, None, None]),
+                        outcome=em.outcome.replace(valid=em.outcome.valid & active[:, None, None]))
+        replay = jax.vmap(RB.insert_emission)(learner.replay, em)
+        ps = jax.vmap(proto.refresh_bank)(ps, k_bank)
+        ps = lane_select(active, ps, learner.proto)
+        ep = em.episode
+        ev = ep.valid & active[:, None, None]
+        f32 = lambda x: x.astype(jnp.float32)  # noqa: E731
+        stats = jnp.stack([
+            f32(ev).sum((1, 2)), f32(ev & ep.success).sum((1, 2)), jnp.where(ev, f32(ep.requests), 0).sum((1, 2)),
+            jnp.where(ev, ep.cost, 0).sum((1, 2)), jnp.where(ev, f32(ep.steps), 0).sum((1, 2)),
+            f32(em.instructive + em.evaluative + em.rewards).sum((1, 2)), f32(em.instructive).sum((1, 2)),
+            f32(em.evaluative).sum((1, 2)), jnp.full(lanes, chunk * n_worlds, jnp.float32)], axis=1)
+        levels = jnp.where(active[:, None], em.levels.sum((1, 2)), 0)
+        return learner.replace(proto=ps, replay=replay, key=next_key), (stats, levels)
+
+    lane_losses = lane_losses_for(terms)
+
+    @functools.partial(jax.jit, donate_argnums=(0,))
+    def update(learner: Learner, values: Values, active):
+        keys = jax.vmap(jax.random.split)(learner.key)
+        recs, weight = jax.vmap(functools.partial(RB.sample, batch=batch))(learner.replay, keys[:, 1])
+        grid = planes(recs.cells, recs.agent.astype(jnp.int32))
+        if terms.td:
+            q_next, _ = net_lanes(learner.target, planes(recs.next_cells, recs.next_agent.astype(jnp.int32)),
+                                  recs.next_inventory, recs.next_intention)
+            q_next = jax.lax.stop_gradient(q_next)
+        else:
+            q_next = jnp.zeros((lanes, batch, P.N_DECISIONS))
+
+        def loss_fn(params):
+            q, logit = net_lanes(params, grid, recs.inventory, recs.intention)
+            terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values)  # [L, 5]
+            return terms_[:, -1].sum(), terms_
+
+        grads, terms_ = jax.grad(loss_fn, has_aux=True)(learner.params)
+        step, opt_state = jax.vmap(adam.update)(grads, learner.opt_state)
+        params = jax.tree.map(lambda p, s: p - values.lr.reshape((-1,) + (1,) * (p.ndim - 1)) * s,
+                              learner.params, step)
+        params = lane_select(active, params, learner.params)
+        opt_state = lane_select(active, opt_state, learner.opt_state)
+        return learner.replace(params=params, opt_state=opt_state, key=keys[:, 0],
+                               updates=learner.updates + active.astype(jnp.int32)), terms_
+
+    @functools.partial(jax.jit, donate_argnums=(0,))
+    def sync_target(learner: Learner, active):
+        return learner.replace(target=lane_select(active, jax.tree.map(jnp.copy, learner.params), learner.target))
+
+    def greedy_policy(pv, key, conv, legal):
+        params, values = pv
+        q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
+                             conv.world.inventory, _top(conv))
+        return choose(q, logit, legal, conv.executing, values, jnp.zeros(q.shape[0]), key, gated=algo.gated, greedy=True)
+
+    evaluator = P.make_evaluator(proto, greedy_policy, config.eval_layouts)
+    eval_keys = P.eval_keys(config.eval_seed, config.eval_layouts)
+
+    def evaluate(learner: Learner, values: Values, lane: int):
+        pick = lambda x: x[lane]  # noqa: E731
+        pv = (jax.tree.map(pick, learner.params), jax.tree.map(pick, values))
+        rate, ok, _ = evaluator(pv, learner.proto.known[lane], eval_keys, jax.random.PRNGKey(config.eval_seed))
+        return rate, ok
+
+    return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, updates_per_chunk=updates_per_chunk,
+                   init=init, act=act, update=update, sync_target=sync_target, evaluate=evaluate)
+
+
+def stack_values(values: list[Values]) -> Values:
+    return jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float32) for v in x]), *values)
+
+
+def metric_columns() -> tuple[str, ...]:
+    return (("lane", "requests", "episodes", "primitive_steps", "micro_steps", "updates", "eval_success",
+             "train_success", "requests_per_episode", "cost_per_episode")
+            + tuple(f"level_{x}" for x in ("I", "II", "III", "IV"))
+            + tuple(f"loss_{n}" for n in LOSS_NAMES)
+            + tuple(f"rho_{n}" for n in T.NAMES) + ("wall_s",))
+
+
+class Run:
+    """A training run: the learner state plus the Python-side counters of the driver loop.
+
+    ``step()`` runs one chunk (acting, then its updates); ``run()`` loops until every lane has
+    spent its budget, evaluating each lane at requests 0, eval_every, 2 * eval_every, ... and at
+    the end of its budget.  Everything needed to continue exactly is in ``learner`` and
+    ``counters`` (see ``state_dict``)."""
+
+    def __init__(self, config: Config, key, values: Values | list[Values] | None = None, lanes: int | None = None,
+                 trainer: Trainer | None = None, keys=None):
+        self.config = config
+        if values is None:
+            values = [config.values()] * (lanes or config.seeds)
+        if isinstance(values, Values) and jnp.ndim(values.lr) == 0:
+            values = [values] * (lanes or config.seeds)
+        self.values = stack_values(values) if isinstance(values, list) else values
+        self.lanes = int(self.values.lr.shape[0])
+        self.trainer = trainer or make_train(config, self.lanes)
+        lane_keys = self.lane_keys(key, self.lanes) if keys is None else keys
+        t0 = time.perf_counter()
+        self.learner = self.trainer.init(lane_keys, self.values)
+        jax.block_until_ready(self.learner)
+        self.counters = {
+            "chunks": 0, "updates": 0, "wall_s": 0.0, "compile_s": 0.0, "init_s": time.perf_counter() - t0,
+            "next_eval": [0] * self.lanes, "done": [False] * self.lanes,
+            "acc_stats": np.zeros((self.lanes, len(STAT_NAMES))), "acc_levels": np.zeros((self.lanes, 4)),
+            "acc_losses": np.zeros((self.lanes, len(LOSS_NAMES))), "acc_updates": np.zeros(self.lanes),
+            "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))),
+        }
+        self.rows: list[dict] = []
+
+    @staticmethod
+    def lane_keys(key, lanes):
+        return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(lanes))
+
+    # -- the loop ---------------------------------------------------------------------------------
+    def requests(self) -> np.ndarray:
+        return np.asarray(self.learner.proto.requests)
+
+    def active(self) -> np.ndarray:
+        return ~np.asarray(self.counters["done"])
+
+    def finished(self) -> bool:
+        return all(self.counters["done"])
+
+    def frl_eps(self) -> jax.Array:
+        c = self.config
+        frac = np.clip(self.requests() / (c.frl_eps_fraction * c.budget), 0.0, 1.0)
+        return jnp.asarray(c.frl_eps_start + frac * (c.frl_eps_end - c.frl_eps_start), jnp.float32)
+
+    def step(self):
+        """One chunk: evaluations that are due, acting, and this chunk's updates."""
+        c, tr = self.config, self.trainer
+        self._evaluate_due()
+        if self.finished():
+            return
+        t0 = time.perf_counter()
+        active = jnp.asarray(self.active())
+        first = self.counters["chunks"] == 0
+        self.learner, (stats, levels) = tr.act(self.learner, self.values, self.frl_eps()[:, None], active)
+        stats, levels = np.asarray(stats), np.asarray(levels)
+        self.counters["acc_stats"] += stats
+        self.counters["tot_stats"] += stats
+        self.counters["acc_levels"] += levels
+        if int(np.min(np.asarray(self.learner.replay.size))) >= max(c.learning_starts, 1):
+            for _ in range(tr.updates_per_chunk):
+                self.learner, lterms = tr.update(self.learner, self.values, active)
+                self.counters["updates"] += 1
+                self.counters["acc_losses"] += np.asarray(lterms) * np.asarray(active)[:, None]
+                self.counters["acc_updates"] += np.asarray(active)
+                if self.counters["updates"] % c.target_every == 0:
+                    self.learner = tr.sync_target(self.learner, active)
+        jax.block_until_ready(self.learner.params)
+        dt = time.perf_counter() - t0
+        if first:
+            self.counters["compile_s"] += dt
+        else:
+            self.counters["wall_s"] += dt
+        self.counters["chunks"] += 1
+        req = self.requests()
+        for lane in range(self.lanes):
+            if req[lane] >= c.budget:
+                self.counters["done"][lane] = True
+        self._evaluate_due(final=True)
+
+    def _evaluate_due(self, final=False):
+        c = self.config
+        req = self.requests()
+        for lane in range(self.lanes):
+            at_end = self.counters["done"][lane] and self.counters["next_eval"][lane] is not None
+            if (self.counters["next_eval"][lane] is not None and req[lane] >= self.counters["next_eval"][lane]) or \
+                    (final and at_end):
+                self._record(lane)
+                if self.counters["done"][lane]:
+                    self.counters["next_eval"][lane] = None
+                else:
+                    self.counters["next_eval"][lane] = (int(req[lane]) // c.eval_every + 1) * c.eval_every
+
+    def _record(self, lane):
+        rate, _ = self.trainer.evaluate(self.learner, self.values, lane)
+        acc, tot = self.counters["acc_stats"][lane], self.counters["tot_stats"][lane]
+        ep = max(acc[0], 1.0)
+        nupd = self.counters["acc_updates"][lane]
+        row = {"lane": lane, "requests": int(self.requests()[lane]), "episodes": int(tot[0]),
+               "primitive_steps": int(np.asarray(self.learner.proto.conv.world.steps[lane]).sum() + tot[4]),
+               "micro_steps": int(tot[8]), "updates": int(np.asarray(self.learner.updates)[lane]),
+               "eval_success": rate, "train_success": acc[1] / ep if acc[0] else float("nan"),
+               "requests_per_episode": acc[2] / ep if acc[0] else float("nan"),
+               "cost_per_episode": acc[3] / ep if acc[0] else float("nan")}
+        lv = self.counters["acc_levels"][lane]
+        for i, name in enumerate(("I", "II", "III", "IV")):
+            row[f"level_{name}"] = int(lv[i])
+        for i, name in enumerate(LOSS_NAMES):
+            row[f"loss_{name}"] = self.counters["acc_losses"][lane, i] / nupd if nupd else float("nan")
+        rho = np.asarray(self.learner.proto.rho[lane])
+        for i, name in enumerate(T.NAMES):
+            row[f"rho_{name}"] = float(rho[i])
+        row["wall_s"] = self.counters["wall_s"] + self.counters["compile_s"]
+        self.rows.append(row)
+        self.counters["acc_stats"][lane] = 0
+        self.counters["acc_levels"][lane] = 0
+        self.counters["acc_losses"][lane] = 0
+        self.counters["acc_updates"][lane] = 0
+
+    def run(self, progress: Callable[[dict], None] | None = None, stop_after_chunks: int | None = None):
+        """Loop chunks until every lane spent its budget (or ``stop_after_chunks`` chunks)."""
+        n = 0
+        while not self.finished():
+            self.step()
+            n += 1
+            if progress is not None:
+                progress(self.progress())
+            if stop_after_chunks is not None and n >= stop_after_chunks:
+                break
+        return self
+
+    def progress(self) -> dict:
+        req = self.requests()
+        wall = max(self.counters["wall_s"], 1e-9)
+        done_req = float(np.minimum(req, self.config.budget).sum())
+        rate = (float(self.counters["tot_stats"][:, 5].sum()) / wall) if self.counters["chunks"] > 1 else float("nan")
+        left = self.lanes * self.config.budget - done_req
+        latest = {}
+        for r in self.rows:
+            latest[r["lane"]] = r["eval_success"]
+        return {"requests": req.tolist(), "budget": self.config.budget, "requests_per_s": rate,
+                "eta_s": left / rate if rate == rate and rate > 0 else float("nan"),
+                "eval_success": [latest.get(l) for l in range(self.lanes)], "chunks": self.counters["chunks"],
+                "updates": self.counters["updates"]}
+
+    def curves(self, metric: str = "eval_success") -> tuple[np.ndarray, np.ndarray]:
+        """(requests [L, P], metric [L, P]) at each lane's evaluation points (NaN-padded)."""
+        per = [[r for r in self.rows if r["lane"] == l] for l in range(self.lanes)]
+        p = max(len(x) for x in per)
+        req = np.full((self.lanes, p), np.nan)
+        val = np.full((self.lanes, p), np.nan)
+        for l, rows in enumerate(per):
+            for i, r in enumerate(rows):
+                req[l, i], val[l, i] = r["requests"], r[metric]
+        return req, val
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What ``train`` and ``sweep`` return: curves as arrays and a tidy table of rows."""
+
+    config: Config
+    requests: np.ndarray  # [..., P] requests at each evaluation point
+    eval_success: np.ndarray  # [..., P]
+    table: list[dict]
+    run: Run
+    costs: list | None = None
+
+    @property
+    def final_success(self) -> np.ndarray:
+        return np.array([[row[~np.isnan(row)][-1] for row in block] for block in self.eval_success.reshape(-1, *self.eval_success.shape[-2:])]).reshape(self.eval_success.shape[:-1])
+
+
+def train(config: Config, key, values: Values | None = None, progress=None) -> TrainResult:
+    """Train ``config.seeds`` independent learners (one compiled program) until each has spent
+    ``config.budget`` requests.  Curves have shape [seeds, points]."""
+    run = Run(config, key, values).run(progress)
+    req, succ = run.curves()
+    return TrainResult(config=config, requests=req, eval_success=succ, table=run.rows, run=run)
+
+
+def sweep(config: Config, costs, seeds: int | None = None, key=None, values: Values | None = None,
+          progress=None) -> TrainResult:
+    """Sweep cost coefficients x seeds in one compiled program (lanes = costs x seeds).
+
+    ``costs``: a list of (cost_correct, cost_wrong, cost_evaluate) triples or dicts of Values
+    fields.  Seed s of every cost setting starts from the same key (common random numbers).
+    Curves have shape [len(costs), seeds, points]; ``table`` rows carry cost and seed columns."""
+    seeds = seeds or config.seeds
+    key = jax.random.PRNGKey(0) if key is None else key
+    if not costs:
+        raise ValueError("costs must list at least one setting")
+    base = values or config.values()
+    lane_values = []
+    for c in costs:
+        kw = dict(c) if isinstance(c, dict) else dict(zip(("cost_correct", "cost_wrong", "cost_evaluate"), c))
+        v = Values.make(**({f.name: float(getattr(base, f.name)) for f in dataclasses.fields(Values)} | kw))
+        lane_values += [v] * seeds
+    n = len(costs)
+    # lane = cost_index * seeds + seed; seed s shares its key across cost settings
+    run = Run(config, key, lane_values, keys=jnp.concatenate([Run.lane_keys(key, seeds)] * n)).run(progress)
+    req, succ = run.curves()
+    for r in run.rows:
+        ci, s = divmod(r["lane"], seeds)
+        r["cost_index"], r["seed"] = ci, s
+        r["cost_correct"], r["cost_wrong"], r["cost_evaluate"] = (float(getattr(lane_values[r["lane"]], f))
+                                                                  for f in ("cost_correct", "cost_wrong", "cost_evaluate"))
+    return TrainResult(config=config, requests=req.reshape(n, seeds, -1), eval_success=succ.reshape(n, seeds, -1),
+                       table=run.rows, run=run, costs=list(costs))

@@ -1,0 +1,116 @@
+"""Loss terms on hand-made Q-values and masks (SPEC 6)."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ceil_jax import losses as L
+from ceil_jax import protocol as P
+
+
+def q_row(values):
+    q = np.zeros(P.N_DECISIONS, np.float32)
+    for i, v in values.items():
+        q[i] = v
+    return q
+
+
+def mask(*idx):
+    m = np.zeros(P.N_DECISIONS, bool)
+    m[list(idx)] = True
+    return m
+
+
+def test_td_error_by_hand():
+    q = jnp.asarray([q_row({3: 1.5}), q_row({3: 1.5}), q_row({4: -0.2})])
+    q_next = jnp.asarray([q_row({0: 2.0, 1: 5.0, 2: 1.0})] * 3)
+    legal = jnp.asarray([mask(0, 2), mask(0, 1, 2), mask(0, 1)])  # 1 (5.0) is illegal in the first
+    term = jnp.asarray([False, True, False])
+    err = L.td_errors(q, jnp.asarray([3, 3, 4]), jnp.asarray([-0.01, -0.05, -0.2]), q_next, legal, term, 0.9)
+    expected = [(1.5 - (-0.01 + 0.9 * 2.0)) ** 2, (1.5 - (-0.05)) ** 2, (-0.2 - (-0.2 + 0.9 * 5.0)) ** 2]
+    np.testing.assert_allclose(np.asarray(err), expected, rtol=1e-6)
+
+
+def test_td_without_legal_next_decisions_does_not_bootstrap():
+    err = L.td_errors(jnp.asarray([q_row({0: 1.0})]), jnp.asarray([0]), jnp.asarray([0.5]),
+                      jnp.asarray([q_row({0: 100.0})]), jnp.asarray([mask()]), jnp.asarray([False]), 0.99)
+    np.testing.assert_allclose(np.asarray(err), [0.25])
+
+
+def test_margin_by_hand_and_do_is_no_competitor():
+    # label 5 (Q 1.0); competitors among the legal ones: 7 (Q 1.5); [do] has Q 9 but is excluded
+    q = jnp.asarray([q_row({5: 1.0, 7: 1.5, P.DO: 9.0, 8: 7.0})])
+    legal = jnp.asarray([mask(5, 7, P.DO)])  # 8 is not legal
+    m = L.margins(q, jnp.asarray([5]), legal, 0.8)
+    np.testing.assert_allclose(np.asarray(m), [0.8 + 1.5 - 1.0])
+    # separated by more than the margin: zero
+    q2 = jnp.asarray([q_row({5: 3.0, 7: 1.5, P.DO: 9.0})])
+    np.testing.assert_allclose(np.asarray(L.margins(q2, jnp.asarray([5]), legal, 0.8)), [0.0])
+
+
+def test_margin_with_label_outside_mask_and_no_competitor():
+    q = jnp.asarray([q_row({2: -1.0, 3: 0.5}), q_row({2: 4.0})])
+    legal = jnp.asarray([mask(3), mask(2, P.DO)])
+    m = L.margins(q, jnp.asarray([2, 2]), legal, 0.8)
+    # first: label 2 is not legal (an unknown task the teacher taught), competitor 3: 0.8 + 0.5 + 1
+    # second: the only other legal decision is [do]: no competitor, no loss
+    np.testing.assert_allclose(np.asarray(m), [2.3, 0.0], rtol=1e-6)
+
+
+def test_bce_by_hand():
+    out = L.bce(jnp.asarray([0.0, 0.0, 2.0, -3.0]), jnp.asarray([1.0, 0.0, 1.0, 0.0]))
+    expected = [np.log(2), np.log(2), np.log1p(np.exp(-2.0)), np.log1p(np.exp(-3.0))]
+    np.testing.assert_allclose(np.asarray(out), expected, rtol=1e-6)
+
+
+def test_masked_mean_ignores_masked_out_records():
+    x = jnp.asarray([1.0, 3.0, 1000.0, jnp.nan])
+    np.testing.assert_allclose(float(L.masked_mean(x, jnp.asarray([True, True, False, False]))), 2.0)
+    assert float(L.masked_mean(x, jnp.zeros(4, bool))) == 0.0
+
+
+@pytest.mark.parametrize("algo", ["ceil", "ahil", "hil", "fil", "frl"])
+def test_lane_losses_mask_terms_by_record_kind_and_algorithm(algo):
+    """The fused loss of one batch: changing a record that a term does not apply to leaves that
+    term unchanged; terms an algorithm does not train are exactly zero."""
+    from ceil_jax import replay as RB
+    from ceil_jax import training as TR
+    from ceil_jax.config import Config
+    tr_terms = TR.LOSS_TERMS[algo]
+    n = 4
+    rng = np.random.default_rng(0)
+    q = jnp.asarray(rng.normal(size=(n, P.N_DECISIONS)), jnp.float32)
+    q_next = jnp.asarray(rng.normal(size=(n, P.N_DECISIONS)), jnp.float32)
+    logit = jnp.asarray([0.3, -1.0, 2.0, 0.5], jnp.float32)
+    recs = RB._zeros(n).replace(
+        kind=jnp.asarray([RB.TRANSITION, RB.TRANSITION, RB.EXEC, RB.OUTCOME], jnp.uint8),
+        legal=jnp.ones((n, P.N_DECISIONS), bool), next_legal=jnp.ones((n, P.N_DECISIONS), bool),
+        decision=jnp.asarray([1, 2, 3, P.DO]), label=jnp.asarray([4, 5, 0, 0]),
+        has_label=jnp.asarray([True, False, False, False]), reward=jnp.asarray([-0.01, -0.05, 0, 0]),
+        score=jnp.asarray([0, 0, 0, 1.0]))
+    weight = jnp.asarray([0, 0, 1.0, 0])
+    values = Config(algo=algo).values()
+    fn = _lane_losses(algo)
+    base = np.asarray(fn(q, logit, q_next, recs, weight, values))
+    for i, on in enumerate(tr_terms):
+        if not on:
+            assert base[i] == 0.0
+    assert base[4] == pytest.approx(base[:4].sum(), rel=1e-6)
+    # hand values of the terms that are on
+    if tr_terms.margin:
+        assert base[1] == pytest.approx(float(L.margins(q[:1], recs.label[:1], recs.legal[:1], 0.8)[0]), rel=1e-6)
+    if tr_terms.success:
+        assert base[3] == pytest.approx(float(L.bce(logit[3:], jnp.asarray([1.0]))[0]), rel=1e-6)
+    if tr_terms.self_imitation:
+        assert base[2] == pytest.approx(float(L.margins(q[2:3], recs.decision[2:3], recs.legal[2:3], 0.8)[0]), rel=1e-6)
+        # a pending execution (weight 0) contributes nothing
+        zero = np.asarray(fn(q, logit, q_next, recs, jnp.zeros(n), values))
+        assert zero[2] == 0.0
+    # the OUTCOME record's Q-values do not touch TD or margin
+    q_changed = q.at[3].set(100.0)
+    changed = np.asarray(fn(q_changed, logit, q_next, recs, weight, values))
+    np.testing.assert_allclose(changed[:2], base[:2], rtol=1e-6)
+
+
+def _lane_losses(algo):
+    from ceil_jax import training as TR
+    return TR.lane_losses_for(TR.LOSS_TERMS[algo])
