@@ -170,18 +170,43 @@ def _params_key(params: W.LayoutParams):
 
 
 _CACHE: dict = {}
+CACHE_ENV = "CEIL_JAX_CACHE_DIR"  # where the T* table is cached on disk (unset: ~/.cache/ceil_jax)
+
+
+def _disk_path(k) -> str:
+    import hashlib
+    import os
+
+    from . import __version__
+    root = os.environ.get(CACHE_ENV) or os.path.join(os.path.expanduser("~"), ".cache", "ceil_jax")
+    digest = hashlib.sha256(repr((k, __version__, jax.__version__)).encode()).hexdigest()[:20]
+    return os.path.join(root, f"expert_lengths_{digest}.npz")
 
 
 def expert_lengths(params: W.LayoutParams | None = None, n: int = T_STAR_LAYOUTS, seed: int = T_STAR_SEED):
     """Mean expert length float64 [19] of every task as the main task over ``n`` layouts of
     ``params`` (default ``train``) from a fixed key, and the expert's success rate [19].
-    Computed once per (params, n, seed) and cached for the process."""
+    Computed once per (params, n, seed, package and JAX version): cached for the process and on
+    disk (``$CEIL_JAX_CACHE_DIR``, default ``~/.cache/ceil_jax``; delete it to recompute)."""
+    import os
     params = W.LayoutParams.train() if params is None else params
     k = (_params_key(params), n, seed)
     if k not in _CACHE:
-        key = W.stream(jax.random.PRNGKey(seed), "train")
-        ok, steps = jax.device_get(_expert_lengths(key, params, n))
-        _CACHE[k] = (steps.mean(axis=1).astype(np.float64), ok.mean(axis=1).astype(np.float64))
+        path = _disk_path(k)
+        try:
+            with np.load(path) as f:
+                _CACHE[k] = (f["lengths"], f["ok"])
+        except (OSError, KeyError, ValueError):
+            key = W.stream(jax.random.PRNGKey(seed), "train")
+            ok, steps = jax.device_get(_expert_lengths(key, params, n))
+            _CACHE[k] = (steps.mean(axis=1).astype(np.float64), ok.mean(axis=1).astype(np.float64))
+            try:
+                os.makedirs(os.path.dirname(path), exist_ok=True)
+                tmp = f"{path}.{os.getpid()}.tmp.npz"
+                np.savez(tmp, lengths=_CACHE[k][0], ok=_CACHE[k][1])
+                os.replace(tmp, path)
+            except OSError:
+                pass  # a read-only home: the process cache still holds it
     return _CACHE[k]
 
 

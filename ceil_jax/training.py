@@ -123,11 +123,10 @@ def lane_losses_for(terms: Terms):
 
 
 class Trainer(NamedTuple):
-    config: Config
+    config: Config  # the program part of the configuration (driver-only fields at defaults)
     proto: P.Protocol
     terms: Terms
     lanes: int
-    updates_per_chunk: int
     init: Callable
     act: Callable
     update: Callable
@@ -135,15 +134,30 @@ class Trainer(NamedTuple):
     evaluate: Callable  # (learner, lane) -> (success rate, success [n])
 
 
+# Fields that only steer the Python driver; they never change a compiled program.
+DRIVER_FIELDS = ("budget", "seeds", "replay_ratio", "learning_starts", "target_every", "eval_every",
+                 "frl_eps_start", "frl_eps_end", "frl_eps_fraction")
+
+
+def program_config(config: Config) -> Config:
+    defaults = Config()
+    return config.replace(**{f: getattr(defaults, f) for f in DRIVER_FIELDS})
+
+
 def make_train(config: Config, lanes: int | None = None) -> Trainer:
-    """Build the jitted pieces of ``config`` for ``lanes`` learners (default ``config.seeds``)."""
-    lanes = lanes or config.seeds
+    """The jitted pieces of ``config`` for ``lanes`` learners (default ``config.seeds``).
+    Built once per process for each program (configurations differing only in DRIVER_FIELDS
+    share it)."""
+    return _build(program_config(config), lanes or config.seeds)
+
+
+@functools.lru_cache(maxsize=16)
+def _build(config: Config, lanes: int) -> Trainer:
     proto = P.make(config)
     algo, terms = proto.algo, LOSS_TERMS[config.algo]
     net = N.QNetwork()
     adam = optax.scale_by_adam()
     n_worlds, chunk, batch = config.n_worlds, config.chunk, config.batch_size
-    updates_per_chunk = max(1, int(round(config.replay_ratio * n_worlds * chunk / batch)))
     vmap_lanes = config.lane_map == "vmap"
 
     def net_lanes(params, grid, inventory, intention):
@@ -259,8 +273,7 @@ def make_train(config: Config, lanes: int | None = None) -> Trainer:
         rate, ok, _ = evaluator(pv, learner.proto.known[lane], eval_keys, jax.random.PRNGKey(config.eval_seed))
         return rate, ok
 
-    return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, updates_per_chunk=updates_per_chunk,
-                   init=init, act=act, update=update, sync_target=sync_target, evaluate=evaluate)
+    return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, init=init, act=act, update=update, sync_target=sync_target, evaluate=evaluate)
 
 
 def stack_values(values: list[Values]) -> Values:
@@ -293,6 +306,8 @@ class Run:
         self.values = stack_values(values) if isinstance(values, list) else values
         self.lanes = int(self.values.lr.shape[0])
         self.trainer = trainer or make_train(config, self.lanes)
+        self.updates_per_chunk = max(1, int(round(config.replay_ratio * config.n_worlds * config.chunk
+                                                  / config.batch_size)))
         lane_keys = self.lane_keys(key, self.lanes) if keys is None else keys
         t0 = time.perf_counter()
         self.learner = self.trainer.init(lane_keys, self.values)
@@ -340,7 +355,7 @@ class Run:
         self.counters["tot_stats"] += stats
         self.counters["acc_levels"] += levels
         if int(np.min(np.asarray(self.learner.replay.size))) >= max(c.learning_starts, 1):
-            for _ in range(tr.updates_per_chunk):
+            for _ in range(self.updates_per_chunk):
                 self.learner, lterms = tr.update(self.learner, self.values, active)
                 self.counters["updates"] += 1
                 self.counters["acc_losses"] += np.asarray(lterms) * np.asarray(active)[:, None]

@@ -1,4 +1,12 @@
 import os
+import tempfile
 
-# Tests run on the CPU; keep XLA from grabbing both cores per process when pytest-xdist is absent.
+# Set before JAX is imported by any test module.  Identical programs compiled by different tests
+# (and by the CLI subprocesses they start) are read back from a per-session persistent cache,
+# and the T* table is computed once per session; both live in a fresh temporary folder so that
+# nothing from an earlier run is trusted.
+_session_cache = tempfile.mkdtemp(prefix="ceil_jax_test_cache_")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(_session_cache, "xla"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)

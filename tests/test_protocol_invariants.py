@@ -855,13 +855,11 @@ def test_good_config_and_values_are_accepted():
     assert float(v.cost_correct) == pytest.approx(0.01) and float(v.cost_evaluate) == pytest.approx(0.2)
 
 
-# --- a bug found while writing these tests --------------------------------------------------------
+# --- regression: a bug found while writing these tests --------------------------------------------------------
 
 def test_evaluator_treats_an_illegal_decision_as_a_no_op():
-    """KNOWN BUG (protocol.make_evaluator, ``one``): an illegal decision is replaced by -1 and is
-    meant to be a no-op, but ``is_task = u < T.N_TASKS`` is true for -1, so the evaluator pushes
-    a bogus intention -1 (indexing wraps to the last task) and the conversation derails.  Fix:
-    ``is_task = (u >= 0) & (u < T.N_TASKS)`` (as ``advance`` does with ``applied``).
+    """Regression (protocol.make_evaluator, ``one``): an illegal decision is replaced by -1 and
+    must be a no-op; ``is_task = u < T.N_TASKS`` once held for -1 and pushed a bogus intention.
 
     Reproduction: the oracle executor that first utters [do] (illegal inside an execution) must
     still solve every layout, since that decision is a no-op; with the bug most layouts fail."""

@@ -17,7 +17,6 @@ TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=96,
             learning_starts=16)
 
 
-@functools.lru_cache(maxsize=None)
 def trainer(config: Config, lanes: int):
     return TR.make_train(config, lanes)
 
@@ -68,9 +67,10 @@ def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
 
 
 def test_sweep_three_costs_two_seeds_in_one_compiled_program():
-    cfg = tiny()
+    cfg = tiny(lane_map="vmap")  # six lanes: batched weights compile once instead of six times
     costs = [(0.01, 0.05, 0.2), (0.0, 0.05, 0.2), {"cost_evaluate": 1.0}]
     res = ceil_jax.sweep(cfg, costs=costs, seeds=2, key=jax.random.PRNGKey(2))
+    assert res.run.trainer is TR.make_train(cfg.replace(budget=7, target_every=9), 6)  # shared program
     assert res.eval_success.shape[:2] == (3, 2) and res.requests.shape == res.eval_success.shape
     assert res.run.lanes == 6
     assert res.run.trainer.act._cache_size() == 1 and res.run.trainer.update._cache_size() == 1
@@ -85,11 +85,13 @@ def test_sweep_three_costs_two_seeds_in_one_compiled_program():
 
 
 def _fixed_batch_learner(algo, lanes=1):
-    """A learner whose replay holds exactly one small batch of records from real episodes."""
-    cfg = tiny(algo=algo, replay_capacity=64, batch_size=64, learning_starts=10**9)
+    """A learner whose replay is cut down to its first 16 records (one batch) from real episodes."""
+    cfg = tiny(algo=algo, learning_starts=10**9)
     tr = trainer(cfg, lanes)
     run = TR.Run(cfg, jax.random.PRNGKey(3), trainer=tr)
     run.step()  # acting only (learning_starts is never reached)
+    assert int(run.learner.replay.size[0]) >= 16
+    run.learner = run.learner.replace(replay=run.learner.replay.replace(size=jnp.full(1, 16, jnp.int32)))
     return cfg, tr, run
 
 
@@ -111,7 +113,7 @@ def test_target_network_syncs_on_schedule():
     cfg = tiny(target_every=3, learning_starts=1)
     tr = trainer(cfg, 1)
     run = TR.Run(cfg, jax.random.PRNGKey(4), trainer=tr)
-    assert tr.updates_per_chunk == 2
+    assert run.updates_per_chunk == 2
     same = lambda: all(np.array_equal(np.asarray(a), np.asarray(b))  # noqa: E731
                        for a, b in zip(jax.tree.leaves(run.learner.params), jax.tree.leaves(run.learner.target)))
     run.step()  # 2 updates: target still the initial network

@@ -1,0 +1,103 @@
+"""Orbax checkpoints of a training ``Run`` that resume exactly.
+
+A checkpoint step (named by the total requests of all lanes) holds two items:
+  state  the Learner pytree: parameters, optimizer, target network, replay and outcome ring,
+         protocol state (worlds, stacks, pending records, layout bank), teacher rho, known set,
+         counters and PRNG keys of every lane;
+  meta   JSON: the driver's counters (chunks, updates, evaluation schedule, accumulators), the
+         metric rows so far and the configuration they belong to.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from .config import Config
+
+
+def _manager(directory: str, max_to_keep: int | None = 2, read_only: bool = False) -> ocp.CheckpointManager:
+    opts = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=not read_only, read_only=read_only,
+                                        enable_async_checkpointing=False)
+    return ocp.CheckpointManager(os.path.abspath(directory), options=opts, item_names=("state", "meta"))
+
+
+def _jsonable(x):
+    if isinstance(x, np.ndarray):
+        return {"__ndarray__": x.tolist(), "dtype": str(x.dtype)}
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def _unjson(x):
+    if isinstance(x, dict) and "__ndarray__" in x:
+        return np.asarray(x["__ndarray__"], dtype=x["dtype"])
+    if isinstance(x, dict):
+        return {k: _unjson(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_unjson(v) for v in x]
+    return x
+
+
+def config_dict(config: Config) -> dict:
+    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+
+
+def save(directory: str, run, max_to_keep: int | None = 2) -> int:
+    """Save ``run`` as a step named by its total requests; returns the step."""
+    step = int(np.asarray(run.learner.proto.requests).sum())
+    meta = {"counters": _jsonable(run.counters), "rows": _jsonable(run.rows), "config": config_dict(run.config),
+            "values": {f.name: np.asarray(getattr(run.values, f.name)).tolist()
+                       for f in dataclasses.fields(run.values)}}
+    with _manager(directory, max_to_keep) as mngr:
+        mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(run.learner),
+                                                meta=ocp.args.JsonSave(meta)), force=True)
+        mngr.wait_until_finished()
+    return step
+
+
+def steps(directory: str) -> list[int]:
+    if not os.path.isdir(directory):
+        return []
+    with _manager(directory, read_only=True) as mngr:
+        return sorted(mngr.all_steps())
+
+
+def read_meta(directory: str, step: int | None = None) -> dict:
+    with _manager(directory, read_only=True) as mngr:
+        step = mngr.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {directory}")
+        return json.loads(json.dumps(mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]))
+
+
+def restore(directory: str, run, step: int | None = None):
+    """Load a checkpoint into ``run`` (built with the same config and lanes); returns ``run``.
+
+    Raises FileNotFoundError when there is none and ValueError when it does not fit the run."""
+    with _manager(directory, read_only=True) as mngr:
+        step = mngr.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {directory}")
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), run.learner)
+        try:
+            out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                             meta=ocp.args.JsonRestore()))
+        except Exception as e:  # orbax raises several types for unreadable or mismatched data
+            raise ValueError(f"checkpoint {step} in {directory} cannot be restored into this run: {e}") from e
+    meta = out["meta"]
+    if meta["config"] != json.loads(json.dumps(config_dict(run.config))):
+        raise ValueError(f"checkpoint {step} in {directory} was written by another configuration")
+    run.learner = out["state"]
+    run.counters = _unjson(meta["counters"])
+    run.rows = _unjson(meta["rows"])
+    return run
