@@ -112,13 +112,19 @@ def main():
     ap.add_argument("--replay", type=int, default=100_000)
     ap.add_argument("--chunks", type=int, default=6)
     args = ap.parse_args()
+    # The ceilings are measured before and after the trainer; the higher of each pair is used,
+    # so the ratios are conservative on a shared, noisy machine.
     fwd, upd = bare_ceilings(args.worlds, args.batch, args.seeds, 10)
+    rows = []
+    for algo in args.algos.split(","):
+        rows.append(measure(algo, args))
+    fwd2, upd2 = bare_ceilings(args.worlds, args.batch, args.seeds, 10)
+    fwd, upd = max(fwd, fwd2), max(upd, upd2)
     print(json.dumps({"benchmark": "train_throughput", "what": "bare_ceiling", "jax": jax.__version__,
                       "machine": platform.machine(), "cpus": os.cpu_count(), "forward_samples_per_s": fwd,
                       "update_samples_per_s": upd, "forward_batch": args.worlds, "update_batch": args.batch,
                       "lanes": args.seeds}), flush=True)
-    for algo in args.algos.split(","):
-        row = measure(algo, args)
+    for row in rows:
         row |= {"benchmark": "train_throughput", "act_ratio": row["acting_micro_steps_per_s"] / fwd,
                 "update_ratio": row["gradient_samples_per_s"] / upd, "bare_forward": fwd, "bare_update": upd}
         print(json.dumps(row), flush=True)

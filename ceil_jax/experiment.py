@@ -1,0 +1,340 @@
+"""The experiment runner behind ``experiments/run.py`` (SPEC 7): settings, run folders, progress,
+outputs, checkpoints with exact resume, and adaptation from a pre-trained checkpoint.
+
+A run folder holds config.json, metrics.csv, summary.json, curves.png, levels.png and
+checkpoints/ (full resumable states in ``checkpoints/state``, light per-evaluation policy
+snapshots in ``checkpoints/evals``).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from importlib import metadata
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import checkpoint as CK
+from . import tasks as T
+from . import training as TR
+from .config import ALGOS, DEFAULT_LR, TEACHERS, Config, Values
+
+SETTINGS = ("scratch", "env_adapt", "task_adapt")
+ADAPT_TASKS = ("bake_beef", "smelt_silver")
+DEFAULT_BUDGET = {"scratch": 150_000, "env_adapt": 10_000, "task_adapt": 10_000}
+DEFAULT_EVAL_EVERY = {"scratch": 15_000, "env_adapt": 1_000, "task_adapt": 1_000}
+VALUE_FLAGS = {f.name: f.name.replace("_", "-") for f in dataclasses.fields(Values)}
+METRIC_COLUMNS = ("seed",) + tuple(c for c in TR.metric_columns() if c != "lane")
+
+
+class RunError(Exception):
+    """A user error: printed as one line, exit status 2, nothing on disk touched."""
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="experiments/run.py", description="Train CEIL or a baseline in the Mining world (SPEC 7).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--algo", choices=ALGOS, default="ceil")
+    ap.add_argument("--teacher", choices=TEACHERS, default=None,
+                    help="default: top_down for scratch, performance for the adaptation settings (P)")
+    ap.add_argument("--seeds", type=int, default=4, help="independent learners, trained in one program")
+    ap.add_argument("--budget", type=int, default=None,
+                    help=f"feedback requests per seed (default: {DEFAULT_BUDGET})")
+    ap.add_argument("--setting", choices=SETTINGS, default="scratch")
+    ap.add_argument("--task", choices=ADAPT_TASKS, default=None, help="main task for task_adapt")
+    ap.add_argument("--init", default=None, help="a bake_pork run folder to adapt from (adaptation settings)")
+    ap.add_argument("--init-success", type=float, default=0.0,
+                    help="start from the first evaluated policy of --init whose success reached this rate")
+    ap.add_argument("--eval-every", type=int, default=None, help="requests between evaluations")
+    ap.add_argument("--eval-layouts", type=int, default=100, help="fixed unseen layouts per evaluation")
+    ap.add_argument("--checkpoint-every", type=int, default=None,
+                    help="requests between resumable checkpoints (default: 2 x --eval-every)")
+    ap.add_argument("--out", default=None, help="run folder (default: runs/<setting>-<algo>-<teacher>)")
+    ap.add_argument("--resume", action="store_true", help="continue the interrupted run in --out")
+    ap.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
+    ap.add_argument("--worlds", type=int, default=32, help="conversations per learner")
+    ap.add_argument("--chunk", type=int, default=32, help="micro-steps per jitted chunk")
+    ap.add_argument("--batch-size", type=int, default=128)
+    ap.add_argument("--replay-ratio", type=float, default=2.0, help="gradient samples per micro-step")
+    ap.add_argument("--replay-capacity", type=int, default=1_000_000, help="records per learner")
+    ap.add_argument("--quiet", action="store_true", help="no live progress line")
+    g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr defaults per algorithm: "
+                              + ", ".join(f"{a} {v:g}" for a, v in DEFAULT_LR.items()) + ")")
+    for name, flag in VALUE_FLAGS.items():
+        g.add_argument(f"--{flag}", dest=name, type=float, default=None)
+    return ap
+
+
+def build(args) -> tuple[Config, Values, dict]:
+    """Config, Values and run settings from parsed arguments; RunError on bad combinations."""
+    setting = args.setting
+    if setting == "task_adapt" and args.task is None:
+        raise RunError(f"--setting task_adapt needs --task, one of: {', '.join(ADAPT_TASKS)}")
+    if setting != "task_adapt" and args.task is not None:
+        raise RunError("--task is only for --setting task_adapt")
+    if setting != "scratch" and not args.init:
+        raise RunError(f"--setting {setting} needs --init, a bake_pork run folder to adapt from")
+    if setting == "scratch" and args.init:
+        raise RunError("--init is only for the adaptation settings (env_adapt, task_adapt)")
+    if not 0.0 <= args.init_success <= 1.0:
+        raise RunError("--init-success must lie in [0, 1]")
+    teacher = args.teacher or ("top_down" if setting == "scratch" else "performance")
+    budget = DEFAULT_BUDGET[setting] if args.budget is None else args.budget
+    eval_every = args.eval_every or min(DEFAULT_EVAL_EVERY[setting], max(budget // 10, 1))
+    try:
+        config = Config(algo=args.algo, teacher=teacher, task=args.task or "bake_pork",
+                        layout="shifted" if setting == "env_adapt" else "train", seeds=args.seeds, budget=budget,
+                        n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch_size,
+                        replay_ratio=args.replay_ratio, replay_capacity=args.replay_capacity,
+                        eval_every=eval_every, eval_layouts=args.eval_layouts,
+                        learning_starts=min(1000, args.replay_capacity))
+        values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
+    except ValueError as e:
+        raise RunError(str(e)) from None
+    ckpt_every = args.checkpoint_every or 2 * eval_every
+    if ckpt_every <= 0:
+        raise RunError("--checkpoint-every must be positive")
+    out = args.out or os.path.join("runs", f"{setting}-{args.algo}-{teacher}")
+    return config, values, {"setting": setting, "out": out, "checkpoint_every": ckpt_every, "key": args.key,
+                            "init": args.init, "init_success": args.init_success}
+
+
+def versions() -> dict:
+    out = {"python": sys.version.split()[0], "platform": platform.platform(), "machine": platform.machine(),
+           "cpus": os.cpu_count(), "device": str(jax.devices()[0])}
+    for pkg in ("ceil_jax", "jax", "jaxlib", "flax", "optax", "chex", "orbax-checkpoint", "numpy", "matplotlib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+# --- adaptation: the pre-trained policy ----------------------------------------------------------
+
+def save_policy_snapshot(out: str, run: TR.Run, lane: int, requests: int, success: float):
+    """Parameters, target, known set and rho of one lane at an evaluation point."""
+    folder = os.path.join(out, "checkpoints", "evals")
+    os.makedirs(folder, exist_ok=True)
+    pick = lambda x: np.asarray(x[lane])  # noqa: E731
+    flat, _ = jax.tree_util.tree_flatten_with_path(run.learner.params)
+    arrays = {"known": pick(run.learner.proto.known), "rho": pick(run.learner.proto.rho)}
+    for path, leaf in flat:
+        arrays["params/" + jax.tree_util.keystr(path)] = np.asarray(leaf[lane])
+    name = f"r{requests:012d}_lane{lane}.npz"
+    np.savez(os.path.join(folder, name), **arrays)
+    index = os.path.join(folder, "index.jsonl")
+    with open(index, "a") as f:
+        f.write(json.dumps({"file": name, "lane": lane, "requests": requests, "eval_success": success}) + "\n")
+
+
+def pick_init(folder: str, min_success: float) -> tuple[str, dict]:
+    """The first evaluated policy (fewest requests) of a run folder whose success >= min_success."""
+    index = os.path.join(folder, "checkpoints", "evals", "index.jsonl")
+    if not os.path.exists(index):
+        raise RunError(f"--init {folder!r} has no evaluated policies (expected {index})")
+    with open(index) as f:
+        entries = [json.loads(line) for line in f if line.strip()]
+    ok = sorted((e for e in entries if e["eval_success"] >= min_success), key=lambda e: (e["requests"], e["lane"]))
+    if not ok:
+        best = max((e["eval_success"] for e in entries), default=float("nan"))
+        raise RunError(f"no evaluated policy of {folder!r} reached success {min_success} (best {best})")
+    return os.path.join(folder, "checkpoints", "evals", ok[0]["file"]), ok[0]
+
+
+def load_init(run: TR.Run, path: str):
+    """Start every lane of ``run`` from the policy snapshot at ``path`` (params, target, known)."""
+    try:
+        with np.load(path) as f:
+            data = dict(f)
+    except (OSError, ValueError) as e:
+        raise RunError(f"cannot read the --init policy {path!r}: {e}") from None
+    flat, treedef = jax.tree_util.tree_flatten_with_path(run.learner.params)
+    leaves = []
+    for p, leaf in flat:
+        k = "params/" + jax.tree_util.keystr(p)
+        if k not in data or data[k].shape != leaf.shape[1:]:
+            raise RunError(f"the --init policy {path!r} does not fit this network ({k})")
+        leaves.append(jnp.broadcast_to(jnp.asarray(data[k]), leaf.shape))
+    params = jax.tree_util.tree_unflatten(treedef, leaves)
+    known = jnp.broadcast_to(jnp.asarray(data["known"]), run.learner.proto.known.shape)
+    lr = run.learner
+    run.learner = lr.replace(params=params, target=jax.tree.map(jnp.copy, params),
+                             proto=lr.proto.replace(known=known))
+
+
+# --- outputs ------------------------------------------------------------------------------------
+
+def write_metrics(out: str, rows: list[dict]):
+    path = os.path.join(out, "metrics.csv")
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({"seed": r["lane"]} | {k: r[k] for k in METRIC_COLUMNS if k != "seed"})
+    os.replace(tmp, path)
+
+
+def summary(run: TR.Run, compile_s: float) -> dict:
+    lanes = run.lanes
+    per = [[r for r in run.rows if r["lane"] == l] for l in range(lanes)]
+    final = [p[-1]["eval_success"] for p in per if p]
+    best = [max(r["eval_success"] for r in p) for p in per if p]
+
+    def reach(rate):
+        out = []
+        for p in per:
+            hit = [r["requests"] for r in p if r["eval_success"] >= rate]
+            out.append(hit[0] if hit else None)
+        return out
+
+    wall = run.counters["wall_s"]
+    total_req = float(np.asarray(run.learner.proto.requests).sum())
+    stat = lambda xs: {"mean": float(np.mean(xs)), "std": float(np.std(xs)), "min": float(np.min(xs)),  # noqa: E731
+                       "max": float(np.max(xs)), "per_seed": [float(x) for x in xs]} if xs else None
+    return {"final_success": stat(final), "best_success": stat(best), "requests_to_50": reach(0.5),
+            "requests_to_70": reach(0.7), "compile_s": compile_s, "run_s": wall,
+            "requests_per_s": total_req / wall if wall > 0 else None,
+            "micro_steps_per_s": float(run.counters["tot_stats"][:, 8].sum()) / wall if wall > 0 else None,
+            "updates": run.counters["updates"], "requests": np.asarray(run.learner.proto.requests).tolist()}
+
+
+def plot(out: str, rows: list[dict], title: str):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    lanes = sorted({r["lane"] for r in rows})
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    curves = []
+    for l in lanes:
+        rr = [r for r in rows if r["lane"] == l]
+        x, y = [r["requests"] for r in rr], [r["eval_success"] for r in rr]
+        ax.plot(x, y, color="tab:blue", alpha=0.25, lw=1)
+        curves.append((x, y))
+    n = min(len(c[0]) for c in curves)
+    x = np.mean([c[0][:n] for c in curves], 0)
+    ys = np.array([c[1][:n] for c in curves])
+    ax.plot(x, ys.mean(0), color="tab:blue", lw=2, label=f"mean of {len(lanes)} seeds")
+    ax.fill_between(x, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), color="tab:blue", alpha=0.2, label="+/- 1 std")
+    ax.set_xlabel("feedback requests")
+    ax.set_ylabel("success on unseen layouts")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "curves.png"), dpi=110)
+    plt.close(fig)
+    # utterance levels (Fig. 4): fraction of utterances at each level between evaluation points
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    names = ("I", "II", "III", "IV")
+    pts = sorted(((r["requests"], [r[f"level_{k}"] for k in names]) for r in rows if r["requests"] > 0),
+                 key=lambda p: p[0])
+    if pts:
+        x = np.array([p[0] for p in pts])
+        lv = np.array([p[1] for p in pts], float)
+        frac = lv / np.maximum(lv.sum(1, keepdims=True), 1)
+        ax.stackplot(x, frac.T, labels=[f"level {k}" for k in names], alpha=0.85)
+        ax.legend(loc="upper left")
+    ax.set_xlabel("feedback requests")
+    ax.set_ylabel("fraction of utterances")
+    ax.set_ylim(0, 1)
+    ax.set_title("utterance levels (I primitive ... IV main task)")
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "levels.png"), dpi=110)
+    plt.close(fig)
+
+
+# --- the run --------------------------------------------------------------------------------------
+
+def _progress_line(p: dict, t0: float) -> str:
+    req = p["requests"]
+    ev = " ".join("-" if e is None else f"{e:.2f}" for e in p["eval_success"])
+    rate = p["requests_per_s"]
+    eta = p["eta_s"]
+    eta_s = "?" if eta != eta else time.strftime("%H:%M:%S", time.gmtime(eta))
+    return (f"\rrequests {min(req):,}-{max(req):,} / {p['budget']:,}  "
+            f"{'?' if rate != rate else f'{rate:,.0f}'} req/s  eval success [{ev}]  ETA {eta_s}  ")
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return _main(args)
+    except RunError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(args) -> int:
+    config, values, opts = build(args)
+    out = opts["out"]
+    ckdir = os.path.join(out, "checkpoints", "state")
+    exists = os.path.exists(os.path.join(out, "config.json"))
+    if args.resume:
+        if not exists:
+            raise RunError(f"--resume: {out!r} holds no run (no config.json)")
+        saved = json.load(open(os.path.join(out, "config.json")))
+        if saved["config"] != json.loads(json.dumps(CK.config_dict(config))):
+            raise RunError(f"--resume: the arguments differ from the run in {out!r}; "
+                           "resume with the same arguments (see its config.json)")
+        if not CK.steps(ckdir):
+            raise RunError(f"--resume: no checkpoint in {ckdir!r}")
+    elif exists or (os.path.isdir(out) and os.listdir(out)):
+        raise RunError(f"{out!r} already holds a run; pass --resume to continue it or choose another --out")
+    key = jax.random.PRNGKey(opts["key"])
+    run = TR.Run(config, key, values)
+    init_info = None
+    if args.resume:
+        try:
+            CK.restore(ckdir, run)
+        except (ValueError, FileNotFoundError) as e:
+            raise RunError(f"--resume: {e}") from None
+        print(f"resumed {out} at requests {run.requests().tolist()}", file=sys.stderr)
+    else:
+        if opts["init"]:
+            path, init_info = pick_init(opts["init"], opts["init_success"])
+            load_init(run, path)
+        os.makedirs(out, exist_ok=True)
+        with open(os.path.join(out, "config.json"), "w") as f:
+            json.dump({"config": CK.config_dict(config),
+                       "values": {k: float(getattr(values, k)) for k in VALUE_FLAGS},
+                       "setting": opts["setting"], "key": opts["key"], "checkpoint_every": opts["checkpoint_every"],
+                       "init": opts["init"], "init_success": opts["init_success"], "init_policy": init_info,
+                       "versions": versions(), "argv": sys.argv}, f, indent=2)
+    t0 = time.perf_counter()
+    n_rows = len(run.rows)
+    next_ckpt = (int(np.asarray(run.learner.proto.requests).sum()) // opts["checkpoint_every"] + 1) \
+        * opts["checkpoint_every"]
+    while not run.finished():
+        run.step()
+        for r in run.rows[n_rows:]:
+            save_policy_snapshot(out, run, r["lane"], r["requests"], r["eval_success"])
+        if len(run.rows) != n_rows:
+            write_metrics(out, run.rows)
+            n_rows = len(run.rows)
+        total = int(np.asarray(run.learner.proto.requests).sum())
+        if total >= next_ckpt and not run.finished():
+            CK.save(ckdir, run)
+            next_ckpt = (total // opts["checkpoint_every"] + 1) * opts["checkpoint_every"]
+        if not args.quiet:
+            print(_progress_line(run.progress(), t0), end="", file=sys.stderr, flush=True)
+    if not args.quiet:
+        print(file=sys.stderr)
+    CK.save(ckdir, run)
+    write_metrics(out, run.rows)
+    summ = summary(run, run.counters["compile_s"])
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump(summ, f, indent=2)
+    plot(out, run.rows, f"{opts['setting']}: {config.algo}, {config.teacher} teacher, {config.task}")
+    fs = summ["final_success"]
+    print(f"done: final success {fs['mean']:.3f} +/- {fs['std']:.3f} over {run.lanes} seeds; outputs in {out}")
+    return 0
