@@ -66,6 +66,11 @@ def main():
                           "budget": args.budget, "replay_ratio": args.ratio, "final_success": res.final_success.tolist(),
                           "best_success": np.nanmax(succ, 1).tolist(), "wall_s": wall,
                           "curve_requests": x.tolist(), "curve_success_mean": np.nanmean(succ, 0).tolist()}), flush=True)
+        write_outputs(args, rows, fig, ax)
+
+
+def write_outputs(args, rows, fig, ax):
+    """CSV and PNG so far (rewritten after each algorithm, so a long run leaves partial results)."""
     ax.set_xlabel("feedback requests")
     ax.set_ylabel("success on unseen layouts")
     ax.set_title(f"bake_pork, {args.teacher} teacher, {args.seeds} seeds (mean, range)")

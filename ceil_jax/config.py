@@ -83,7 +83,7 @@ class Config:
     batch_size: int = 128
     replay_capacity: int = 1_000_000
     chunk: int = 32
-    replay_ratio: float = 1.0
+    replay_ratio: float = 2.0
     learning_starts: int = 1_000
     target_every: int = 1_000
     eval_every: int = 20_000

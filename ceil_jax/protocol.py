@@ -193,6 +193,8 @@ class Protocol(NamedTuple):
     micro_step: Callable  # (ProtocolState, u [B], gate [B], key, Values) -> (ProtocolState, Emission)
     refresh_bank: Callable  # (ProtocolState, key) -> ProtocolState
     new_conversation: Callable  # (WorldState) -> Conversation
+    legal_one: Callable  # (Conversation, known) -> bool [30] for one conversation
+    advance: Callable  # one conversation's decision (see ``make``); the evaluator reuses it
 
 
 def make(config: Config) -> Protocol:
@@ -404,7 +406,7 @@ def make(config: Config) -> Protocol:
 
     return Protocol(config=config, algo=algo, t_star=t_star, episode_cap=episode_cap, decision_cap=decision_cap,
                     exec_cap=exec_cap, init=jax.jit(init), legal=legal, micro_step=micro_step, refresh_bank=refresh_bank,
-                    new_conversation=new_conversation)
+                    new_conversation=new_conversation, legal_one=legal_one, advance=advance)
 
 
 # --- Driving the protocol with a policy ---------------------------------------------------------
@@ -438,45 +440,28 @@ def make_evaluator(proto: Protocol, policy, n_layouts: int, chunk: int = 64):
     cfg = proto.config
     main = cfg.task_id
     params_layout = cfg.layout_params
-    exec_mask = jnp.asarray(proto.algo.execute)
     prod = T.PRODUCT[main]
+    values = Values.make()  # costs only feed records, which evaluation discards
 
     def start(keys):
         worlds = jax.vmap(W.reset, in_axes=(0, None, None))(keys, main, params_layout)
         conv = jax.vmap(proto.new_conversation)(worlds)
         return conv.replace(executing=jnp.ones(n_layouts, bool), exec_depth=jnp.ones(n_layouts, jnp.int32))
 
-    def legal_eval(c, known):
-        task_ok = jnp.concatenate([known & (c.depth < DEPTH), jnp.ones(N_DECISIONS - T.N_TASKS, bool)])
-        return exec_mask & task_ok
-
-    def one(c, u, known):
-        """Apply a decision inside the execution; returns (conversation, episode ended)."""
-        w = c.world
-        d = c.depth
-        is_task = (u >= 0) & (u < T.N_TASKS)  # an illegal decision arrives as -1: a no-op
-        is_prim = (u >= PRIM0) & (u < DO)
-        push = is_task & (d < DEPTH)
-        slot = jnp.minimum(d, DEPTH - 1)
-        base = w.inventory[jnp.asarray(T.PRODUCT)[jnp.clip(u, 0, T.N_TASKS - 1)]].astype(jnp.int32)
-        w2 = W.step(w, jnp.where(is_prim, u - PRIM0, -1))
-        depth = d + push.astype(jnp.int32) - (u == DONE).astype(jnp.int32)
-        c2 = c.replace(world=w2, depth=depth, decisions=c.decisions + 1,
-                       stack_task=jnp.where(push, c.stack_task.at[slot].set(u), c.stack_task),
-                       stack_base=jnp.where(push, c.stack_base.at[slot].set(base), c.stack_base))
-        end = (depth == 0) | (w2.steps >= proto.episode_cap) | (c2.decisions >= proto.decision_cap)
-        if proto.algo.silent:
-            end = end | (w2.inventory[prod] >= 1)
+    def one(c, u, known, key):
+        """The same micro-step as training, inside the execution of the root; records and
+        requests are dropped.  Returns (conversation, episode ended)."""
+        c2, _, _, _, end, _ = proto.advance(c, u, jnp.array(False), key, known, jnp.zeros(T.N_TASKS), values)
         return c2, end
 
     @jax.jit
     def run(params, conv, done, known, key):
         def body(carry, k):
             c, done = carry
-            legal = jax.vmap(legal_eval, in_axes=(0, None))(c, known)
-            u, _ = policy(params, k, c, legal)
-            u = jnp.where(legal[jnp.arange(n_layouts), u], u, -1)  # an illegal decision is a no-op
-            c2, end = jax.vmap(one, in_axes=(0, 0, None))(c, u, known)
+            legal = jax.vmap(proto.legal_one, in_axes=(0, None))(c, known)
+            k_pol, k_step = jax.random.split(k)
+            u, _ = policy(params, k_pol, c, legal)
+            c2, end = jax.vmap(one, in_axes=(0, 0, None, 0))(c, u, known, jax.random.split(k_step, n_layouts))
             c = jax.tree.map(lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), b, a), c2, c)
             return (c, done | end), None
 

@@ -13,7 +13,7 @@ from ceil_jax import Config, Values
 from ceil_jax import protocol as P
 from ceil_jax import training as TR
 
-TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=96, eval_every=48, eval_layouts=4,
+TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=96, eval_every=48, eval_layouts=4, replay_ratio=1.0,
             learning_starts=16)
 
 
