@@ -39,8 +39,12 @@ def main():
     ap.add_argument("--eval-layouts", type=int, default=100)
     ap.add_argument("--replay", type=int, default=1_000_000)
     ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="CSV",
+                    help="only draw one figure from learning_curve.csv files of earlier runs into --out")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
+    if args.merge:
+        return merge(args)
     rows = []
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for algo in args.algos.split(","):
@@ -82,6 +86,24 @@ def write_outputs(args, rows, fig, ax):
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+
+
+def merge(args):
+    rows = []
+    for path in args.merge:
+        with open(path) as f:
+            rows += list(csv.DictReader(f))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for algo in dict.fromkeys(r["algo"] for r in rows):
+        seeds = sorted({r["seed"] for r in rows if r["algo"] == algo})
+        per = [[(float(r["requests"]), float(r["eval_success"])) for r in rows if r["algo"] == algo and r["seed"] == s]
+               for s in seeds]
+        n = min(len(p) for p in per)
+        x = np.mean([[q[0] for q in p[:n]] for p in per], 0)
+        y = np.array([[q[1] for q in p[:n]] for p in per])
+        ax.plot(x, y.mean(0), label=f"{algo} ({len(seeds)} seeds)")
+        ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
+    write_outputs(args, rows, fig, ax)
 
 
 if __name__ == "__main__":

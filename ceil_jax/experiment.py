@@ -56,7 +56,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-every", type=int, default=None, help="requests between evaluations")
     ap.add_argument("--eval-layouts", type=int, default=100, help="fixed unseen layouts per evaluation")
     ap.add_argument("--checkpoint-every", type=int, default=None,
-                    help="requests between resumable checkpoints (default: 2 x --eval-every)")
+                    help="requests per seed between resumable checkpoints (default: 5 x --eval-every)")
     ap.add_argument("--out", default=None, help="run folder (default: runs/<setting>-<algo>-<teacher>)")
     ap.add_argument("--resume", action="store_true", help="continue the interrupted run in --out")
     ap.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
@@ -99,7 +99,7 @@ def build(args) -> tuple[Config, Values, dict]:
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None
-    ckpt_every = args.checkpoint_every or 2 * eval_every
+    ckpt_every = args.checkpoint_every or 5 * eval_every
     if ckpt_every <= 0:
         raise RunError("--checkpoint-every must be positive")
     out = args.out or os.path.join("runs", f"{setting}-{args.algo}-{teacher}")
@@ -312,8 +312,8 @@ def _main(args) -> int:
                        "versions": versions(), "argv": sys.argv}, f, indent=2)
     t0 = time.perf_counter()
     n_rows = len(run.rows)
-    next_ckpt = (int(np.asarray(run.learner.proto.requests).sum()) // opts["checkpoint_every"] + 1) \
-        * opts["checkpoint_every"]
+    every = opts["checkpoint_every"]
+    next_ckpt = (int(run.requests().min()) // every + 1) * every  # requests of the slowest seed
     while not run.finished():
         run.step()
         for r in run.rows[n_rows:]:
@@ -321,10 +321,10 @@ def _main(args) -> int:
         if len(run.rows) != n_rows:
             write_metrics(out, run.rows)
             n_rows = len(run.rows)
-        total = int(np.asarray(run.learner.proto.requests).sum())
-        if total >= next_ckpt and not run.finished():
+        slowest = int(run.requests().min())
+        if slowest >= next_ckpt and not run.finished():
             CK.save(ckdir, run)
-            next_ckpt = (total // opts["checkpoint_every"] + 1) * opts["checkpoint_every"]
+            next_ckpt = (slowest // every + 1) * every
         if not args.quiet:
             print(_progress_line(run.progress(), t0), end="", file=sys.stderr, flush=True)
     if not args.quiet:
