@@ -465,7 +465,10 @@ class TrainResult:
 
     @property
     def final_success(self) -> np.ndarray:
-        return np.array([[row[~np.isnan(row)][-1] for row in block] for block in self.eval_success.reshape(-1, *self.eval_success.shape[-2:])]).reshape(self.eval_success.shape[:-1])
+        """Success at each learner's last evaluation, shape eval_success.shape[:-1]."""
+        flat = self.eval_success.reshape(-1, self.eval_success.shape[-1])
+        last = np.array([row[~np.isnan(row)][-1] for row in flat])
+        return last.reshape(self.eval_success.shape[:-1])
 
 
 def train(config: Config, key, values: Values | None = None, progress=None) -> TrainResult:
