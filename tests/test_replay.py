@@ -67,3 +67,60 @@ def test_memory_report():
     per = RB.bytes_per_record()
     assert 250 <= per <= 400
     assert RB.nbytes(1_000_000) == 1_000_000 * per + 8 * 1_000_000
+
+
+def test_stored_labels_match_the_oracle_recomputed_from_the_stored_compact_state():
+    """The records a talking hil learner writes pair each state with its own label: for every
+    labelled record, recomputing the top-down teacher's answer from the stored compact state
+    (cells, agent, inventory) and intention alone gives the stored label (chain[0] when the chain
+    is not empty, else a* or [done]); rebuilt planes put the agent where the stored state says."""
+    import functools
+
+    from ceil_jax import Config
+    from ceil_jax import oracle as O
+    from ceil_jax import policies as POL
+    from ceil_jax import protocol as P
+    from ceil_jax import world as W
+
+    cfg = Config(algo="hil", n_worlds=16, bank_size=64)
+    proto = P.make(cfg)
+    rnd, talker = POL.random_policy(), POL.oracle_talker()
+
+    def mixed(params, key, conv, legal):  # the oracle talker, with a random legal decision half of the time
+        k1, k2, k3 = jax.random.split(key, 3)
+        u_r, g = rnd(params, k1, conv, legal)
+        u_t, _ = talker(params, k2, conv, legal)
+        return jnp.where(jax.random.uniform(k3, u_r.shape) < 0.5, u_r, u_t), g
+
+    roll = jax.jit(functools.partial(P.rollout, proto, mixed, None), static_argnums=(3,))
+    ps, rep = proto.init(jax.random.PRNGKey(3)), RB.init(8192)
+    for k in jax.random.split(jax.random.PRNGKey(4), 3):
+        ps, em = roll(ps, k, cfg.values(), 96)
+        rep = RB.insert_emission(rep, em)
+    r = jax.tree.map(lambda x: np.asarray(x[:int(rep.size)]), rep.records)
+    lab = (r.kind == RB.TRANSITION) & r.has_label
+    assert lab.sum() > 1000
+    r = jax.tree.map(lambda x: x[lab], r)
+    # the instance's base count is not stored; where the intention's product count is 0 the
+    # instance is unsatisfied whatever its base, so the teacher's answer is exact from the record
+    from ceil_jax import tasks as T
+    fresh = r.inventory[np.arange(len(r.kind)), T.PRODUCT[r.intention]] == 0
+    states = jax.vmap(lambda c, a, inv: W.WorldState(cells=c, agent=a, inventory=inv, task=jnp.int32(0),
+                                                     steps=jnp.int32(0)))
+    ws = states(jnp.asarray(r.cells), jnp.asarray(r.agent, jnp.int32), jnp.asarray(r.inventory))
+    chain, length, a_star, sat = jax.vmap(O.valid_chain, in_axes=(0, 0, None))(ws, jnp.asarray(r.intention), 0)
+    chain, length, a_star, sat = map(np.asarray, (chain, length, a_star, sat))
+    expect = np.where(sat, P.DONE, np.where(length > 0, chain[:, 0], P.PRIM0 + a_star))
+    u = r.decision
+    correct = np.where(sat, u == P.DONE, (chain == u[:, None]).any(axis=1) | (u == P.PRIM0 + a_star))
+    room = fresh & r.legal[:, :T.N_TASKS].any(axis=1)  # on a full stack the teacher answers a*: left out
+    # a decision the oracle calls correct is its own label; a wrong one gets the top-down answer
+    assert (room & correct).sum() > 300 and (room & ~correct).sum() > 300
+    np.testing.assert_array_equal(r.label[room & correct], u[room & correct])
+    ok = room & ~correct
+    np.testing.assert_array_equal(r.label[ok], expect[ok])
+    prim = ok & (r.label >= P.PRIM0) & (r.label < P.DO)
+    assert prim.sum() > 100
+    grid = np.asarray(jax.vmap(W.planes)(jnp.asarray(r.cells), jnp.asarray(r.agent, jnp.int32)))
+    assert (grid[..., 0].reshape(len(r.kind), -1).sum(1) == 1).all()
+    np.testing.assert_array_equal(grid[np.arange(len(r.kind)), r.agent[:, 0], r.agent[:, 1], 0], 1)
