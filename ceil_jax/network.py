@@ -3,6 +3,8 @@ one-hot current intention concatenated after it; a 256 ReLU layer; a Q head over
 decisions and a success logit (the execution classifier)."""
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import linen as nn
@@ -19,21 +21,25 @@ class QNetwork(nn.Module):
     (q float32 [B, 30], success logit float32 [B])."""
 
     success_bias: float = -3.0  # starts by predicting failure, so an untrained learner talks
+    kernel_init: str = "lecun_normal"  # any jax.nn.initializers name; the SPEC leaves it open
 
     @nn.compact
     def __call__(self, grid, inventory, intention):
+        ki = getattr(jax.nn.initializers, self.kernel_init)()
+        conv = functools.partial(nn.Conv, kernel_init=ki)
+        dense = functools.partial(nn.Dense, kernel_init=ki)
         x = grid.astype(jnp.float32)
-        x = nn.relu(nn.Conv(16, (1, 1))(x))
-        x = nn.relu(nn.Conv(32, (3, 3), strides=(2, 2), padding="VALID")(x))  # 10x10 -> 4x4
-        x = nn.relu(nn.Conv(64, (3, 3), padding="SAME")(x))
-        x = nn.relu(nn.Conv(96, (3, 3), padding="SAME")(x))
-        x = nn.relu(nn.Conv(128, (3, 3), padding="SAME")(x))
-        x = nn.relu(nn.Conv(64, (1, 1))(x))
-        x = nn.Dense(256)(x.reshape(x.shape[:-3] + (-1,)))  # flatten 1024 -> 256
+        x = nn.relu(conv(16, (1, 1))(x))
+        x = nn.relu(conv(32, (3, 3), strides=(2, 2), padding="VALID")(x))  # 10x10 -> 4x4
+        x = nn.relu(conv(64, (3, 3), padding="SAME")(x))
+        x = nn.relu(conv(96, (3, 3), padding="SAME")(x))
+        x = nn.relu(conv(128, (3, 3), padding="SAME")(x))
+        x = nn.relu(conv(64, (1, 1))(x))
+        x = dense(256)(x.reshape(x.shape[:-3] + (-1,)))  # flatten 1024 -> 256
         z = jnp.concatenate([x, inventory.astype(jnp.float32), jax.nn.one_hot(intention, T.N_TASKS)], axis=-1)
-        z = nn.relu(nn.Dense(256)(z))
-        q = nn.Dense(N_DECISIONS)(z)
-        logit = nn.Dense(1, bias_init=nn.initializers.constant(self.success_bias))(z)[..., 0]
+        z = nn.relu(dense(256)(z))
+        q = dense(N_DECISIONS)(z)
+        logit = dense(1, bias_init=nn.initializers.constant(self.success_bias))(z)[..., 0]
         return q, logit
 
 
