@@ -1,0 +1,79 @@
+"""Where test-time evaluation fails: runs the greedy test-time evaluation (SPEC 4: [do] at the
+root, the learner's own decisions, no exploration) of a Q-network on unseen layouts, asks the
+oracle at every decision what the top-down teacher would have accepted, and summarises how the
+episodes went.  Imported by ``expert_cloning.py --trace``; returns one dict (a JSON line)."""
+from __future__ import annotations
+
+import collections
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ceil_jax import Config
+from ceil_jax import network as N
+from ceil_jax import oracle as O
+from ceil_jax import protocol as P
+from ceil_jax import tasks as T
+from ceil_jax import world as W
+from ceil_jax.config import Values
+
+_REVERSE = {P.PRIM0 + 0: P.PRIM0 + 1, P.PRIM0 + 1: P.PRIM0 + 0, P.PRIM0 + 2: P.PRIM0 + 3, P.PRIM0 + 3: P.PRIM0 + 2}
+
+
+def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: int | None = None) -> dict:
+    """Greedy evaluation of ``params`` (hierarchical learners, no gate) on the first ``n_layouts``
+    evaluation layouts.  Returns success rate, the share of decisions the teacher would accept,
+    the share of episodes that ran into the primitive cap, the share of moves that undo the
+    previous move, and the most frequent wrong (intention, decision) pairs."""
+    proto = P.make(config)
+    n = n_layouts
+    keys = P.eval_keys(config.eval_seed, n)
+    worlds = jax.vmap(W.reset, in_axes=(0, None, None))(keys, config.task_id, config.layout_params)
+    conv = jax.vmap(proto.new_conversation)(worlds)
+    conv = conv.replace(executing=jnp.ones(n, bool), exec_depth=jnp.ones(n, jnp.int32))
+    known = proto.init(jax.random.PRNGKey(0)).known
+    values = Values.make()
+    rows = jnp.arange(n)
+
+    @jax.jit
+    def step(c, key):
+        legal = jax.vmap(proto.legal_one, in_axes=(0, None))(c, known)
+        top, base = c.stack_task[rows, c.depth - 1], c.stack_base[rows, c.depth - 1]
+        q, _ = N.apply(params, jax.vmap(W.planes)(c.world.cells, c.world.agent), c.world.inventory, top)
+        u = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=1).astype(jnp.int32)
+        chain, _, a_star, sat = jax.vmap(O.valid_chain)(c.world, top, base)
+        correct = jnp.where(sat, u == P.DONE, jnp.any(chain == u[:, None], axis=1) | (u == P.PRIM0 + a_star))
+        c2, _, _, _, end, _ = jax.vmap(proto.advance, in_axes=(0, 0, None, 0, None, None, None))(
+            c, u, jnp.array(False), jax.random.split(key, n), known, jnp.zeros(T.N_TASKS), values)
+        return c2, end, u, top, correct
+
+    done = np.zeros(n, bool)
+    decisions = correct_n = moves = reversals = 0
+    last_move = np.full(n, -1)
+    wrong = collections.Counter()
+    key = jax.random.PRNGKey(config.eval_seed)
+    for _ in range(max_decisions or proto.decision_cap + 1):
+        key, k = jax.random.split(key)
+        c2, end, u, top, correct = step(conv, k)
+        u, top, correct, end = map(np.asarray, (u, top, correct, end))
+        live = ~done
+        decisions += int(live.sum())
+        correct_n += int((correct & live).sum())
+        for b in np.flatnonzero(live & ~correct):
+            wrong[(T.NAMES[top[b]], P.DECISION_NAMES[u[b]])] += 1
+        is_move = live & (u >= P.PRIM0) & (u < P.PRIM0 + 4)
+        moves += int(is_move.sum())
+        reversals += int(sum(_REVERSE[int(u[b])] == last_move[b] for b in np.flatnonzero(is_move)))
+        last_move = np.where(is_move, u, np.where(live & (u >= P.PRIM0) & (u < P.DO), -1, last_move))
+        live_mask = jnp.asarray(done).reshape((n,))
+        conv = jax.tree.map(lambda a, b: jnp.where(live_mask.reshape((n,) + (1,) * (a.ndim - 1)), b, a), c2, conv)
+        done |= end
+        if done.all():
+            break
+    success = np.asarray(jax.vmap(W.success)(conv.world))
+    steps = np.asarray(conv.world.steps)
+    return {"trace_success": float(success.mean()), "decisions_accepted_by_teacher": round(correct_n / max(decisions, 1), 4),
+            "episodes_at_primitive_cap": float(np.mean(steps >= proto.episode_cap)),
+            "moves_undoing_previous_move": round(reversals / max(moves, 1), 4),
+            "top_wrong": [[i, d, c] for (i, d), c in wrong.most_common(8)]}
