@@ -18,6 +18,8 @@ ALGOS = ("ceil", "ahil", "hil", "fil", "frl")
 # frl is not given one and uses 1e-4 as well.
 DEFAULT_LR = {"ceil": 5e-5, "ahil": 5e-5, "hil": 1e-4, "fil": 1e-4, "frl": 1e-4}
 LANE_MAPS = ("unroll", "vmap")
+# Kernel initialisers of the Q-network (the SPEC leaves initialisation open; flax's default first).
+KERNEL_INITS = ("lecun_normal", "lecun_uniform", "he_normal", "he_uniform", "glorot_normal", "glorot_uniform")
 TEACHERS = ("top_down", "language", "performance")
 FOLLOWS = ("learner", "teacher")
 
@@ -77,7 +79,9 @@ class Config:
     #   lane_map: how learners (seeds x swept values) share the network's convolutions:
     #   'unroll' (one convolution per learner inside the compiled program) or 'vmap'
     #   (batched weights; measured 2-3x slower on XLA:CPU, see README);
-    #   frl_eps_*: frl's epsilon decays from start to end over the first fraction of the budget.
+    #   frl_eps_*: frl's epsilon decays from start to end over the first fraction of the budget;
+    #   kernel_init: the Q-network's kernel initialiser (KERNEL_INITS; the success head's bias
+    #   starts at -3 whatever it is).
     budget: int = 100_000
     seeds: int = 1
     batch_size: int = 128
@@ -93,6 +97,7 @@ class Config:
     frl_eps_start: float = 1.0
     frl_eps_end: float = 0.05
     frl_eps_fraction: float = 0.1
+    kernel_init: str = "lecun_normal"
 
     def __post_init__(self):
         _choice("algorithm", self.algo, ALGOS)
@@ -126,6 +131,7 @@ class Config:
         if not (self.replay_ratio > 0 and math.isfinite(self.replay_ratio)):
             raise ValueError(f"replay_ratio must be a positive finite number, got {self.replay_ratio}")
         _choice("lane_map", self.lane_map, LANE_MAPS)
+        _choice("kernel_init", self.kernel_init, KERNEL_INITS)
         if not (0 <= self.frl_eps_end <= self.frl_eps_start <= 1 and 0 < self.frl_eps_fraction <= 1):
             raise ValueError("frl epsilon schedule needs 0 <= end <= start <= 1 and 0 < fraction <= 1")
 

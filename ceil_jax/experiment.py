@@ -24,7 +24,7 @@ import numpy as np
 from . import checkpoint as CK
 from . import tasks as T
 from . import training as TR
-from .config import ALGOS, DEFAULT_LR, TEACHERS, Config, Values
+from .config import ALGOS, DEFAULT_LR, KERNEL_INITS, TEACHERS, Config, Values
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
@@ -65,6 +65,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--batch-size", type=int, default=128)
     ap.add_argument("--replay-ratio", type=float, default=2.0, help="gradient samples per micro-step")
     ap.add_argument("--replay-capacity", type=int, default=1_000_000, help="records per learner")
+    ap.add_argument("--kernel-init", choices=KERNEL_INITS, default="lecun_normal",
+                    help="the Q-network's kernel initialiser (the SPEC leaves it open)")
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
     g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr defaults per algorithm: "
                               + ", ".join(f"{a} {v:g}" for a, v in DEFAULT_LR.items()) + ")")
@@ -95,7 +97,7 @@ def build(args) -> tuple[Config, Values, dict]:
                         n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch_size,
                         replay_ratio=args.replay_ratio, replay_capacity=args.replay_capacity,
                         eval_every=eval_every, eval_layouts=args.eval_layouts,
-                        learning_starts=min(1000, args.replay_capacity))
+                        learning_starts=min(1000, args.replay_capacity), kernel_init=args.kernel_init)
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None

@@ -21,7 +21,7 @@ class QNetwork(nn.Module):
     (q float32 [B, 30], success logit float32 [B])."""
 
     success_bias: float = -3.0  # starts by predicting failure, so an untrained learner talks
-    kernel_init: str = "lecun_normal"  # any jax.nn.initializers name; the SPEC leaves it open
+    kernel_init: str = "lecun_normal"  # a name in config.KERNEL_INITS (the SPEC leaves it open)
 
     @nn.compact
     def __call__(self, grid, inventory, intention):

@@ -155,7 +155,7 @@ def make_train(config: Config, lanes: int | None = None) -> Trainer:
 def _build(config: Config, lanes: int) -> Trainer:
     proto = P.make(config)
     algo, terms = proto.algo, LOSS_TERMS[config.algo]
-    net = N.QNetwork()
+    net = N.QNetwork(kernel_init=config.kernel_init)
     adam = optax.scale_by_adam()
     n_worlds, chunk, batch = config.n_worlds, config.chunk, config.batch_size
     vmap_lanes = config.lane_map == "vmap"

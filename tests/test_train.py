@@ -132,6 +132,7 @@ def test_target_network_syncs_on_schedule():
     (dict(batch_size=512, replay_capacity=256), "larger than the replay"),
     (dict(lane_map="pmap"), "allowed: unroll, vmap"),
     (dict(replay_ratio=float("nan")), "replay_ratio"),
+    (dict(kernel_init="orthogonal"), "allowed: lecun_normal, lecun_uniform, he_normal"),
 ])
 def test_bad_configuration_is_refused(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -154,3 +155,15 @@ def test_bad_values_are_refused(kw, match):
 def test_sweep_refuses_non_finite_costs_before_compiling():
     with pytest.raises(ValueError, match="must be finite"):
         ceil_jax.sweep(tiny(), costs=[(0.01, float("nan"), 0.2)], seeds=1)
+
+
+def test_kernel_init_reaches_the_network():
+    """Config.kernel_init picks the initialiser: the 1024 -> 256 kernel starts with std
+    1/sqrt(1024) under lecun_normal (the default) and sqrt(2/1024) under he_normal."""
+    for name, std in (("lecun_normal", 1 / 32), ("he_normal", 2 ** 0.5 / 32)):
+        cfg = tiny(algo="hil", kernel_init=name)
+        tr = TR.make_train(cfg)
+        learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(0), cfg.seeds), TR.stack_values([cfg.values()] * cfg.seeds))
+        kernel = np.asarray(learner.params["Dense_0"]["kernel"])
+        assert kernel.shape[-2:] == (1024, 256)
+        assert abs(kernel.std() / std - 1) < 0.02, (name, kernel.std())
