@@ -40,6 +40,10 @@ def main():
     ap.add_argument("--batch", type=int, default=128)
     ap.add_argument("--every", type=int, default=250)
     ap.add_argument("--seed", type=int, default=2, help="key of the network initialisation")
+    ap.add_argument("--input", choices=("planes", "planes+offsets"), default="planes",
+                    help="planes: the SPEC's 16 observation planes; planes+offsets: two more planes holding "
+                         "each cell's row and column offset from the agent (/9), a CoordConv-style probe "
+                         "outside the SPEC")
     ap.add_argument("--trace", action="store_true", help="after the last update, trace the greedy evaluation")
     a = ap.parse_args()
     cfg = Config(algo="hil", n_worlds=256)
@@ -58,13 +62,26 @@ def main():
     n = r.kind.shape[0]
     train, test = jax.tree.map(lambda x: x[:n - a.held_out], r), jax.tree.map(lambda x: x[n - a.held_out:], r)
     net = N.QNetwork(kernel_init=a.init)
-    params = net.init(jax.random.PRNGKey(a.seed), *N.dummy_inputs())["params"]
-    opt = optax.adam(a.lr)
-    opt_state = opt.init(params)
+
+    def grid_of(cells, agent):
+        g = jax.vmap(W.planes)(cells, agent)
+        if a.input == "planes":
+            return g
+        idx = jnp.arange(g.shape[1], dtype=jnp.float32)
+        rows = (idx[None, :, None] - agent[:, 0, None, None]) / 9.0
+        cols = (idx[None, None, :] - agent[:, 1, None, None]) / 9.0
+        shape = g.shape[:3]
+        return jnp.concatenate([g.astype(jnp.float32), jnp.broadcast_to(rows, shape)[..., None],
+                                jnp.broadcast_to(cols, shape)[..., None]], axis=-1)
 
     def q_of(p, b):
-        return net.apply({"params": p}, jax.vmap(W.planes)(b.cells, b.agent.astype(jnp.int32)), b.inventory,
-                         b.intention)[0]
+        return net.apply({"params": p}, grid_of(b.cells, b.agent.astype(jnp.int32)), b.inventory, b.intention)[0]
+
+    dummy = N.dummy_inputs()
+    params = net.init(jax.random.PRNGKey(a.seed), grid_of(dummy[0][..., 0], jnp.ones((1, 2), jnp.int32)),
+                      *dummy[1:])["params"]
+    opt = optax.adam(a.lr)
+    opt_state = opt.init(params)
 
     def loss(p, b):
         q = q_of(p, b)
@@ -90,7 +107,7 @@ def main():
     for i in range(a.updates + 1):
         if i % a.every == 0:
             move_acc, other_acc = accuracy(params)
-            print(json.dumps({"benchmark": "margin_probe", "loss": a.loss, "lr": a.lr, "init": a.init, "seed": a.seed,
+            print(json.dumps({"benchmark": "margin_probe", "loss": a.loss, "lr": a.lr, "init": a.init, "input": a.input, "seed": a.seed,
                               "updates": i, "train_loss": round(float(np.mean(losses[-50:])), 4) if losses else None,
                               "held_out_move_accuracy": round(float(move_acc), 4),
                               "held_out_other_accuracy": round(float(other_acc), 4),
@@ -99,7 +116,7 @@ def main():
             k, kk = jax.random.split(k)
             params, opt_state, value = update(params, opt_state, kk)
             losses.append(float(value))
-    if a.trace:
+    if a.trace and a.input == "planes":
         from eval_trace import trace_greedy
         summary = trace_greedy(params, cfg.replace(eval_layouts=100), 100)
         print(json.dumps({"benchmark": "margin_probe_trace", "updates": a.updates, **summary}), flush=True)
