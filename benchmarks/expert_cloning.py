@@ -28,7 +28,8 @@ from ceil_jax import world as W
 
 
 def expert_replay(proto, cfg, ps, key, n):
-    """A replay of at least ``n`` oracle-talker records, and the protocol state after them."""
+    """A replay of at least ``n`` oracle-talker records, the protocol state after them, and the
+    key after the last split."""
     roll = jax.jit(functools.partial(P.rollout, proto, Pol.oracle_talker(), None), static_argnums=(3,))
     insert = jax.jit(RB.insert_emission)
     rep = RB.init(n + cfg.n_worlds * 64)
@@ -37,7 +38,7 @@ def expert_replay(proto, cfg, ps, key, n):
         ps, em = roll(ps, k1, cfg.values(), 64)
         ps = proto.refresh_bank(ps, k2)
         rep = insert(rep, em)
-    return rep, ps
+    return rep, ps, key
 
 
 def label_accuracy(params, recs):
@@ -68,8 +69,8 @@ def main():
     learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(args.seed), 1), values)
     proto = tr.proto
     ps = jax.tree.map(lambda x: x[0], learner.proto)
-    rep, ps = expert_replay(proto, cfg, ps, jax.random.PRNGKey(1), args.records)
-    held, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(2), args.held_out)
+    rep, ps, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(1), args.records)
+    held, _, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(2), args.held_out)
     held = jax.tree.map(lambda x: x[:int(held.size)], held.records)
     rep = rep.replace(records=jax.tree.map(lambda x: x[:args.records], rep.records),
                       pos=jnp.int32(0), size=jnp.minimum(rep.size, args.records))

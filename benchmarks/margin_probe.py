@@ -11,7 +11,6 @@ initialisations (``--init``: a ``jax.nn.initializers`` name for the kernels).
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import time
 
@@ -23,10 +22,10 @@ import optax
 from ceil_jax import Config
 from ceil_jax import losses as L
 from ceil_jax import network as N
-from ceil_jax import policies as Pol
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import world as W
+from expert_cloning import expert_replay
 
 
 def main():
@@ -48,15 +47,7 @@ def main():
     a = ap.parse_args()
     cfg = Config(algo="hil", n_worlds=256)
     proto = P.make(cfg)
-    ps = proto.init(jax.random.PRNGKey(0))
-    roll = jax.jit(functools.partial(P.rollout, proto, Pol.oracle_talker(), None), static_argnums=(3,))
-    rep = RB.init(a.records + cfg.n_worlds * 64)
-    k = jax.random.PRNGKey(1)
-    while int(rep.size) < a.records:
-        k, k1, k2 = jax.random.split(k, 3)
-        ps, em = roll(ps, k1, cfg.values(), 64)
-        ps = proto.refresh_bank(ps, k2)
-        rep = RB.insert_emission(rep, em)
+    rep, _, k = expert_replay(proto, cfg, proto.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1), a.records)
     r = jax.tree.map(lambda x: x[:int(rep.size)], rep.records)
     r = jax.tree.map(lambda x: x[np.asarray(r.has_label & (r.kind == RB.TRANSITION))], r)
     n = r.kind.shape[0]
