@@ -57,6 +57,16 @@ def apply(params, grid, inventory, intention, net: QNetwork | None = None):
     return (net or QNetwork()).apply({"params": params}, grid, inventory, intention)
 
 
+def encoder_alive(params, grid, inventory, intention, net: QNetwork | None = None):
+    """How many of the encoder's 64 last-layer channels (the final 1x1 conv) are positive on at
+    least one cell of at least one of these inputs (int32 scalar).  0 means a dead encoder: every
+    ReLU of that layer is off, no gradient reaches the convolutions any more, and the Q-values no
+    longer depend on the grid (what a large learning rate does to the margin loss, see README)."""
+    _, st = (net or QNetwork()).apply({"params": params}, grid, inventory, intention, capture_intermediates=True)
+    last = st["intermediates"]["Conv_5"]["__call__"][0]  # [B, 4, 4, 64], before its ReLU
+    return jnp.sum(jnp.any(last > 0, axis=(0, 1, 2)))
+
+
 def planes_batch(cells, agent):
     """Observation planes uint8 [B, 10, 10, 16] from compact states (cells [B,10,10], agent [B,2])."""
     return jax.vmap(W.planes)(cells, agent)
