@@ -6,7 +6,8 @@ max-margin loss (``--loss margin``, SPEC 6) or softmax cross-entropy over the le
 (``--loss ce``), Adam, batch ``--batch``.  Every ``--every`` updates prints one JSON line with the
 held-out accuracy of the greedy legal choice on the four moves and on all other labels, so the
 length of the navigation plateau can be compared across losses, learning rates and
-initialisations (``--init``: a ``jax.nn.initializers`` name for the kernels).
+initialisations; the same accuracy on as many training records tells fitting from generalising,
+and ``encoder_channels_alive`` counts the encoder's last-layer channels still active anywhere (``--init``: a ``jax.nn.initializers`` name for the kernels).
 """
 from __future__ import annotations
 
@@ -87,21 +88,30 @@ def main():
         u, s = opt.update(g, s, p)
         return optax.apply_updates(p, u), s, value
 
+    seen = jax.tree.map(lambda x: x[:a.held_out], train)  # as many training records, to tell fit from generalisation
+
     @jax.jit
-    def accuracy(p):
-        q = jnp.where(test.legal & (jnp.arange(P.N_DECISIONS) != P.DO), q_of(p, test), -1e9)
-        ok = jnp.argmax(q, axis=1) == test.label
-        move = (test.label >= P.PRIM0) & (test.label < P.PRIM0 + 4)
+    def accuracy(p, d):
+        q = jnp.where(d.legal & (jnp.arange(P.N_DECISIONS) != P.DO), q_of(p, d), -1e9)
+        ok = jnp.argmax(q, axis=1) == d.label
+        move = (d.label >= P.PRIM0) & (d.label < P.PRIM0 + 4)
         return jnp.sum(ok & move) / jnp.sum(move), jnp.sum(ok & ~move) / jnp.sum(~move)
+
+    @jax.jit
+    def alive(p):
+        return N.encoder_alive(p, grid_of(test.cells, test.agent.astype(jnp.int32)), test.inventory, test.intention, net)
 
     t0, losses = time.perf_counter(), []
     for i in range(a.updates + 1):
         if i % a.every == 0:
-            move_acc, other_acc = accuracy(params)
+            move_acc, other_acc = accuracy(params, test)
+            fit_move, _ = accuracy(params, seen)
             print(json.dumps({"benchmark": "margin_probe", "loss": a.loss, "lr": a.lr, "init": a.init, "input": a.input, "seed": a.seed,
                               "updates": i, "train_loss": round(float(np.mean(losses[-50:])), 4) if losses else None,
                               "held_out_move_accuracy": round(float(move_acc), 4),
                               "held_out_other_accuracy": round(float(other_acc), 4),
+                              "train_move_accuracy": round(float(fit_move), 4),
+                              "encoder_channels_alive": int(alive(params)),
                               "wall_s": round(time.perf_counter() - t0, 1)}), flush=True)
         if i < a.updates:
             k, kk = jax.random.split(k)
