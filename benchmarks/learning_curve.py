@@ -29,6 +29,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--algos", default="ceil,hil,fil")
     ap.add_argument("--teacher", default="top_down")
+    ap.add_argument("--task", default="bake_pork", help="main task (the issue's curve is bake_pork; a shorter one is a control)")
+    ap.add_argument("--lr", type=float, default=None, help="learning rate (default: the algorithm's paper rate)")
     ap.add_argument("--budget", type=int, default=300_000)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--worlds", type=int, default=32)
@@ -48,16 +50,17 @@ def main():
     rows = []
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for algo in args.algos.split(","):
-        cfg = Config(algo=algo, teacher=args.teacher, budget=args.budget, seeds=args.seeds, n_worlds=args.worlds,
+        cfg = Config(algo=algo, teacher=args.teacher, task=args.task, budget=args.budget, seeds=args.seeds, n_worlds=args.worlds,
                      chunk=args.chunk, batch_size=args.batch, replay_ratio=args.ratio, eval_every=args.eval_every,
                      eval_layouts=args.eval_layouts, replay_capacity=args.replay)
+        values = cfg.values() if args.lr is None else cfg.values(lr=args.lr)
         t0 = time.perf_counter()
 
         def progress(p, algo=algo):
             print(f"\r[{algo}] requests {p['requests']} / {p['budget']}  {p['requests_per_s']:.0f} req/s  "
                   f"eval {p['eval_success']}", end="", file=sys.stderr, flush=True)
 
-        res = TR.train(cfg, jax.random.PRNGKey(0), progress=progress)
+        res = TR.train(cfg, jax.random.PRNGKey(0), values=values, progress=progress)
         print(file=sys.stderr)
         wall = time.perf_counter() - t0
         for r in res.table:
@@ -66,7 +69,7 @@ def main():
         x = np.nanmean(req, 0)
         ax.plot(x, np.nanmean(succ, 0), label=algo)
         ax.fill_between(x, np.nanmin(succ, 0), np.nanmax(succ, 0), alpha=0.2)
-        print(json.dumps({"benchmark": "learning_curve", "algo": algo, "teacher": args.teacher, "seeds": args.seeds,
+        print(json.dumps({"benchmark": "learning_curve", "algo": algo, "task": args.task, "teacher": args.teacher, "lr": float(values.lr), "seeds": args.seeds,
                           "budget": args.budget, "replay_ratio": args.ratio, "final_success": res.final_success.tolist(),
                           "best_success": np.nanmax(succ, 1).tolist(), "wall_s": wall,
                           "curve_requests": x.tolist(), "curve_success_mean": np.nanmean(succ, 0).tolist()}), flush=True)
@@ -77,7 +80,7 @@ def write_outputs(args, rows, fig, ax):
     """CSV and PNG so far (rewritten after each algorithm, so a long run leaves partial results)."""
     ax.set_xlabel("feedback requests")
     ax.set_ylabel("success on unseen layouts")
-    ax.set_title(f"bake_pork, {args.teacher} teacher, {args.seeds} seeds (mean, range)")
+    ax.set_title(f"{getattr(args, 'task', 'bake_pork')}, {args.teacher} teacher, {args.seeds} seeds (mean, range)")
     ax.set_ylim(-0.02, 1.02)
     ax.legend()
     fig.tight_layout()
