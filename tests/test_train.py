@@ -66,9 +66,16 @@ def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
     assert tr.act._cache_size() == 1 and tr.update._cache_size() == 1
 
 
-def test_sweep_three_costs_two_seeds_in_one_compiled_program():
+def test_sweep_three_costs_two_seeds_in_one_compiled_program(monkeypatch):
     cfg = tiny(lane_map="vmap")  # six lanes: batched weights compile once instead of six times
     costs = [(0.01, 0.05, 0.2), (0.0, 0.05, 0.2), {"cost_evaluate": 1.0}]
+    initial, real_run = {}, TR.Run.run
+
+    def recording_run(self, *args, **kw):
+        initial["params"] = jax.tree.map(np.array, self.learner.params)  # a copy: updates donate the buffers
+        return real_run(self, *args, **kw)
+
+    monkeypatch.setattr(TR.Run, "run", recording_run)
     res = ceil_jax.sweep(cfg, costs=costs, seeds=2, key=jax.random.PRNGKey(2))
     assert res.run.trainer is TR.make_train(cfg.replace(budget=7, target_every=9), 6)  # shared program
     assert res.eval_success.shape[:2] == (3, 2) and res.requests.shape == res.eval_success.shape
@@ -78,10 +85,15 @@ def test_sweep_three_costs_two_seeds_in_one_compiled_program():
     assert {(r["cost_index"], r["seed"]) for r in rows} == {(c, s) for c in range(3) for s in range(2)}
     assert {r["cost_evaluate"] for r in rows if r["cost_index"] == 2} == {1.0}
     assert {r["cost_correct"] for r in rows if r["cost_index"] == 1} == {0.0}
-    # seed s starts from the same initial network under every cost setting
-    p = jax.tree.leaves(res.run.learner.params)[0]
     assert res.final_success.shape == (3, 2)
-    del p
+    # lane = cost * 2 + seed: seed s starts from the same network under every cost setting
+    for leaf in jax.tree.leaves(initial["params"]):
+        leaf = np.asarray(leaf)
+        for s in (0, 1):
+            np.testing.assert_array_equal(leaf[s], leaf[2 + s])
+            np.testing.assert_array_equal(leaf[s], leaf[4 + s])
+    kernel = np.asarray(initial["params"]["Dense_0"]["kernel"])
+    assert not np.array_equal(kernel[0], kernel[1])  # the two seeds differ
 
 
 def _fixed_batch_learner(algo, lanes=1):
