@@ -4,7 +4,8 @@ For each algorithm prints one JSON line: feedback requests/s, acting micro-steps
 samples/s and compile time (first chunk, apart), and in the same run the bare network's forward
 throughput at the acting batch (worlds per lane) and its update throughput (forward + backward +
 Adam on a plain loss) at the update batch: the ceilings.  ``act_ratio`` and ``update_ratio`` are
-the trainer's figures over those ceilings (targets: >= 0.7 each).
+the trainer's fastest chunk over the ceilings' fastest window (targets: >= 0.7 each);
+``mean_act_ratio`` and ``mean_update_ratio`` use its mean over all chunks instead.
 """
 from __future__ import annotations
 
@@ -43,22 +44,39 @@ def bare_ceilings(n_worlds, batch, lanes, repeats):
         out = [N.apply(one(p, l), g[l], i[l], t[l]) for l in range(lanes)]
         return sum(jnp.mean(q ** 2) + jnp.mean(s ** 2) for q, s in out)
 
-    @jax.jit
     def upd(p, o, g, i, t):
         gr = jax.grad(loss)(p, g, i, t)
         u, o = adam.update(gr, o, p)
         return optax.apply_updates(p, u), o
 
-    def rate(f, args, n, b):
-        jax.block_until_ready(f(*args))
-        t0 = time.perf_counter()
-        for _ in range(n):
-            out = f(*args)
-        jax.block_until_ready(out)
-        return n * b * lanes / (time.perf_counter() - t0)
+    upd = jax.jit(upd, donate_argnums=(0, 1))  # in place, as the trainer's update
 
-    fwd_rate = rate(fwd, (params,) + inputs(n_worlds, 1), repeats * 8, n_worlds)
-    upd_rate = rate(upd, (params, adam.init(params)) + inputs(batch, 2), repeats, batch)
+    g, i, t = inputs(n_worlds, 1)
+    jax.block_until_ready(fwd(params, g, i, t))
+
+    def fwd_window():
+        t0 = time.perf_counter()
+        for _ in range(repeats * 8):
+            out = fwd(params, g, i, t)
+        jax.block_until_ready(out)
+        return repeats * 8 * n_worlds * lanes / (time.perf_counter() - t0)
+
+    state = {"p": jax.tree.map(jnp.copy, params)}
+    state["o"] = adam.init(state["p"])
+    ug, ui, ut = inputs(batch, 2)
+    state["p"], state["o"] = upd(state["p"], state["o"], ug, ui, ut)
+    jax.block_until_ready(state["p"])
+
+    def upd_window():
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            state["p"], state["o"] = upd(state["p"], state["o"], ug, ui, ut)
+        jax.block_until_ready(state["p"])
+        return repeats * batch * lanes / (time.perf_counter() - t0)
+
+    # the fastest of three timing windows each (the machines are shared and noisy)
+    fwd_rate = max(fwd_window() for _ in range(3))
+    upd_rate = max(upd_window() for _ in range(3))
     return fwd_rate, upd_rate
 
 
@@ -77,20 +95,21 @@ def measure(algo, args):
     run.learner, _ = tr.update(run.learner, run.values, active)
     jax.block_until_ready(run.learner.params)
     compile_update = time.perf_counter() - t0
-    act_s = upd_s = 0.0
+    act_t, upd_t = [], []
     req0 = int(np.asarray(run.learner.proto.requests).sum())
     n_upd = 0
     for _ in range(args.chunks):
         t0 = time.perf_counter()
         run.learner, _ = tr.act(run.learner, run.values, eps, active)
         jax.block_until_ready(run.learner.proto.requests)
-        act_s += time.perf_counter() - t0
+        act_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         for _ in range(run.updates_per_chunk):
             run.learner, _ = tr.update(run.learner, run.values, active)
             n_upd += 1
         jax.block_until_ready(run.learner.params)
-        upd_s += time.perf_counter() - t0
+        upd_t.append(time.perf_counter() - t0)
+    act_s, upd_s = sum(act_t), sum(upd_t)
     micro = args.chunks * cfg.chunk * cfg.n_worlds * lanes
     requests = int(np.asarray(run.learner.proto.requests).sum()) - req0
     grad_samples = n_upd * cfg.batch_size * lanes
@@ -98,7 +117,10 @@ def measure(algo, args):
             "replay_ratio": cfg.replay_ratio, "updates_per_chunk": run.updates_per_chunk,
             "requests_per_s": requests / (act_s + upd_s), "micro_steps_per_s": micro / (act_s + upd_s),
             "acting_micro_steps_per_s": micro / act_s, "gradient_samples_per_s": grad_samples / upd_s,
-            "compile_act_s": compile_act, "compile_update_s": compile_update}
+            "compile_act_s": compile_act, "compile_update_s": compile_update,
+            # the fastest chunk, the same statistic as the ceilings' fastest window
+            "best_chunk_acting_micro_steps_per_s": cfg.chunk * cfg.n_worlds * lanes / min(act_t),
+            "best_chunk_gradient_samples_per_s": run.updates_per_chunk * cfg.batch_size * lanes / min(upd_t)}
 
 
 def main():
@@ -112,8 +134,9 @@ def main():
     ap.add_argument("--replay", type=int, default=100_000)
     ap.add_argument("--chunks", type=int, default=6)
     args = ap.parse_args()
-    # The ceilings are measured before and after the trainer; the higher of each pair is used,
-    # so the ratios are conservative on a shared, noisy machine.
+    # The ceilings are measured before and after the trainer, each as the fastest of three
+    # windows, and the higher of each pair is used; the trainer's ratios compare its fastest
+    # chunk with them (the same statistic), and the mean_* ratios its mean over all chunks.
     fwd, upd = bare_ceilings(args.worlds, args.batch, args.seeds, 10)
     rows = []
     for algo in args.algos.split(","):
@@ -125,8 +148,10 @@ def main():
                       "update_samples_per_s": upd, "forward_batch": args.worlds, "update_batch": args.batch,
                       "lanes": args.seeds}), flush=True)
     for row in rows:
-        row |= {"benchmark": "train_throughput", "act_ratio": row["acting_micro_steps_per_s"] / fwd,
-                "update_ratio": row["gradient_samples_per_s"] / upd, "bare_forward": fwd, "bare_update": upd}
+        row |= {"benchmark": "train_throughput", "act_ratio": row["best_chunk_acting_micro_steps_per_s"] / fwd,
+                "update_ratio": row["best_chunk_gradient_samples_per_s"] / upd,
+                "mean_act_ratio": row["acting_micro_steps_per_s"] / fwd,
+                "mean_update_ratio": row["gradient_samples_per_s"] / upd, "bare_forward": fwd, "bare_update": upd}
         print(json.dumps(row), flush=True)
 
 
