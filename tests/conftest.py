@@ -10,7 +10,6 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(_session_cache, "xla"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)
-# The tests run tiny budgets, so compiling dominates their time: XLA's backend optimisation level
-# 0 compiled the trainer's programs ~40% faster (measured on the 2-core machine) and the programs
-# compute the same things, only slower.  Set XLA_FLAGS yourself to test the optimised build.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# Not set here: XLA_FLAGS=--xla_backend_optimization_level=0 compiled the trainer ~40% faster, but
+# one fresh-clone run with it crashed (segfault) inside JAX's persistent-cache write of the
+# vmapped sweep program, so the tests compile with XLA's defaults.
