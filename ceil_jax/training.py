@@ -132,7 +132,6 @@ class Trainer(NamedTuple):
     update: Callable
     sync_target: Callable
     evaluate: Callable  # (learner, lane) -> (success rate, success [n])
-    encoder_alive: Callable  # (learner, lane) -> live encoder channels (of 64) on the eval layouts
 
 
 # Fields that only steer the Python driver; they never change a compiled program.
@@ -274,18 +273,7 @@ def _build(config: Config, lanes: int) -> Trainer:
         rate, ok, _ = evaluator(pv, learner.proto.known[lane], eval_keys, jax.random.PRNGKey(config.eval_seed))
         return rate, ok
 
-    # The diagnostic of a dead encoder (README "Results"), on the start states of the eval layouts
-    # with the main task as the intention.
-    starts = jax.vmap(W.reset, in_axes=(0, None, None))(eval_keys, config.task_id, config.layout_params)
-    start_grid = jax.vmap(W.planes)(starts.cells, starts.agent)
-    start_intention = jnp.full(config.eval_layouts, config.task_id, jnp.int32)
-    alive_of = jax.jit(lambda params: N.encoder_alive(params, start_grid, starts.inventory, start_intention, net))
-
-    def encoder_alive(learner: Learner, lane: int):
-        return int(alive_of(jax.tree.map(lambda x: x[lane], learner.params)))
-
-    return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, init=init, act=act, update=update,
-                   sync_target=sync_target, evaluate=evaluate, encoder_alive=encoder_alive)
+    return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, init=init, act=act, update=update, sync_target=sync_target, evaluate=evaluate)
 
 
 def stack_values(values: list[Values]) -> Values:
@@ -294,7 +282,7 @@ def stack_values(values: list[Values]) -> Values:
 
 def metric_columns() -> tuple[str, ...]:
     return (("lane", "requests", "episodes", "primitive_steps", "micro_steps", "updates", "eval_success",
-             "train_success", "requests_per_episode", "cost_per_episode", "encoder_alive")
+             "train_success", "requests_per_episode", "cost_per_episode")
             + tuple(f"level_{x}" for x in ("I", "II", "III", "IV"))
             + tuple(f"loss_{n}" for n in LOSS_NAMES)
             + tuple(f"rho_{n}" for n in T.NAMES) + ("wall_s",))
@@ -410,8 +398,7 @@ class Run:
                "micro_steps": int(tot[8]), "updates": int(np.asarray(self.learner.updates)[lane]),
                "eval_success": rate, "train_success": acc[1] / ep if acc[0] else float("nan"),
                "requests_per_episode": acc[2] / ep if acc[0] else float("nan"),
-               "cost_per_episode": acc[3] / ep if acc[0] else float("nan"),
-               "encoder_alive": self.trainer.encoder_alive(self.learner, lane)}
+               "cost_per_episode": acc[3] / ep if acc[0] else float("nan")}
         lv = self.counters["acc_levels"][lane]
         for i, name in enumerate(("I", "II", "III", "IV")):
             row[f"level_{name}"] = int(lv[i])

@@ -42,10 +42,6 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     assert [r["lane"] for r in rows] == [0] * len(rows) and len(rows) >= 2
     assert rows[0]["requests"] == 0 and rows[-1]["requests"] >= cfg.budget
     _finite_rows(rows)
-    # the dead-encoder diagnostic: the untrained network's count, then a count at every point
-    init = TR.make_train(cfg, 1).init(TR.Run.lane_keys(jax.random.PRNGKey(0), 1), TR.stack_values([cfg.values()]))
-    assert rows[0]["encoder_alive"] == run.trainer.encoder_alive(init, 0) > 0
-    assert all(isinstance(r["encoder_alive"], int) and 0 <= r["encoder_alive"] <= 64 for r in rows)
     for leaf in jax.tree.leaves(run.learner.params):
         assert np.isfinite(np.asarray(leaf)).all()
     on = TR.LOSS_TERMS[algo]
