@@ -10,6 +10,6 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(_session_cache, "xla"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)
-# Not set here: XLA_FLAGS=--xla_backend_optimization_level=0 compiled the trainer ~40% faster, but
-# one fresh-clone run with it crashed (segfault) inside JAX's persistent-cache write of the
-# vmapped sweep program, so the tests compile with XLA's defaults.
+# XLA_FLAGS=--xla_backend_optimization_level=0 compiled the trainer ~40% faster (pytest 9.0 instead
+# of 11.0 minutes in one fresh-clone run); it is not set here because it has not been verified
+# since the sweep test's cache crash (see test_train.py) was worked around.
