@@ -70,6 +70,9 @@ def main():
     ap.add_argument("--loss", choices=("margin", "ce"), default="margin")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--init", default="lecun_normal", choices=C.KERNEL_INITS)
+    ap.add_argument("--intention-input", default="early", choices=("late", "early"),
+                    help="SPEC 6b: the intention only after the encoder (late, paper) or also as input planes (early)")
+    ap.add_argument("--norm", default="layer", choices=("none", "layer"), help="SPEC 6b: LayerNorm before every ReLU")
     ap.add_argument("--updates", type=int, default=3000)
     ap.add_argument("--samples", type=int, default=200_000, help="training states (fresh layouts)")
     ap.add_argument("--held-out", type=int, default=8000)
@@ -87,7 +90,7 @@ def main():
     good = jnp.asarray(shortest_moves(*test[:3]))
     data_s = time.perf_counter() - t0
     legal = jnp.zeros((P.N_DECISIONS,), bool).at[P.PRIM0:P.PRIM0 + 4].set(True)
-    net = N.QNetwork(kernel_init=a.init)
+    net = N.QNetwork(kernel_init=a.init, intention_input=a.intention_input, norm=a.norm)
     params = net.init(jax.random.PRNGKey(a.seed), *N.dummy_inputs())["params"]
     opt = optax.adam(a.lr)
     opt_state = opt.init(params)
@@ -132,7 +135,7 @@ def main():
     for i in range(a.updates + 1):
         if i % a.every == 0:
             print(json.dumps({"benchmark": "navigation_probe", "intentions": a.intentions, "loss": a.loss, "lr": a.lr,
-                              "init": a.init, "seed": a.seed, "train_samples": int(tr[0].shape[0]),
+                              "init": a.init, "intention_input": a.intention_input, "norm": a.norm, "seed": a.seed, "train_samples": int(tr[0].shape[0]),
                               "updates": i, "train_loss": round(float(np.mean(losses[-50:])), 4) if losses else None,
                               "held_out_move_accuracy": round(float(accuracy(params, *test)), 4),
                               "held_out_shortest_path_moves": round(float(on_a_shortest_path(params, *test)), 4),

@@ -1,6 +1,11 @@
-"""The learner's network (SPEC 6): the paper's CNN encoder on the grid planes; inventory and the
-one-hot current intention concatenated after it; a 256 ReLU layer; a Q head over the 30
-decisions and a success logit (the execution classifier)."""
+"""The learner's network (SPEC 6, 6b): the paper's CNN encoder on the grid planes; inventory and
+the one-hot current intention concatenated after it; a 256 ReLU layer; a Q head over the 30
+decisions and a success logit (the execution classifier).
+
+SPEC 6b options: ``intention_input='early'`` also tiles the one-hot intention as 19 extra input
+planes of the first convolution (16 + 19 = 35 input channels); ``norm='layer'`` puts a LayerNorm
+before every ReLU (the six convolutions and the 256 layer after the concatenation).  Layers,
+widths and strides stay the paper's."""
 from __future__ import annotations
 
 import functools
@@ -22,22 +27,31 @@ class QNetwork(nn.Module):
 
     success_bias: float = -3.0  # starts by predicting failure, so an untrained learner talks
     kernel_init: str = "lecun_normal"  # a name in config.KERNEL_INITS (the SPEC leaves it open)
+    intention_input: str = "late"  # config.INTENTION_INPUTS: 'late' (paper) or 'early' (SPEC 6b)
+    norm: str = "none"  # config.NORMS: 'none' (paper) or 'layer' (SPEC 6b)
 
     @nn.compact
     def __call__(self, grid, inventory, intention):
         ki = getattr(jax.nn.initializers, self.kernel_init)()
         conv = functools.partial(nn.Conv, kernel_init=ki)
         dense = functools.partial(nn.Dense, kernel_init=ki)
+
+        def act(h):
+            return nn.relu(nn.LayerNorm()(h) if self.norm == "layer" else h)
+
+        onehot = jax.nn.one_hot(intention, T.N_TASKS)
         x = grid.astype(jnp.float32)
-        x = nn.relu(conv(16, (1, 1))(x))
-        x = nn.relu(conv(32, (3, 3), strides=(2, 2), padding="VALID")(x))  # 10x10 -> 4x4
-        x = nn.relu(conv(64, (3, 3), padding="SAME")(x))
-        x = nn.relu(conv(96, (3, 3), padding="SAME")(x))
-        x = nn.relu(conv(128, (3, 3), padding="SAME")(x))
-        x = nn.relu(conv(64, (1, 1))(x))
+        if self.intention_input == "early":
+            x = jnp.concatenate([x, jnp.broadcast_to(onehot[..., None, None, :], x.shape[:-1] + (T.N_TASKS,))], axis=-1)
+        x = act(conv(16, (1, 1))(x))
+        x = act(conv(32, (3, 3), strides=(2, 2), padding="VALID")(x))  # 10x10 -> 4x4
+        x = act(conv(64, (3, 3), padding="SAME")(x))
+        x = act(conv(96, (3, 3), padding="SAME")(x))
+        x = act(conv(128, (3, 3), padding="SAME")(x))
+        x = act(conv(64, (1, 1))(x))
         x = dense(256)(x.reshape(x.shape[:-3] + (-1,)))  # flatten 1024 -> 256
-        z = jnp.concatenate([x, inventory.astype(jnp.float32), jax.nn.one_hot(intention, T.N_TASKS)], axis=-1)
-        z = nn.relu(dense(256)(z))
+        z = jnp.concatenate([x, inventory.astype(jnp.float32), onehot], axis=-1)
+        z = act(dense(256)(z))
         q = dense(N_DECISIONS)(z)
         logit = dense(1, bias_init=nn.initializers.constant(self.success_bias))(z)[..., 0]
         return q, logit
@@ -62,8 +76,10 @@ def encoder_alive(params, grid, inventory, intention, net: QNetwork | None = Non
     least one cell of at least one of these inputs (int32 scalar).  0 means a dead encoder: every
     ReLU of that layer is off, no gradient reaches the convolutions any more, and the Q-values no
     longer depend on the grid (what a large learning rate does to the margin loss, see README)."""
-    _, st = (net or QNetwork()).apply({"params": params}, grid, inventory, intention, capture_intermediates=True)
-    last = st["intermediates"]["Conv_5"]["__call__"][0]  # [B, 4, 4, 64], before its ReLU
+    net = net or QNetwork()
+    _, st = net.apply({"params": params}, grid, inventory, intention, capture_intermediates=True)
+    layer = "LayerNorm_5" if net.norm == "layer" else "Conv_5"  # what enters the last conv's ReLU
+    last = st["intermediates"][layer]["__call__"][0]  # [B, 4, 4, 64]
     return jnp.sum(jnp.any(last > 0, axis=(0, 1, 2)))
 
 

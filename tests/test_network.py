@@ -50,3 +50,47 @@ def test_a_dead_encoder_makes_q_blind_to_the_grid():
     dead = _with_last_conv(params, 1.0, np.full(64, -1e4))
     np.testing.assert_array_equal(np.asarray(N.apply(dead, grid, inv, intent)[0]),
                                   np.asarray(N.apply(dead, other, inv, intent)[0]))
+
+
+def test_early_intention_input_widens_the_first_convolution_and_reaches_it():
+    """intention_input='early' tiles the one-hot intention as 19 extra planes of the first
+    convolution (16 + 19 input channels); 'late' (the paper) leaves its input at the 16 planes.
+    With early input the first layer's output depends on the intention; with late input it
+    cannot."""
+    grid, inv, intent = _inputs()
+    other = jnp.full_like(intent, T.index("get_stone"))
+    for mode, channels in (("late", W.N_PLANES), ("early", W.N_PLANES + T.N_TASKS)):
+        net = N.QNetwork(intention_input=mode)
+        params = N.init_params(jax.random.PRNGKey(0), net)
+        assert params["Conv_0"]["kernel"].shape == (1, 1, channels, 16)
+        q, logit = N.apply(params, grid, inv, intent, net)
+        assert q.shape == (6, N.N_DECISIONS) and logit.shape == (6,)
+
+        def first(i, params=params, net=net):
+            _, st = net.apply({"params": params}, grid, inv, i, capture_intermediates=True)
+            return np.asarray(st["intermediates"]["Conv_0"]["__call__"][0])
+
+        assert np.array_equal(first(intent), first(other)) == (mode == "late")
+
+
+def test_layer_norm_sits_before_every_relu():
+    """norm='layer': seven LayerNorms (six convolutions and the 256 layer after the concatenation),
+    each normalising its layer's output over the features; the flatten 1024 -> 256 projection and
+    the heads have none.  Parameters: the paper's 543,663 plus 2 x (16+32+64+96+128+64+256)."""
+    net = N.QNetwork(norm="layer")
+    params = N.init_params(jax.random.PRNGKey(0), net)
+    norms = sorted(k for k in params if k.startswith("LayerNorm"))
+    assert norms == [f"LayerNorm_{i}" for i in range(7)]
+    widths = [16, 32, 64, 96, 128, 64, 256]
+    assert [params[k]["scale"].shape[0] for k in norms] == widths
+    assert sum(x.size for x in jax.tree.leaves(params)) == 543_663 + 2 * sum(widths)
+    grid, inv, intent = _inputs()
+    _, st = net.apply({"params": params}, grid, inv, intent, capture_intermediates=True)
+    inter = st["intermediates"]
+    for i, conv in enumerate(["Conv_0", "Conv_1", "Conv_2", "Conv_3", "Conv_4", "Conv_5", "Dense_1"]):
+        pre = np.asarray(inter[conv]["__call__"][0])
+        normed = np.asarray(inter[f"LayerNorm_{i}"]["__call__"][0])
+        assert normed.shape == pre.shape
+        # the LayerNorm's input is that layer's output: normalising it by hand gives its output
+        mu, var = pre.mean(-1, keepdims=True), pre.var(-1, keepdims=True)
+        np.testing.assert_allclose(normed, (pre - mu) / np.sqrt(var + 1e-6), atol=2e-3)
