@@ -16,12 +16,30 @@ from . import world as W
 ALGOS = ("ceil", "ahil", "hil", "fil", "frl")
 # The paper's learning rates (P): 5e-5 for ceil and ahil, 1e-4 for the imitation baselines;
 # frl is not given one and uses 1e-4 as well.
-DEFAULT_LR = {"ceil": 5e-5, "ahil": 5e-5, "hil": 1e-4, "fil": 1e-4, "frl": 1e-4}
+PAPER_LR = {"ceil": 5e-5, "ahil": 5e-5, "hil": 1e-4, "fil": 1e-4, "frl": 1e-4}
 LANE_MAPS = ("unroll", "vmap")
 # Kernel initialisers of the Q-network (the SPEC leaves initialisation open; flax's default first).
 KERNEL_INITS = ("lecun_normal", "lecun_uniform", "he_normal", "he_uniform", "glorot_normal", "glorot_uniform")
 TEACHERS = ("top_down", "language", "performance")
-FOLLOWS = ("learner", "teacher")
+INTENTION_INPUTS = ("late", "early")  # SPEC 6b: after the encoder only (paper) / also as input planes
+NORMS = ("none", "layer")  # SPEC 6b: LayerNorm before every ReLU
+IMITATION_LOSSES = ("margin", "ce")  # SPEC 6b: the imitation loss of hil and fil
+HAS_EXECUTIONS = ("ceil", "ahil")  # algorithms that write EXEC and OUTCOME records
+
+# Presets (SPEC 6b): the values of the preset-controlled fields (those left None at construction)
+# and the learning rate.  "paper" is SPEC 6 read literally (Algorithm 1 follows the learner, the
+# intention enters after the encoder, no normalisation, uniform replay, the paper's rates);
+# "default" is the measured recipe (README "Results" gives the measurements behind it).
+PRESETS = ("default", "paper")
+_PRESET_FIELDS = {
+    "paper": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
+                  beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0),
+    "default": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
+                    beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares=(0.5, 0.25, 0.25),
+                    replay_ratio=8.0),
+}
+_PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
+DEFAULT_LR = PAPER_LR  # kept for callers of the paper table
 
 # Learn-from-scratch starts with the bake_pork tree plus get_iron, a plausible wrong utterance.
 DEFAULT_KNOWN = tuple(T.NAMES[t] for t in T.subtree("bake_pork")) + ("get_iron",)
@@ -30,6 +48,18 @@ DEFAULT_KNOWN = tuple(T.NAMES[t] for t in T.subtree("bake_pork")) + ("get_iron",
 def _choice(label, value, allowed):
     if value not in allowed:
         raise ValueError(f"unknown {label} {value!r}; allowed: {', '.join(allowed)}")
+
+
+def _fractions(label, value, prefix=""):
+    """A triple of non-negative finite numbers summing to 1 (as floats), else ValueError."""
+    try:
+        out = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        out = ()
+    if len(out) != 3 or not all(math.isfinite(x) and x >= 0 for x in out) or abs(sum(out) - 1.0) > 1e-6:
+        raise ValueError(f"{label} must be {prefix}three fractions (transition, exec, outcome) >= 0 summing "
+                         f"to 1, got {value!r}")
+    return out
 
 
 def _positive_int(label, value, allow_none=False):
@@ -54,11 +84,20 @@ class Config:
       bank_size: fresh layouts held for auto-reset, regenerated between chunks (None: 4 * n_worlds).
       known: task names the learner knows at the start (None: the bake_pork tree + get_iron).
       rho_rate: the performance teacher's moving-average rate; rho_floor: added to rho when sampling.
+      beta, beta_end, beta_decay (SPEC 6b, DAgger's mixture): a wrong talking decision is replaced
+        by the teacher's answer before it is applied with probability beta, which goes linearly
+        from ``beta`` to ``beta_end`` over the first ``beta_decay`` fraction of the budget
+        (beta 0 is Algorithm 1 as written, "follow the learner"; 1 "follow the teacher").
+        Executions are never corrected.
+
+    Preset (SPEC 6b): ``preset`` names the values that fields left None take (PRESETS; see
+    ``_PRESET_FIELDS``): intention_input, norm, imitation_loss, beta, beta_end, beta_decay,
+    td_corrected, grad_clip, batch_shares, replay_ratio, and the learning rate of ``values()``.
     """
 
     algo: str = "ceil"
     teacher: str = "top_down"
-    follow: str = "learner"
+    preset: str = "default"
     task: str = "bake_pork"
     layout: str = "train"
     n_worlds: int = 64
@@ -75,7 +114,8 @@ class Config:
     #   chunk: micro-steps per jitted acting chunk; replay_ratio: gradient samples per micro-step;
     #   learning_starts: records in the replay before the first update; target_every: updates
     #   between hard target-network copies; eval_every: requests between evaluations;
-    #   eval_layouts / eval_seed: the fixed set of unseen evaluation layouts;
+    #   eval_layouts / eval_seed: the fixed set of unseen evaluation layouts; heldout_states: the
+    #   size of the fixed set of expert-labelled states whose greedy accuracy is reported;
     #   lane_map: how learners (seeds x swept values) share the network's convolutions:
     #   'unroll' (one convolution per learner inside the compiled program) or 'vmap'
     #   (batched weights; measured 2-3x slower on XLA:CPU, see README);
@@ -87,22 +127,48 @@ class Config:
     batch_size: int = 128
     replay_capacity: int = 1_000_000
     chunk: int = 32
-    replay_ratio: float = 2.0
+    replay_ratio: float | None = None  # None: the preset's value
     learning_starts: int = 1_000
     target_every: int = 1_000
     eval_every: int = 20_000
     eval_layouts: int = 100
     eval_seed: int = 0
+    heldout_states: int = 1024
     lane_map: str = "unroll"
     frl_eps_start: float = 1.0
     frl_eps_end: float = 0.05
     frl_eps_fraction: float = 0.1
     kernel_init: str = "lecun_normal"
+    # SPEC 6b options (None: the preset's value):
+    #   intention_input: INTENTION_INPUTS; norm: NORMS; imitation_loss: IMITATION_LOSSES (hil and
+    #   fil only may use 'ce'; ceil and ahil keep the margin); beta / beta_end / beta_decay: see
+    #   above; td_corrected: whether a corrected decision's transition (the learner's u paired with
+    #   the state the teacher's answer produced) enters TD (its margin label is kept either way);
+    #   grad_clip: global gradient-norm clipping per learner (0: none); batch_shares: 'uniform'
+    #   (records drawn uniformly from the whole replay) or fractions (transition, exec, outcome) of
+    #   each batch drawn from each record kind; replay_split: fractions of replay_capacity held for
+    #   each kind (None: all to transitions for algorithms without executions, else 0.5/0.4/0.1).
+    intention_input: str | None = None
+    norm: str | None = None
+    imitation_loss: str | None = None
+    beta: float | None = None
+    beta_end: float | None = None
+    beta_decay: float | None = None
+    td_corrected: bool | None = None
+    grad_clip: float | None = None
+    batch_shares: tuple[float, float, float] | str | None = None
+    replay_split: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         _choice("algorithm", self.algo, ALGOS)
         _choice("teacher", self.teacher, TEACHERS)
-        _choice("follow option", self.follow, FOLLOWS)
+        _choice("preset", self.preset, PRESETS)
+        for name, value in _PRESET_FIELDS[self.preset].items():
+            if getattr(self, name) is None:
+                if name == "batch_shares" and self.algo not in HAS_EXECUTIONS:
+                    value = "uniform"  # only transitions are written
+                object.__setattr__(self, name, value)
+        self._check_6b()
         t = T.index(self.task)
         if T.CHILDREN[t, 0] < 0:
             with_tree = [n for i, n in enumerate(T.NAMES) if T.CHILDREN[i, 0] >= 0]
@@ -122,7 +188,7 @@ class Config:
         if not (self.rho_floor > 0.0 and math.isfinite(self.rho_floor)):
             raise ValueError(f"rho_floor must be a positive finite number, got {self.rho_floor}")
         for name in ("budget", "seeds", "batch_size", "replay_capacity", "chunk", "target_every",
-                     "eval_every", "eval_layouts"):
+                     "eval_every", "eval_layouts", "heldout_states"):
             _positive_int(name, getattr(self, name))
         if self.learning_starts < 0:
             raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
@@ -134,6 +200,51 @@ class Config:
         _choice("kernel_init", self.kernel_init, KERNEL_INITS)
         if not (0 <= self.frl_eps_end <= self.frl_eps_start <= 1 and 0 < self.frl_eps_fraction <= 1):
             raise ValueError("frl epsilon schedule needs 0 <= end <= start <= 1 and 0 < fraction <= 1")
+
+    def _check_6b(self):
+        _choice("intention_input", self.intention_input, INTENTION_INPUTS)
+        _choice("norm", self.norm, NORMS)
+        _choice("imitation_loss", self.imitation_loss, IMITATION_LOSSES)
+        if self.imitation_loss == "ce" and self.algo not in ("hil", "fil"):
+            raise ValueError(f"imitation_loss 'ce' is only for hil and fil (SPEC 6b); {self.algo} keeps 'margin'")
+        for name in ("beta", "beta_end"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be a number in [0, 1], got {v!r}")
+        if isinstance(self.beta_decay, bool) or not isinstance(self.beta_decay, (int, float)) \
+                or not 0.0 < self.beta_decay <= 1.0:
+            raise ValueError(f"beta_decay must be a fraction of the budget in (0, 1], got {self.beta_decay!r}")
+        if not isinstance(self.td_corrected, bool):
+            raise ValueError(f"td_corrected must be True or False, got {self.td_corrected!r}")
+        g = self.grad_clip
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not (g >= 0 and math.isfinite(g)):
+            raise ValueError(f"grad_clip must be a finite number >= 0 (0: no clipping), got {g!r}")
+        if self.batch_shares != "uniform":
+            shares = _fractions("batch_shares", self.batch_shares, "'uniform' or ")
+            object.__setattr__(self, "batch_shares", shares)
+            if self.algo not in HAS_EXECUTIONS and shares[0] != 1.0:
+                raise ValueError(f"batch_shares of {self.algo} must be 'uniform' or (1, 0, 0): it writes "
+                                 "no execution or outcome records")
+        if self.replay_split is not None:
+            split = _fractions("replay_split", self.replay_split)
+            if self.batch_shares != "uniform":
+                for share, frac, kind in zip(self.batch_shares, split, ("transition", "exec", "outcome")):
+                    if share > 0 and frac == 0:
+                        raise ValueError(f"replay_split holds no {kind} records but batch_shares samples them")
+            object.__setattr__(self, "replay_split", split)
+
+    @property
+    def replay_segments(self) -> tuple[int, int, int]:
+        """Records held for each kind (transition, exec, outcome); every kind keeps >= 1 slot."""
+        split = self.replay_split or ((0.5, 0.4, 0.1) if self.algo in HAS_EXECUTIONS else (1.0, 0.0, 0.0))
+        x = max(1, int(self.replay_capacity * split[1]))
+        o = max(1, int(self.replay_capacity * split[2]))
+        return max(1, self.replay_capacity - x - o), x, o
+
+    def beta_at(self, requests) -> np.ndarray:
+        """The follow-the-teacher probability after ``requests`` (array) requests of a learner."""
+        frac = np.clip(np.asarray(requests, np.float64) / (self.beta_decay * self.budget), 0.0, 1.0)
+        return (self.beta + frac * (self.beta_end - self.beta)).astype(np.float32)
 
     @property
     def task_id(self) -> int:
@@ -151,8 +262,11 @@ class Config:
         return dataclasses.replace(self, **kw)
 
     def values(self, **kw) -> "Values":
-        """Default Values for this algorithm (its paper learning rate), with overrides."""
-        return Values.make(**({"lr": DEFAULT_LR[self.algo]} | kw))
+        """Default Values for this algorithm (the preset's learning rate), with overrides."""
+        return Values.make(**({"lr": _PRESET_LR[self.preset][self.algo]} | kw))
+
+    def preset_lr(self) -> float:
+        return _PRESET_LR[self.preset][self.algo]
 
 
 @struct.dataclass
@@ -163,7 +277,8 @@ class Values:
     cost_evaluate: an evaluative request (one per ended execution); lr: Adam's learning rate;
     gamma: discount; margin: the max-margin lambda; eps_talk / eps_exec: epsilon-greedy rates when
     talking / executing; eps_do: chance to open the [do] gate anyway; tau: the gate's threshold
-    on sigmoid(success logit)."""
+    on sigmoid(success logit); td_weight: the weight of the TD term in the fused loss (SPEC 6b: the
+    relative weight of J_com; 1 is SPEC 6's plain sum)."""
 
     cost_correct: jnp.ndarray = np.float32(0.01)
     cost_wrong: jnp.ndarray = np.float32(0.05)
@@ -175,6 +290,7 @@ class Values:
     eps_exec: jnp.ndarray = np.float32(0.03)
     eps_do: jnp.ndarray = np.float32(0.03)
     tau: jnp.ndarray = np.float32(0.5)
+    td_weight: jnp.ndarray = np.float32(1.0)
 
     @classmethod
     def make(cls, **kw) -> "Values":
@@ -191,5 +307,7 @@ class Values:
                 raise ValueError(f"{k} must lie in [0, 1], got {v}")
             if k == "lr" and float(v) <= 0:
                 raise ValueError(f"lr must be > 0, got {v}")
+            if k == "td_weight" and float(v) < 0:
+                raise ValueError(f"td_weight must be >= 0, got {v}")
         full = {f.name: float(f.default) for f in dataclasses.fields(cls)} | kw
         return cls(**{k: jnp.float32(v) for k, v in full.items()})

@@ -24,7 +24,8 @@ import numpy as np
 from . import checkpoint as CK
 from . import tasks as T
 from . import training as TR
-from .config import ALGOS, DEFAULT_LR, KERNEL_INITS, TEACHERS, Config, Values
+from .config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS, Config,
+                     Values, _PRESET_FIELDS, _PRESET_LR)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
@@ -63,16 +64,56 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--worlds", type=int, default=32, help="conversations per learner")
     ap.add_argument("--chunk", type=int, default=32, help="micro-steps per jitted chunk")
     ap.add_argument("--batch-size", type=int, default=128)
-    ap.add_argument("--replay-ratio", type=float, default=2.0, help="gradient samples per micro-step")
+    ap.add_argument("--replay-ratio", type=float, default=None,
+                    help="gradient samples per micro-step (default: the preset's)")
     ap.add_argument("--replay-capacity", type=int, default=1_000_000, help="records per learner")
     ap.add_argument("--kernel-init", choices=KERNEL_INITS, default="lecun_normal",
                     help="the Q-network's kernel initialiser (the SPEC leaves it open)")
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
-    g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr defaults per algorithm: "
-                              + ", ".join(f"{a} {v:g}" for a, v in DEFAULT_LR.items()) + ")")
+    p = ap.add_argument_group(
+        "SPEC 6b options (default: the --preset's value; " + "; ".join(
+            f"{name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in fields.items()) + f", lr={_lr_text(name)}"
+            for name, fields in _PRESET_FIELDS.items()) + ")")
+    p.add_argument("--preset", choices=PRESETS, default="default",
+                   help="'paper': SPEC 6 read literally; 'default': the measured recipe (README Results)")
+    p.add_argument("--intention-input", choices=INTENTION_INPUTS, default=None)
+    p.add_argument("--norm", choices=NORMS, default=None)
+    p.add_argument("--imitation-loss", choices=IMITATION_LOSSES, default=None, help="hil and fil only")
+    p.add_argument("--beta", type=float, default=None, help="chance that a wrong talking decision is replaced "
+                   "by the teacher's answer (0: follow the learner, Algorithm 1; 1: follow the teacher)")
+    p.add_argument("--beta-end", type=float, default=None, help="beta at the end of its linear schedule")
+    p.add_argument("--beta-decay", type=float, default=None, help="fraction of the budget over which beta "
+                   "goes from --beta to --beta-end")
+    p.add_argument("--td-corrected", choices=("yes", "no"), default=None,
+                   help="whether corrected decisions enter the TD term")
+    p.add_argument("--grad-clip", type=float, default=None, help="global gradient-norm clip (0: none)")
+    p.add_argument("--batch-shares", default=None, metavar="uniform|T,X,O",
+                   help="'uniform' or the fractions of transition, exec and outcome records per batch")
+    p.add_argument("--target-every", type=int, default=1000, help="updates between target-network copies")
+    g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr: the preset's, see above)")
     for name, flag in VALUE_FLAGS.items():
         g.add_argument(f"--{flag}", dest=name, type=float, default=None)
     return ap
+
+
+def _fmt(v):
+    return ",".join(f"{x:g}" for x in v) if isinstance(v, tuple) else (f"{v:g}" if isinstance(v, float) else str(v))
+
+
+def _lr_text(preset):
+    lrs = _PRESET_LR[preset]
+    if len(set(lrs.values())) == 1:
+        return f"{next(iter(lrs.values())):g}"
+    return " ".join(f"{a} {v:g}" for a, v in lrs.items())
+
+
+def _shares(text):
+    if text is None or text == "uniform":
+        return text
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise RunError(f"--batch-shares must be 'uniform' or three comma-separated fractions, got {text!r}") from None
 
 
 def build(args) -> tuple[Config, Values, dict]:
@@ -97,7 +138,12 @@ def build(args) -> tuple[Config, Values, dict]:
                         n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch_size,
                         replay_ratio=args.replay_ratio, replay_capacity=args.replay_capacity,
                         eval_every=eval_every, eval_layouts=args.eval_layouts,
-                        learning_starts=min(1000, args.replay_capacity), kernel_init=args.kernel_init)
+                        learning_starts=min(1000, args.replay_capacity), kernel_init=args.kernel_init,
+                        preset=args.preset, intention_input=args.intention_input, norm=args.norm,
+                        imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
+                        beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
+                        td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
+                        target_every=args.target_every)
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None
@@ -153,7 +199,8 @@ def pick_init(folder: str, min_success: float) -> tuple[str, dict]:
 
 
 def load_init(run: TR.Run, path: str):
-    """Start every lane of ``run`` from the policy snapshot at ``path`` (params, target, known)."""
+    """Start every lane of ``run`` from the policy snapshot at ``path`` (params, target, known
+    set and the performance teacher's rho)."""
     try:
         with np.load(path) as f:
             data = dict(f)
@@ -168,9 +215,10 @@ def load_init(run: TR.Run, path: str):
         leaves.append(jnp.broadcast_to(jnp.asarray(data[k]), leaf.shape))
     params = jax.tree_util.tree_unflatten(treedef, leaves)
     known = jnp.broadcast_to(jnp.asarray(data["known"]), run.learner.proto.known.shape)
+    rho = jnp.broadcast_to(jnp.asarray(data["rho"], jnp.float32), run.learner.proto.rho.shape)
     lr = run.learner
     run.learner = lr.replace(params=params, target=jax.tree.map(jnp.copy, params),
-                             proto=lr.proto.replace(known=known))
+                             proto=lr.proto.replace(known=known, rho=rho))
 
 
 # --- outputs ------------------------------------------------------------------------------------

@@ -38,3 +38,11 @@ def margins(q, label, legal, lam):
 def bce(logit, target):
     """Binary cross-entropy [B] of a logit against targets in [0, 1]."""
     return jnp.maximum(logit, 0) - logit * target + jnp.log1p(jnp.exp(-jnp.abs(logit)))
+
+
+def cross_entropy(q, label, legal):
+    """Softmax cross-entropy [B] of the label over the legal decisions other than [do] (the SPEC 6b
+    imitation loss of hil and fil): logsumexp_{u in legal, u != [do]} Q(s,u) - Q(s,label)."""
+    support = (legal & (jnp.arange(N_DECISIONS) != DO)) | (jnp.arange(N_DECISIONS)[None, :] == label[:, None])
+    q_label = jnp.take_along_axis(q, label[:, None], axis=1)[:, 0]
+    return jax.nn.logsumexp(jnp.where(support, q, NEG), axis=1) - q_label

@@ -95,6 +95,7 @@ class Transition:
     next_intention: jax.Array
     next_legal: jax.Array  # bool [30], [do] legal only where the gate opened
     terminal: jax.Array  # bool
+    corrected: jax.Array  # bool: the teacher's answer was applied instead of this wrong decision
 
 
 @struct.dataclass
@@ -133,6 +134,7 @@ class Emission:
     episode: EpisodeEnd
     levels: jax.Array  # int32 [4]: levels I, II, III, IV
     instructive: jax.Array  # int32 instructive requests this step
+    accepted: jax.Array  # int32 of those, decisions the teacher accepted as correct
     evaluative: jax.Array  # int32 evaluative requests this step
     rewards: jax.Array  # int32 frl reward requests this step
     cost: jax.Array  # float32 cost incurred this step
@@ -170,13 +172,14 @@ class ProtocolState:
     next_exec_id: jax.Array  # int32
     requests: jax.Array  # int32 total feedback requests
     episodes: jax.Array  # int32 finished episodes
+    beta: jax.Array  # float32 the chance that a wrong talking decision is replaced by the answer
 
 
 def _empty_transition() -> Transition:
     snap = Snapshot(jnp.zeros((R.SIZE, R.SIZE), jnp.uint8), jnp.zeros(2, jnp.int32), jnp.zeros(R.N_ITEMS, jnp.uint8))
     z, f = jnp.int32(0), jnp.array(False)
     legal = jnp.zeros(N_DECISIONS, bool)
-    return Transition(f, snap, z, legal, z, jnp.float32(0), z, f, snap, z, legal, f)
+    return Transition(f, snap, z, legal, z, jnp.float32(0), z, f, snap, z, legal, f, f)
 
 
 class Protocol(NamedTuple):
@@ -213,7 +216,6 @@ def make(config: Config) -> Protocol:
     talk_mask, exec_mask = jnp.asarray(algo.talk), jnp.asarray(algo.execute)
     tstar = jnp.asarray(t_star)
     product = jnp.asarray(T.PRODUCT)
-    follow_teacher = config.follow == "teacher"
 
     def new_conversation(w: W.WorldState) -> Conversation:
         empty = _empty_transition()
@@ -253,9 +255,12 @@ def make(config: Config) -> Protocol:
             choice = jax.random.categorical(key, jnp.where(cand, jnp.log(r), -jnp.inf))
         return jnp.where(satisfied, DONE, choice).astype(jnp.int32)
 
-    def advance(c: Conversation, u, gate, key, known, rho, values: Values):
-        """One decision of one conversation.  Returns (conversation before any reset, emission
-        without exec ids of new executions, pops for rho, started-execution flag, episode end)."""
+    def advance(c: Conversation, u, gate, key, known, rho, values: Values, beta=0.0):
+        """One decision of one conversation; a wrong talking decision is replaced by the teacher's
+        answer with probability ``beta``.  Returns (conversation before any reset, emission
+        without exec ids of new executions, pops for rho, started-execution flag, episode end,
+        the task the teacher uttered or -1)."""
+        key, k_follow = jax.random.split(key)
         w = c.world
         d = c.depth
         top, base = c.stack_task[d - 1], c.stack_base[d - 1]
@@ -278,10 +283,9 @@ def make(config: Config) -> Protocol:
         u_star = jnp.where(correct, u, teacher_choice(key, chain, length, a_star, satisfied, u, rho, d >= DEPTH))
         cost_i = jnp.where(correct, values.cost_correct, values.cost_wrong)
 
-        # 3. apply the learner's decision (or the teacher's answer with follow="teacher")
-        applied = jnp.where(ok, u, -1)
-        if follow_teacher:
-            applied = jnp.where(ask & ~correct, u_star, applied)
+        # 3. apply the learner's decision, or with probability beta the answer to a wrong one
+        corrected = ask & ~correct & (jax.random.uniform(k_follow) < beta)
+        applied = jnp.where(corrected, u_star, jnp.where(ok, u, -1))
         is_task = (applied >= 0) & (applied < T.N_TASKS)
         is_prim = (applied >= PRIM0) & (applied < DO)
         is_do, is_done = applied == DO, applied == DONE
@@ -310,7 +314,7 @@ def make(config: Config) -> Protocol:
         pending = jax.tree.map(lambda a, b: jnp.where(makes_pending, a, b), Transition(
             valid=jnp.array(True), obs=obs, intention=top, legal=legal, decision=u,
             reward=jnp.float32(reward), label=u_star, has_label=ask, next_obs=obs, next_intention=top,
-            next_legal=legal, terminal=jnp.array(False)), pending)
+            next_legal=legal, terminal=jnp.array(False), corrected=corrected), pending)
 
         # 4. the end of an execution: its instance popped, or a cap hit (then unwind from it up)
         steps2 = w2.steps
@@ -354,7 +358,8 @@ def make(config: Config) -> Protocol:
                        exec_depth=exec_depth, exec_start=exec_start, do_obs=do_obs, do_intention=do_intention,
                        pending=pending, decisions=decisions, requests=requests, cost=ep_cost)
         emission = Emission(transition=out_t, exec=exec_rec, outcome=outcome, episode=episode,
-                            levels=levels.astype(jnp.int32), instructive=instructive, evaluative=evaluative,
+                            levels=levels.astype(jnp.int32), instructive=instructive,
+                            accepted=(ask & correct).astype(jnp.int32), evaluative=evaluative,
                             rewards=rewards, cost=jnp.float32(cost))
         pops = (stack_task, pop_mask, sat_all)
         taught = jnp.where(ask & (u_star < T.N_TASKS), u_star, -1)
@@ -367,7 +372,7 @@ def make(config: Config) -> Protocol:
         conv = jax.vmap(new_conversation)(start)
         return ProtocolState(conv=conv, known=jnp.asarray(known0), rho=jnp.zeros(T.N_TASKS, jnp.float32),
                              bank=bank, cursor=jnp.int32(0), next_exec_id=jnp.int32(0), requests=jnp.int32(0),
-                             episodes=jnp.int32(0))
+                             episodes=jnp.int32(0), beta=jnp.float32(config.beta))
 
     def legal(s: ProtocolState):
         return jax.vmap(legal_one, in_axes=(0, None))(s.conv, s.known)
@@ -375,7 +380,8 @@ def make(config: Config) -> Protocol:
     def micro_step(s: ProtocolState, u, gate, key, values: Values):
         keys = jax.random.split(key, config.n_worlds)
         conv, em, (ptask, pmask, psat), started, ep_end, taught = jax.vmap(
-            advance, in_axes=(0, 0, 0, 0, None, None, None))(s.conv, u, gate, keys, s.known, s.rho, values)
+            advance, in_axes=(0, 0, 0, 0, None, None, None, None))(s.conv, u, gate, keys, s.known, s.rho, values,
+                                                                   s.beta)
         # execution ids, unique per learner
         new_ids = s.next_exec_id + jnp.cumsum(started.astype(jnp.int32)) - 1
         conv = conv.replace(exec_id=jnp.where(started, new_ids, conv.exec_id))

@@ -1,9 +1,13 @@
-"""On-device replay (SPEC 6): one ring buffer of fixed-size records holding compact states, and a
-small ring of execution outcomes looked up by execution id at sampling time.
+"""On-device replay (SPEC 6, 6b): fixed-size records holding compact states, one ring per record
+kind (three segments of one buffer), and a small ring of execution outcomes looked up by
+execution id at sampling time.
 
 Record kinds: TRANSITION (TD on costs, margin on instructive labels), EXEC (a decision inside an
 execution: self-imitation weighted by its execution's score), OUTCOME (state and intention at
 [do] with the execution's score: the success head).  Planes are rebuilt inside the update.
+
+A batch is drawn either uniformly over every stored record or with fixed shares per kind
+(SPEC 6b batch composition), so that the success head and self-imitation see data every update.
 """
 from __future__ import annotations
 
@@ -38,17 +42,34 @@ class Records:
     next_intention: jax.Array
     next_legal: jax.Array
     terminal: jax.Array  # bool
+    corrected: jax.Array  # bool (TRANSITION: the teacher's answer was applied instead)
     exec_id: jax.Array  # int32 (EXEC)
     score: jax.Array  # float32 (OUTCOME)
 
 
+KINDS = (TRANSITION, EXEC, OUTCOME)
+
+
 @struct.dataclass
 class Replay:
+    """Records [capacity] in three segments, one ring per kind (TRANSITION, EXEC, OUTCOME):
+    segment k holds slots start[k] .. start[k] + seg[k] - 1."""
+
     records: Records  # [capacity]
-    pos: jax.Array  # int32 next write slot
-    size: jax.Array  # int32 filled records
+    pos: jax.Array  # int32 [3] next write slot of each kind, within its segment
+    size: jax.Array  # int32 [3] filled records of each kind
     outcome_id: jax.Array  # int32 [outcomes] execution id held in each slot (-1 none)
     outcome_score: jax.Array  # float32 [outcomes]
+    seg: tuple = struct.field(pytree_node=False, default=(1, 1, 1))  # capacities of the segments
+
+    @property
+    def start(self) -> np.ndarray:
+        return np.concatenate([[0], np.cumsum(self.seg)[:2]]).astype(np.int32)
+
+
+def total(replay: Replay):
+    """Records held, all kinds together (int32; [L] for a batch of replays)."""
+    return replay.size.sum(-1)
 
 
 def _zeros(n):
@@ -59,14 +80,20 @@ def _zeros(n):
                    label=z((), jnp.int32), has_label=z((), bool), next_cells=z((R.SIZE, R.SIZE), jnp.uint8),
                    next_agent=z((2,), jnp.uint8), next_inventory=z((R.N_ITEMS,), jnp.uint8),
                    next_intention=z((), jnp.int32), next_legal=z((P.N_DECISIONS,), bool), terminal=z((), bool),
-                   exec_id=z((), jnp.int32), score=z((), jnp.float32))
+                   corrected=z((), bool), exec_id=z((), jnp.int32), score=z((), jnp.float32))
 
 
-def init(capacity: int, outcomes: int | None = None) -> Replay:
-    """An empty replay of ``capacity`` records and ``outcomes`` outcome slots (default capacity)."""
-    outcomes = outcomes or capacity
-    return Replay(records=_zeros(capacity), pos=jnp.int32(0), size=jnp.int32(0),
-                  outcome_id=jnp.full(outcomes, -1, jnp.int32), outcome_score=jnp.zeros(outcomes, jnp.float32))
+def init(capacity: int | tuple[int, int, int], outcomes: int | None = None) -> Replay:
+    """An empty replay: ``capacity`` is the records of each kind (transition, exec, outcome), or
+    one number for a transition-only replay (the other kinds get one slot each); ``outcomes``
+    outcome slots (default: the total capacity)."""
+    seg = (int(capacity), 1, 1) if np.ndim(capacity) == 0 else tuple(int(c) for c in capacity)
+    if len(seg) != 3 or min(seg) < 1:
+        raise ValueError(f"replay capacity needs three positive segment sizes, got {capacity!r}")
+    outcomes = outcomes or sum(seg)
+    return Replay(records=_zeros(sum(seg)), pos=jnp.zeros(3, jnp.int32), size=jnp.zeros(3, jnp.int32),
+                  outcome_id=jnp.full(outcomes, -1, jnp.int32), outcome_score=jnp.zeros(outcomes, jnp.float32),
+                  seg=seg)
 
 
 def bytes_per_record() -> int:
@@ -94,24 +121,30 @@ def from_emission(em: P.Emission) -> Records:
     oc, oa, oi = snap(o.obs)
     kind = lambda valid, k: jnp.where(valid, k, EMPTY).astype(jnp.uint8)  # noqa: E731
     trans = Records(kind(t.valid, TRANSITION), tc, ta, ti, t.intention, t.legal, t.decision, t.reward, t.label,
-                    t.has_label, nc, na, ni, t.next_intention, t.next_legal, t.terminal, i32, f32)
+                    t.has_label, nc, na, ni, t.next_intention, t.next_legal, t.terminal, t.corrected, i32, f32)
     execs = Records(kind(x.valid, EXEC), xc, xa, xi, x.intention, x.legal, x.decision, f32, i32, fls,
-                    xc, xa, xi, x.intention, nolegal, fls, x.exec_id, f32)
+                    xc, xa, xi, x.intention, nolegal, fls, fls, x.exec_id, f32)
     outs = Records(kind(o.valid, OUTCOME), oc, oa, oi, o.intention, nolegal, i32 + P.DO, f32, i32, fls,
-                   oc, oa, oi, o.intention, nolegal, fls, o.exec_id, o.score)
+                   oc, oa, oi, o.intention, nolegal, fls, fls, o.exec_id, o.score)
     return jax.tree.map(lambda *a: jnp.concatenate(a), trans, execs, outs)
 
 
 def insert(replay: Replay, recs: Records, outcome_ids=None, outcome_scores=None, outcome_valid=None) -> Replay:
-    """Write the non-empty ``recs`` into the ring (in order, wrapping) and the given outcomes
-    into the outcome ring (slot = id mod size)."""
-    cap = replay.records.kind.shape[0]
-    valid = recs.kind != EMPTY
-    offset = jnp.cumsum(valid.astype(jnp.int32)) - 1
-    n = jnp.sum(valid.astype(jnp.int32))
-    # A batch larger than the ring keeps its newest ``cap`` records.
-    keep = valid & (offset >= n - cap)
-    slot = jnp.where(keep, (replay.pos + offset) % cap, cap)  # cap: out of bounds, dropped
+    """Write the non-empty ``recs`` into the ring of their kind (in order, wrapping) and the given
+    outcomes into the outcome ring (slot = id mod size)."""
+    total_cap = replay.records.kind.shape[0]
+    slot = jnp.full(recs.kind.shape, total_cap, jnp.int32)  # total_cap: out of bounds, dropped
+    pos, size = [], []
+    for k, kind in enumerate(KINDS):
+        cap, start = replay.seg[k], int(replay.start[k])
+        valid = recs.kind == kind
+        offset = jnp.cumsum(valid.astype(jnp.int32)) - 1
+        n = jnp.sum(valid.astype(jnp.int32))
+        # A batch larger than the ring keeps its newest ``cap`` records.
+        keep = valid & (offset >= n - cap)
+        slot = jnp.where(keep, start + (replay.pos[k] + offset) % cap, slot)
+        pos.append((replay.pos[k] + n) % cap)
+        size.append(jnp.minimum(replay.size[k] + n, cap))
     records = jax.tree.map(lambda buf, new: buf.at[slot].set(new, mode="drop"), replay.records, recs)
     out_id, out_score = replay.outcome_id, replay.outcome_score
     if outcome_ids is not None:
@@ -119,8 +152,8 @@ def insert(replay: Replay, recs: Records, outcome_ids=None, outcome_scores=None,
         oslot = jnp.where(outcome_valid, outcome_ids % m, m)
         out_id = out_id.at[oslot].set(outcome_ids, mode="drop")
         out_score = out_score.at[oslot].set(outcome_scores, mode="drop")
-    return replay.replace(records=records, pos=(replay.pos + n) % cap, size=jnp.minimum(replay.size + n, cap),
-                          outcome_id=out_id, outcome_score=out_score)
+    return replay.replace(records=records, pos=jnp.stack(pos), size=jnp.stack(size), outcome_id=out_id,
+                          outcome_score=out_score)
 
 
 def insert_emission(replay: Replay, em: P.Emission) -> Replay:
@@ -135,8 +168,29 @@ def exec_weight(replay: Replay, exec_id):
     return jnp.where(replay.outcome_id[slot] == exec_id, replay.outcome_score[slot], 0.0)
 
 
-def sample(replay: Replay, key, batch: int):
-    """``batch`` records drawn uniformly from the filled part, and their self-imitation weights."""
-    idx = jax.random.randint(key, (batch,), 0, jnp.maximum(replay.size, 1))
+def share_counts(batch: int, shares) -> tuple[int, int, int]:
+    """Records of each kind in a batch of ``batch`` with fixed ``shares`` (rounded; the remainder
+    goes to the kind with the largest share)."""
+    n = [int(round(batch * s)) for s in shares]
+    n[int(np.argmax(shares))] += batch - sum(n)
+    return tuple(n)
+
+
+def sample(replay: Replay, key, batch: int, shares=None):
+    """``batch`` records and their self-imitation weights.  ``shares`` None: uniform over every
+    stored record; else fixed (transition, exec, outcome) fractions, each part uniform over its
+    kind (a kind with no records yet gives EMPTY records, which every loss term ignores)."""
+    start = jnp.asarray(replay.start)
+    if shares is None:
+        g = jax.random.randint(key, (batch,), 0, jnp.maximum(total(replay), 1))
+        ends = jnp.cumsum(replay.size)
+        k = jnp.sum(g[:, None] >= ends[None, :], axis=1).clip(0, 2)
+        idx = start[k] + g - (ends - replay.size)[k]
+    else:
+        parts = []
+        for k, (n, key_k) in enumerate(zip(share_counts(batch, shares), jax.random.split(key, 3))):
+            if n:
+                parts.append(start[k] + jax.random.randint(key_k, (n,), 0, jnp.maximum(replay.size[k], 1)))
+        idx = jnp.concatenate(parts)
     recs = jax.tree.map(lambda a: a[idx], replay.records)
     return recs, exec_weight(replay, recs.exec_id)

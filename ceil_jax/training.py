@@ -28,6 +28,7 @@ import optax
 from flax import struct
 
 from . import losses as L
+from . import heldout as HO
 from . import network as N
 from . import protocol as P
 from . import replay as RB
@@ -53,8 +54,12 @@ LOSS_TERMS = {
     "frl": Terms(True, False, False, False),
 }
 LOSS_NAMES = ("td", "margin", "self_imitation", "success", "total")
+# Diagnostics computed with the losses of every update (not trained): the spread of Q over the
+# legal decisions (max - min, mean over labelled transitions) and the share of each record kind in
+# the batch (EMPTY records, drawn from a kind with nothing stored yet, are in none).
+DIAG_NAMES = ("q_spread", "batch_transition", "batch_exec", "batch_outcome")
 STAT_NAMES = ("episodes", "successes", "episode_requests", "episode_cost", "episode_steps", "requests",
-              "instructive", "evaluative", "micro_steps")
+              "instructive", "evaluative", "micro_steps", "accepted")
 
 
 @struct.dataclass
@@ -74,10 +79,11 @@ def _top(conv):
     return jnp.take_along_axis(conv.stack_task, (conv.depth - 1)[..., None], axis=-1)[..., 0]
 
 
-def choose(q, logit, legal, executing, values: Values, eps, key, *, gated: bool, greedy: bool = False):
-    """Decisions [B] from Q-values [B, 30] over the legal mask [B, 30]: greedy, with epsilon-greedy
-    exploration (``eps`` [B]) and, for gated algorithms, [do] only where sigmoid(logit) >= tau or
-    (exploring the gate) with probability eps_do.  Returns (u int32 [B], gate bool [B])."""
+def choose(q, logit, legal, values: Values, eps, key, *, gated: bool, greedy: bool = False):
+    """Decisions [B] from Q-values [B, 30] over the legal mask [B, 30] (SPEC 6): for gated
+    algorithms [do] is *taken* wherever it is legal and the gate opens (sigmoid(logit) >= tau, or
+    with probability eps_do when exploring); otherwise the choice excludes [do] and is greedy on
+    Q with epsilon-greedy exploration (``eps`` [B]).  Returns (u int32 [B], gate bool [B])."""
     k_gate, k_rand, k_eps = jax.random.split(key, 3)
     b = q.shape[0]
     if gated:
@@ -86,38 +92,50 @@ def choose(q, logit, legal, executing, values: Values, eps, key, *, gated: bool,
             gate = gate | (jax.random.uniform(k_gate, (b,)) < values.eps_do)
     else:
         gate = jnp.zeros(b, bool)
-    mask = legal & ((jnp.arange(P.N_DECISIONS) != P.DO)[None, :] | gate[:, None])
-    best = jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1)
-    if greedy:
-        return best.astype(jnp.int32), gate
-    rand = jax.random.categorical(k_rand, jnp.where(mask, 0.0, -jnp.inf), axis=-1)
-    u = jnp.where(jax.random.uniform(k_eps, (b,)) < eps, rand, best)
+    mask = legal & (jnp.arange(P.N_DECISIONS) != P.DO)[None, :]
+    u = jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1)
+    if not greedy:
+        rand = jax.random.categorical(k_rand, jnp.where(mask, 0.0, -jnp.inf), axis=-1)
+        u = jnp.where(jax.random.uniform(k_eps, (b,)) < eps, rand, u)
+    u = jnp.where(gate & legal[:, P.DO], P.DO, u)
     return u.astype(jnp.int32), gate
 
 
-def lane_losses_for(terms: Terms):
+def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: bool = True):
     """The fused loss of one lane's batch for an algorithm's ``terms``:
     ``(q [B,30], logit [B], q_next_target [B,30], records, self-imitation weight [B], values) ->
-    [td, margin, self_imitation, success, total]``; every term is a mean over the records it
-    applies to (TRANSITION for TD; labelled TRANSITION for the margin; EXEC, weighted by its
-    execution's score, for self-imitation; OUTCOME for the success head)."""
+    [td, margin, self_imitation, success, total, *DIAG_NAMES]``; every term is a mean over the
+    records it applies to (TRANSITION for TD, without corrected decisions unless
+    ``td_corrected``; labelled TRANSITION for the imitation term, the margin or with
+    ``imitation_loss='ce'`` softmax cross-entropy; EXEC, weighted by its execution's score, for
+    self-imitation; OUTCOME for the success head).  total = td_weight * td + the others."""
 
     def lane_losses(q, logit, q_next, recs, weight, v: Values):
-        """Loss terms [5] of one lane's batch."""
+        """Loss terms [5] and diagnostics [4] of one lane's batch."""
         kind = recs.kind
         is_t, is_x, is_o = kind == RB.TRANSITION, kind == RB.EXEC, kind == RB.OUTCOME
+        labelled = is_t & recs.has_label
         zero = jnp.float32(0)
+        td_on = is_t if td_corrected else is_t & ~recs.corrected
         td = L.masked_mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
-                           is_t) if terms.td else zero
-        margin = L.masked_mean(L.margins(q, recs.label, recs.legal, v.margin), is_t & recs.has_label) \
-            if terms.margin else zero
+                           td_on) if terms.td else zero
+        if not terms.margin:
+            margin = zero
+        elif imitation_loss == "ce":
+            margin = L.masked_mean(L.cross_entropy(q, recs.label, recs.legal), labelled)
+        else:
+            margin = L.masked_mean(L.margins(q, recs.label, recs.legal, v.margin), labelled)
         if terms.self_imitation:
             si = jnp.sum(jnp.where(is_x, weight * L.margins(q, recs.decision, recs.legal, v.margin), 0.0)) \
                 / jnp.maximum(jnp.sum(is_x.astype(jnp.float32)), 1.0)
         else:
             si = zero
         succ = L.masked_mean(L.bce(logit, recs.score), is_o) if terms.success else zero
-        return jnp.stack([td, margin, si, succ, td + margin + si + succ])
+        no_do = recs.legal & (jnp.arange(P.N_DECISIONS) != P.DO)
+        spread = jnp.max(jnp.where(no_do, q, L.NEG), 1) - jnp.min(jnp.where(no_do, q, -L.NEG), 1)
+        f32 = lambda x: jnp.mean(x.astype(jnp.float32))  # noqa: E731
+        return jnp.stack([td, margin, si, succ, v.td_weight * td + margin + si + succ,
+                          L.masked_mean(spread, labelled & jnp.any(no_do, 1)), f32(is_t), f32(is_x), f32(is_o)])
 
     return lane_losses
 
@@ -131,12 +149,13 @@ class Trainer(NamedTuple):
     act: Callable
     update: Callable
     sync_target: Callable
-    evaluate: Callable  # (learner, lane) -> (success rate, success [n])
+    evaluate: Callable  # (learner, values, lane) -> (success rate, success [n])
+    heldout: Callable  # (learner, lane) -> (navigation accuracy, other accuracy) on expert-labelled states
 
 
 # Fields that only steer the Python driver; they never change a compiled program.
 DRIVER_FIELDS = ("budget", "seeds", "replay_ratio", "learning_starts", "target_every", "eval_every",
-                 "frl_eps_start", "frl_eps_end", "frl_eps_fraction")
+                 "frl_eps_start", "frl_eps_end", "frl_eps_fraction", "beta", "beta_end", "beta_decay")
 
 
 def program_config(config: Config) -> Config:
@@ -155,8 +174,11 @@ def make_train(config: Config, lanes: int | None = None) -> Trainer:
 def _build(config: Config, lanes: int) -> Trainer:
     proto = P.make(config)
     algo, terms = proto.algo, LOSS_TERMS[config.algo]
-    net = N.QNetwork(kernel_init=config.kernel_init)
+    net = N.QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm)
     adam = optax.scale_by_adam()
+    if config.grad_clip > 0:  # per learner: the update is vmapped over lanes
+        adam = optax.chain(optax.clip_by_global_norm(config.grad_clip), adam)
+    shares = None if config.batch_shares == "uniform" else config.batch_shares
     n_worlds, chunk, batch = config.n_worlds, config.chunk, config.batch_size
     vmap_lanes = config.lane_map == "vmap"
 
@@ -174,7 +196,7 @@ def _build(config: Config, lanes: int) -> Trainer:
         k_net, k_proto, k_run = jax.random.split(key, 3)
         params = net.init(k_net, *N.dummy_inputs())["params"]
         return Learner(params=params, target=params, opt_state=adam.init(params), proto=proto.init(k_proto),
-                       replay=RB.init(config.replay_capacity), key=k_run, updates=jnp.int32(0))
+                       replay=RB.init(config.replay_segments), key=k_run, updates=jnp.int32(0))
 
     @jax.jit
     def init(keys, values):
@@ -185,7 +207,9 @@ def _build(config: Config, lanes: int) -> Trainer:
         return jax.tree.map(lambda a, b: jnp.where(active.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
 
     @functools.partial(jax.jit, donate_argnums=(0,))
-    def act(learner: Learner, values: Values, eps_frl, active):
+    def act(learner: Learner, values: Values, eps_frl, beta, active):
+        """``eps_frl`` [L, 1]: frl's exploration rate; ``beta`` [L]: the follow-the-teacher
+        probability for this chunk."""
         keys = jax.vmap(lambda k: jax.random.split(k, 3))(learner.key)  # [L, 3, 2]
         next_key, k_roll, k_bank = keys[:, 0], keys[:, 1], keys[:, 2]
 
@@ -200,13 +224,12 @@ def _build(config: Config, lanes: int) -> Trainer:
             else:
                 eps = jnp.where(conv.executing, values.eps_exec[:, None], values.eps_talk[:, None])
             ks = jax.vmap(jax.random.split)(k)
-            u, gate = jax.vmap(functools.partial(choose, gated=algo.gated))(
-                q, logit, legal, conv.executing, values, eps, ks[:, 0])
+            u, gate = jax.vmap(functools.partial(choose, gated=algo.gated))(q, logit, legal, values, eps, ks[:, 0])
             ps, em = jax.vmap(proto.micro_step)(ps, u, gate, ks[:, 1], values)
             return ps, em
 
         step_keys = jax.vmap(lambda k: jax.random.split(k, chunk))(k_roll).transpose(1, 0, 2)  # [chunk, L, 2]
-        ps, em = jax.lax.scan(body, learner.proto, step_keys)
+        ps, em = jax.lax.scan(body, learner.proto.replace(beta=beta), step_keys)
         em = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), em)  # [L, chunk, B, ...]
         # inactive lanes (budget spent) keep their state and write nothing
         em = em.replace(transition=em.transition.replace(valid=em.transition.valid & active[:, None, None]),
@@ -222,16 +245,18 @@ def _build(config: Config, lanes: int) -> Trainer:
             f32(ev).sum((1, 2)), f32(ev & ep.success).sum((1, 2)), jnp.where(ev, f32(ep.requests), 0).sum((1, 2)),
             jnp.where(ev, ep.cost, 0).sum((1, 2)), jnp.where(ev, f32(ep.steps), 0).sum((1, 2)),
             f32(em.instructive + em.evaluative + em.rewards).sum((1, 2)), f32(em.instructive).sum((1, 2)),
-            f32(em.evaluative).sum((1, 2)), jnp.full(lanes, chunk * n_worlds, jnp.float32)], axis=1)
+            f32(em.evaluative).sum((1, 2)), jnp.full(lanes, chunk * n_worlds, jnp.float32),
+            f32(em.accepted).sum((1, 2))], axis=1)
+        stats = jnp.where(active[:, None], stats, 0.0)  # a lane past its budget adds nothing
         levels = jnp.where(active[:, None], em.levels.sum((1, 2)), 0)
         return learner.replace(proto=ps, replay=replay, key=next_key), (stats, levels)
 
-    lane_losses = lane_losses_for(terms)
+    lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected)
 
     @functools.partial(jax.jit, donate_argnums=(0,))
     def update(learner: Learner, values: Values, active):
         keys = jax.vmap(jax.random.split)(learner.key)
-        recs, weight = jax.vmap(functools.partial(RB.sample, batch=batch))(learner.replay, keys[:, 1])
+        recs, weight = jax.vmap(functools.partial(RB.sample, batch=batch, shares=shares))(learner.replay, keys[:, 1])
         grid = planes(recs.cells, recs.agent.astype(jnp.int32))
         if terms.td:
             q_next, _ = net_lanes(learner.target, planes(recs.next_cells, recs.next_agent.astype(jnp.int32)),
@@ -242,8 +267,8 @@ def _build(config: Config, lanes: int) -> Trainer:
 
         def loss_fn(params):
             q, logit = net_lanes(params, grid, recs.inventory, recs.intention)
-            terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values)  # [L, 5]
-            return terms_[:, -1].sum(), terms_
+            terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values)  # [L, 9]
+            return terms_[:, len(LOSS_NAMES) - 1].sum(), terms_
 
         grads, terms_ = jax.grad(loss_fn, has_aux=True)(learner.params)
         step, opt_state = jax.vmap(adam.update)(grads, learner.opt_state)
@@ -262,7 +287,7 @@ def _build(config: Config, lanes: int) -> Trainer:
         params, values = pv
         q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
                              conv.world.inventory, _top(conv))
-        return choose(q, logit, legal, conv.executing, values, jnp.zeros(q.shape[0]), key, gated=algo.gated, greedy=True)
+        return choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, gated=algo.gated, greedy=True)
 
     evaluator = P.make_evaluator(proto, greedy_policy, config.eval_layouts)
     eval_keys = P.eval_keys(config.eval_seed, config.eval_layouts)
@@ -273,7 +298,22 @@ def _build(config: Config, lanes: int) -> Trainer:
         rate, ok, _ = evaluator(pv, learner.proto.known[lane], eval_keys, jax.random.PRNGKey(config.eval_seed))
         return rate, ok
 
-    return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, init=init, act=act, update=update, sync_target=sync_target, evaluate=evaluate)
+    heldout_set = []  # built on first use: (cells, agent, inventory, intention, legal, correct, nav)
+
+    @jax.jit
+    def heldout_accuracy(params, cells, agent, inventory, intention, legal, correct, nav):
+        q, _ = net.apply({"params": params}, jax.vmap(W.planes)(cells, agent), inventory, intention)
+        choice = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=-1)
+        hit = jnp.take_along_axis(correct, choice[:, None], axis=1)[:, 0]
+        return L.masked_mean(hit.astype(jnp.float32), nav), L.masked_mean(hit.astype(jnp.float32), ~nav)
+
+    def heldout(learner: Learner, lane: int):
+        if not heldout_set:
+            heldout_set.extend(HO.expert_states(proto, config.heldout_states, config.eval_seed))
+        return tuple(float(x) for x in heldout_accuracy(jax.tree.map(lambda x: x[lane], learner.params), *heldout_set))
+
+    return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, init=init, act=act, update=update,
+                   sync_target=sync_target, evaluate=evaluate, heldout=heldout)
 
 
 def stack_values(values: list[Values]) -> Values:
@@ -282,9 +322,10 @@ def stack_values(values: list[Values]) -> Values:
 
 def metric_columns() -> tuple[str, ...]:
     return (("lane", "requests", "episodes", "primitive_steps", "micro_steps", "updates", "eval_success",
-             "train_success", "requests_per_episode", "cost_per_episode")
+             "train_success", "requests_per_episode", "cost_per_episode", "live_accuracy", "heldout_nav_accuracy",
+             "heldout_other_accuracy", "beta")
             + tuple(f"level_{x}" for x in ("I", "II", "III", "IV"))
-            + tuple(f"loss_{n}" for n in LOSS_NAMES)
+            + tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES
             + tuple(f"rho_{n}" for n in T.NAMES) + ("wall_s",))
 
 
@@ -316,14 +357,17 @@ class Run:
             "chunks": 0, "updates": 0, "wall_s": 0.0, "compile_s": 0.0, "init_s": time.perf_counter() - t0,
             "next_eval": [0] * self.lanes, "done": [False] * self.lanes,
             "acc_stats": np.zeros((self.lanes, len(STAT_NAMES))), "acc_levels": np.zeros((self.lanes, 4)),
-            "acc_losses": np.zeros((self.lanes, len(LOSS_NAMES))), "acc_updates": np.zeros(self.lanes),
+            "acc_losses": np.zeros((self.lanes, len(LOSS_NAMES) + len(DIAG_NAMES))), "acc_updates": np.zeros(self.lanes),
             "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))),
         }
         self.rows: list[dict] = []
 
     @staticmethod
     def lane_keys(key, lanes):
-        return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(lanes))
+        """One key per lane, from the training stream of ``key`` (disjoint from the stream whose
+        keys draw the evaluation layouts)."""
+        train = W.stream(key, "train")
+        return jax.vmap(lambda i: jax.random.fold_in(train, i))(jnp.arange(lanes))
 
     # -- the loop ---------------------------------------------------------------------------------
     def requests(self) -> np.ndarray:
@@ -340,6 +384,10 @@ class Run:
         frac = np.clip(self.requests() / (c.frl_eps_fraction * c.budget), 0.0, 1.0)
         return jnp.asarray(c.frl_eps_start + frac * (c.frl_eps_end - c.frl_eps_start), jnp.float32)
 
+    def beta(self) -> np.ndarray:
+        """The follow-the-teacher probability of each lane now (SPEC 6b schedule)."""
+        return self.config.beta_at(self.requests())
+
     def step(self):
         """One chunk: evaluations that are due, acting, and this chunk's updates."""
         c, tr = self.config, self.trainer
@@ -349,12 +397,13 @@ class Run:
         t0 = time.perf_counter()
         active = jnp.asarray(self.active())
         first = self.counters["chunks"] == 0
-        self.learner, (stats, levels) = tr.act(self.learner, self.values, self.frl_eps()[:, None], active)
+        self.learner, (stats, levels) = tr.act(self.learner, self.values, self.frl_eps()[:, None],
+                                               jnp.asarray(self.beta()), active)
         stats, levels = np.asarray(stats), np.asarray(levels)
         self.counters["acc_stats"] += stats
         self.counters["tot_stats"] += stats
         self.counters["acc_levels"] += levels
-        if int(np.min(np.asarray(self.learner.replay.size))) >= max(c.learning_starts, 1):
+        if int(np.min(np.asarray(RB.total(self.learner.replay)))) >= max(c.learning_starts, 1):
             for _ in range(self.updates_per_chunk):
                 self.learner, lterms = tr.update(self.learner, self.values, active)
                 self.counters["updates"] += 1
@@ -398,12 +447,14 @@ class Run:
                "micro_steps": int(tot[8]), "updates": int(np.asarray(self.learner.updates)[lane]),
                "eval_success": rate, "train_success": acc[1] / ep if acc[0] else float("nan"),
                "requests_per_episode": acc[2] / ep if acc[0] else float("nan"),
-               "cost_per_episode": acc[3] / ep if acc[0] else float("nan")}
+               "cost_per_episode": acc[3] / ep if acc[0] else float("nan"),
+               "live_accuracy": acc[9] / acc[6] if acc[6] else float("nan"), "beta": float(self.beta()[lane])}
+        row["heldout_nav_accuracy"], row["heldout_other_accuracy"] = self.trainer.heldout(self.learner, lane)
         lv = self.counters["acc_levels"][lane]
         for i, name in enumerate(("I", "II", "III", "IV")):
             row[f"level_{name}"] = int(lv[i])
-        for i, name in enumerate(LOSS_NAMES):
-            row[f"loss_{name}"] = self.counters["acc_losses"][lane, i] / nupd if nupd else float("nan")
+        for i, name in enumerate(tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES):
+            row[name] = self.counters["acc_losses"][lane, i] / nupd if nupd else float("nan")
         rho = np.asarray(self.learner.proto.rho[lane])
         for i, name in enumerate(T.NAMES):
             row[f"rho_{name}"] = float(rho[i])

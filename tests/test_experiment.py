@@ -167,3 +167,40 @@ def test_run_py_help_and_plot_py(pretrained, tmp_path):
                        capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     assert sorted(os.listdir(figs)) == ["levels_scratch_bake_pork_top_down.png", "success_scratch_bake_pork_top_down.png"]
+
+
+def test_load_init_loads_parameters_known_set_and_rho(pretrained):
+    """The last policy snapshot of the pre-trained run (after its updates, so it differs from a
+    fresh network) is what every lane of the new run starts from: parameters, target, the known
+    set and the performance teacher's rho."""
+    import jax
+    import numpy as np
+
+    from ceil_jax import Config
+    folder = os.path.join(pretrained, "checkpoints", "evals")
+    entries = [json.loads(line) for line in open(os.path.join(folder, "index.jsonl"))]
+    last = max(entries, key=lambda e: e["requests"])
+    data = dict(np.load(os.path.join(folder, last["file"])))
+    cfg = Config(algo="ceil", teacher="performance", n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096,
+                 eval_layouts=4, seeds=2)
+    run = TR.Run(cfg, jax.random.PRNGKey(42))
+    fresh = jax.tree.map(np.array, run.learner.params)
+    # make the snapshot's known set and rho differ from a fresh learner's for sure
+    data["known"] = ~np.asarray(run.learner.proto.known[0])
+    data["rho"] = np.linspace(0.1, 0.9, data["rho"].shape[0]).astype(np.float32)
+    path = os.path.join(str(os.path.dirname(pretrained)), "edited_snapshot.npz")
+    np.savez(path, **data)
+    EX.load_init(run, path)
+    flat, _ = jax.tree_util.tree_flatten_with_path(run.learner.params)
+    differs = 0
+    for (p, leaf), old in zip(flat, jax.tree.leaves(fresh)):
+        want = data["params/" + jax.tree_util.keystr(p)]
+        for lane in range(2):
+            np.testing.assert_array_equal(np.asarray(leaf[lane]), want)
+        differs += not np.array_equal(want, old[0])
+    assert differs > 0  # the snapshot is not a fresh initialisation
+    for a, b in zip(jax.tree.leaves(run.learner.target), jax.tree.leaves(run.learner.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for lane in range(2):
+        np.testing.assert_array_equal(np.asarray(run.learner.proto.known[lane]), data["known"])
+        np.testing.assert_allclose(np.asarray(run.learner.proto.rho[lane]), data["rho"])

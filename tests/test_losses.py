@@ -5,6 +5,9 @@ import pytest
 
 from ceil_jax import losses as L
 from ceil_jax import protocol as P
+from ceil_jax import replay as RB
+from ceil_jax import training as TR
+from ceil_jax.config import Config
 
 
 def q_row(values):
@@ -72,9 +75,6 @@ def test_masked_mean_ignores_masked_out_records():
 def test_lane_losses_mask_terms_by_record_kind_and_algorithm(algo):
     """The fused loss of one batch: changing a record that a term does not apply to leaves that
     term unchanged; terms an algorithm does not train are exactly zero."""
-    from ceil_jax import replay as RB
-    from ceil_jax import training as TR
-    from ceil_jax.config import Config
     tr_terms = TR.LOSS_TERMS[algo]
     n = 4
     rng = np.random.default_rng(0)
@@ -112,5 +112,52 @@ def test_lane_losses_mask_terms_by_record_kind_and_algorithm(algo):
 
 
 def _lane_losses(algo):
-    from ceil_jax import training as TR
     return TR.lane_losses_for(TR.LOSS_TERMS[algo])
+
+
+def test_cross_entropy_by_hand():
+    """Softmax cross-entropy over the legal decisions other than [do]: with legal {0, 1, [do]} and
+    Q = (1, 2, ..., [do] = 50), the loss of label 0 is log(e^1 + e^2) - 1."""
+    q = jnp.zeros((2, P.N_DECISIONS)).at[:, 0].set(1.0).at[:, 1].set(2.0).at[:, P.DO].set(50.0)
+    legal = jnp.zeros((2, P.N_DECISIONS), bool).at[:, [0, 1, P.DO]].set(True)
+    out = np.asarray(L.cross_entropy(q, jnp.asarray([0, 1]), legal))
+    np.testing.assert_allclose(out, [np.log(np.e + np.e ** 2) - 1, np.log(np.e + np.e ** 2) - 2], rtol=1e-6)
+
+
+def _two_transitions(corrected):
+    n = 2
+    recs = RB._zeros(n).replace(
+        kind=jnp.full(n, RB.TRANSITION, jnp.uint8), legal=jnp.ones((n, P.N_DECISIONS), bool),
+        next_legal=jnp.ones((n, P.N_DECISIONS), bool), decision=jnp.asarray([1, 2]), label=jnp.asarray([3, 4]),
+        has_label=jnp.ones(n, bool), reward=jnp.asarray([-0.01, -0.05]), terminal=jnp.ones(n, bool),
+        corrected=jnp.asarray(corrected))
+    q = jnp.zeros((n, P.N_DECISIONS)).at[0, 1].set(1.0).at[1, 2].set(3.0)
+    return q, recs
+
+
+def test_corrected_decisions_stay_out_of_td_but_keep_their_margin():
+    """td_corrected=False: a corrected decision's TD error is left out (record 1 here, whose
+    squared error is (3 + 0.05)^2), its margin is kept; td_weight scales TD in the total."""
+    q, recs = _two_transitions([False, True])
+    values = Config(algo="ceil").values()
+    z = jnp.zeros((2, P.N_DECISIONS))
+    both = np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["ceil"], td_corrected=True)(q, jnp.zeros(2), z, recs,
+                                                                                 jnp.zeros(2), values))
+    kept = np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["ceil"], td_corrected=False)(q, jnp.zeros(2), z, recs,
+                                                                                  jnp.zeros(2), values))
+    assert both[0] == pytest.approx(((1 + 0.01) ** 2 + (3 + 0.05) ** 2) / 2, rel=1e-5)
+    assert kept[0] == pytest.approx((1 + 0.01) ** 2, rel=1e-5)
+    assert kept[1] == both[1] > 0  # the margin sees both records
+    half = np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["ceil"], td_corrected=False)(
+        q, jnp.zeros(2), z, recs, jnp.zeros(2), values.replace(td_weight=jnp.float32(0.5))))
+    assert half[4] == pytest.approx(0.5 * kept[0] + kept[1] + kept[2] + kept[3], rel=1e-6)
+
+
+def test_hil_with_cross_entropy_uses_it_as_its_imitation_term():
+    q, recs = _two_transitions([False, False])
+    values = Config(algo="hil").values()
+    z = jnp.zeros((2, P.N_DECISIONS))
+    out = np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["hil"], imitation_loss="ce")(q, jnp.zeros(2), z, recs,
+                                                                                  jnp.zeros(2), values))
+    expect = np.mean(np.asarray(L.cross_entropy(q, recs.label, recs.legal)))
+    assert out[1] == pytest.approx(expect, rel=1e-6) and out[0] == 0.0

@@ -1,5 +1,5 @@
 """The protocol (SPEC 4-5) on scripted policies: hand-counted requests and costs on a hand-built
-corridor layout, the paper's example, follow options, the full-stack refusal and evaluation."""
+corridor layout, the paper's example, who is followed (beta), the full-stack refusal and evaluation."""
 import functools
 
 import jax
@@ -55,7 +55,9 @@ def _proto(config):
 
 
 def proto_for(**kw):
-    return _proto(Config(**kw))
+    """The protocol of Config(**kw); beta defaults to 0 here (Algorithm 1: the learner's own
+    decisions are applied), so the hand-counted scenarios do not depend on the preset."""
+    return _proto(Config(**({"beta": 0.0} | kw)))
 
 
 POLICIES = {"talker": Pol.oracle_talker(), "flat_talker": Pol.oracle_talker(teacher_tasks=False),
@@ -150,10 +152,10 @@ def _one_step(proto, state, u, key=0):
     return _step(proto.config)(state, jnp.full(n, u, jnp.int32), jnp.ones(n, bool), jax.random.PRNGKey(key), VALUES)
 
 
-@pytest.mark.parametrize("follow, pushed", [("learner", "get_iron"), ("teacher", "get_coal")])
-def test_paper_example_wrong_get_iron(follow, pushed):
+@pytest.mark.parametrize("beta, pushed", [(0.0, "get_iron"), (1.0, "get_coal")])
+def test_paper_example_wrong_get_iron(beta, pushed):
     """Fresh bake_pork: the top-down teacher answers get_coal; get_iron is wrong (0.05)."""
-    proto = proto_for(follow=follow, n_worlds=2)
+    proto = proto_for(beta=beta, n_worlds=2)
     s0 = start_on(proto, corridor_world())
     s1, em = _one_step(proto, s0, N("get_iron"))
     assert np.asarray(em.instructive).tolist() == [1, 1]
@@ -199,7 +201,7 @@ def test_done_is_the_only_correct_answer_when_satisfied():
 
 
 def test_full_stack_refuses_pushes():
-    proto = proto_for(follow="teacher", n_worlds=2)
+    proto = proto_for(beta=1.0, n_worlds=2)
     s0 = start_on(proto, corridor_world())
     conv = s0.conv
     full = jnp.asarray([N("bake_pork")] + [N("get_coal")] * 7, jnp.int32)
@@ -213,7 +215,7 @@ def test_full_stack_refuses_pushes():
     assert (np.asarray(s1.conv.decisions) == 1).all() and (np.asarray(s1.conv.world.steps) == 0).all()
     assert not np.asarray(s1.conv.pending.valid).any()
     # a wrong primitive: the teacher answers what can be uttered, a* (RIGHT, toward the stone),
-    # not the chain's make_stone_pickaxe; follow="teacher" applies it
+    # not the chain's make_stone_pickaxe; beta=1 applies it
     s1, em = _one_step(proto, s0, P.PRIM0 + R.ACTION_ID["USE_4"])
     np.testing.assert_allclose(np.asarray(em.cost), 0.05)
     assert (np.asarray(s1.conv.pending.label) == P.PRIM0 + R.ACTION_ID["RIGHT"]).all()
@@ -244,3 +246,23 @@ def test_evaluation_is_deterministic_and_separates_policies():
     assert r1[0] == r2[0] and np.array_equal(r1[2], r2[2])
     assert r1[0] < 0.2
     assert (r1[2] <= proto.episode_cap).all()
+
+
+def test_beta_mixture_replaces_about_beta_of_the_wrong_decisions():
+    """DAgger's mixture (SPEC 6b): with beta = 0.3 a wrong talking decision (get_iron) is replaced
+    by the teacher's answer (get_coal) in about 30% of the worlds, and exactly those
+    transitions are marked corrected; a correct decision is never replaced, and the teacher's
+    acceptance is counted for it only.  The state's beta overrides the configured one."""
+    n = 1000
+    proto = proto_for(beta=0.0, n_worlds=n)
+    s0 = start_on(proto, corridor_world(), n=n).replace(beta=jnp.float32(0.3))
+    s1, em = _one_step(proto, s0, N("get_iron"), key=5)
+    pushed = np.asarray(s1.conv.stack_task[:, 1])
+    assert set(pushed.tolist()) == {N("get_iron"), N("get_coal")}
+    share = (pushed == N("get_coal")).mean()
+    assert abs(share - 0.3) < 0.05  # ~3.4 standard errors
+    np.testing.assert_array_equal(np.asarray(s1.conv.pending.corrected), pushed == N("get_coal"))
+    assert int(np.asarray(em.accepted).sum()) == 0 and int(np.asarray(em.instructive).sum()) == n
+    s1, em = _one_step(proto, s0, N("get_coal"), key=5)
+    assert not np.asarray(s1.conv.pending.corrected).any()
+    assert int(np.asarray(em.accepted).sum()) == n

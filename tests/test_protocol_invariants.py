@@ -31,7 +31,7 @@ from ceil_jax import protocol as P
 from ceil_jax import rules as R
 from ceil_jax import tasks as T
 from ceil_jax import world as W
-from ceil_jax.config import ALGOS, FOLLOWS, TEACHERS, Config, Values
+from ceil_jax.config import ALGOS, TEACHERS, Config, Values
 
 N = T.index
 PRIM0, DO, DONE, ND = P.PRIM0, P.DO, P.DONE, P.N_DECISIONS
@@ -463,13 +463,13 @@ def _driver(proto, policy):
 # bank_size = n_worlds: one compiled layout bank for every case (the bank wraps; layouts repeat)
 _W = dict(n_worlds=128, bank_size=128)
 RANDOM_CASES = {  # (config, policy, whether some episodes must succeed)
-    "ceil": (Config(algo="ceil", teacher="language", episode_cap=60, exec_cap=15, **_W), POL.random_policy(), False),
-    "ahil": (Config(algo="ahil", teacher="performance", follow="teacher", episode_cap=60, **_W),
+    "ceil": (Config(algo="ceil", teacher="language", beta=0.0, episode_cap=60, exec_cap=15, **_W), POL.random_policy(), False),
+    "ahil": (Config(algo="ahil", teacher="performance", beta=1.0, episode_cap=60, **_W),
              _mixed(POL.oracle_talker(), 0.5), False),
-    "hil": (Config(algo="hil", teacher="top_down", **_W), POL.random_policy(), False),  # default caps
-    "fil": (Config(algo="fil", teacher="language", follow="teacher", episode_cap=100, **_W),
+    "hil": (Config(algo="hil", teacher="top_down", beta=0.0, **_W), POL.random_policy(), False),  # default caps
+    "fil": (Config(algo="fil", teacher="language", beta=1.0, episode_cap=100, **_W),
             _mixed(POL.oracle_talker(teacher_tasks=False), 0.5), True),
-    "frl": (Config(algo="frl", teacher="top_down", **_W), _mixed(POL.oracle_executor(), 0.9), True),
+    "frl": (Config(algo="frl", teacher="top_down", beta=0.0, **_W), _mixed(POL.oracle_executor(), 0.9), True),
 }
 
 
@@ -557,7 +557,7 @@ def test_random_legal_policy_keeps_every_invariant(name):
             cmax = (np.maximum(cv[seg, 0], cv[seg, 1]) * em.instructive[seg, b]).sum() + c_eval
             assert cmin - 1e-4 <= ep.cost[e, b] <= cmax + 1e-4
             assert ne == em.outcome.valid[seg, b].sum()
-            if cfg.follow == "learner":
+            if cfg.beta == 0.0:
                 assert ep.steps[e, b] == is_prim[seg, b].sum()
             if silent:
                 assert ep.requests[e, b] == ep.steps[e, b] and ep.cost[e, b] == 0.0
@@ -636,8 +636,8 @@ def test_random_legal_policy_keeps_every_invariant(name):
         else:  # language: C plus a*
             assert np.all(np.where(sat, lab == DONE, in_c | (lab == ap))[wrong])
         assert wrong.any() and (hl & correct).any(), "weak test: no wrong or no correct decisions"
-        # what was applied: the learner's decision, or with follow="teacher" the answer to a wrong one
-        applied = np.where(wrong & (cfg.follow == "teacher"), lab, d_)
+        # what was applied: the learner's decision, or with beta=1.0 the answer to a wrong one
+        applied = np.where(wrong & (cfg.beta == 1.0), lab, d_)
         depth_before = np.concatenate([np.ones((1, B), int), after["depth"][:-1]], 0)[m, bb]
         steps_before = np.concatenate([np.zeros((1, B), int), after["steps"][:-1]], 0)[m, bb]
         go_on = hl & ~ep.valid[m, bb]
@@ -797,7 +797,22 @@ def test_micro_step_does_not_retrace():
 @pytest.mark.parametrize("kwargs, names", [
     (dict(algo="dqn"), ("dqn",) + ALGOS),
     (dict(teacher="oracle"), ("oracle",) + TEACHERS),
-    (dict(follow="both"), ("both",) + FOLLOWS),
+    (dict(beta=1.5), ("beta", "[0, 1]")),
+    (dict(beta_end=-0.1), ("beta_end", "[0, 1]")),
+    (dict(beta_decay=0.0), ("beta_decay", "(0, 1]")),
+    (dict(preset="fast"), ("fast", "default", "paper")),
+    (dict(intention_input="middle"), ("middle", "late", "early")),
+    (dict(norm="batch"), ("batch", "none", "layer")),
+    (dict(imitation_loss="l2"), ("l2", "margin", "ce")),
+    (dict(algo="ceil", imitation_loss="ce"), ("'ce'", "hil and fil", "margin")),
+    (dict(grad_clip=-1.0), ("grad_clip", ">= 0")),
+    (dict(grad_clip=float("nan")), ("grad_clip",)),
+    (dict(td_corrected="no"), ("td_corrected", "True or False")),
+    (dict(batch_shares=(0.5, 0.5)), ("batch_shares", "uniform", "three fractions")),
+    (dict(batch_shares=(0.5, 0.5, 0.5)), ("batch_shares", "summing to 1")),
+    (dict(batch_shares="even"), ("batch_shares", "uniform")),
+    (dict(algo="hil", batch_shares=(0.5, 0.25, 0.25)), ("hil", "uniform", "(1, 0, 0)")),
+    (dict(replay_split=(1.0, 0.0, 0.0), batch_shares=(0.5, 0.25, 0.25)), ("replay_split", "exec")),
     (dict(task="get_wood"), ("get_wood", "bake_pork", "bake_beef", "smelt_silver")),
     (dict(task="bake_bread"), ("bake_bread", "bake_pork", "get_wood")),
     (dict(layout="eval"), ("eval", "train", "shifted")),
@@ -847,7 +862,7 @@ def test_bad_values_are_rejected_naming_what_is_allowed(kwargs, names):
 
 
 def test_good_config_and_values_are_accepted():
-    cfg = Config(algo="hil", teacher="performance", follow="teacher", task="smelt_silver", layout="shifted",
+    cfg = Config(algo="hil", teacher="performance", beta=1.0, task="smelt_silver", layout="shifted",
                  n_worlds=3, episode_cap=5, known=["get_wood", "make_stick"])
     assert cfg.known == ("get_wood", "make_stick") and hash(cfg) == hash(cfg.replace())
     v = Values.make(cost_wrong=0.1)

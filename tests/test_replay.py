@@ -20,22 +20,22 @@ T, X, E = RB.TRANSITION, RB.EXEC, RB.EMPTY
 def test_ring_wraps_around_in_order_and_skips_empty_records():
     rb = RB.init(5, outcomes=4)
     rb = RB.insert(rb, recs([T, E, T, T], 0))  # tags 0, 2, 3 land in slots 0, 1, 2
-    assert int(rb.pos) == 3 and int(rb.size) == 3
+    assert int(rb.pos[0]) == 3 and int(rb.size[0]) == 3
     np.testing.assert_array_equal(np.asarray(rb.records.decision)[:3], [0, 2, 3])
     rb = RB.insert(rb, recs([T, T, T, T], 10))  # tags 10..13 land in slots 3, 4, 0, 1
-    assert int(rb.pos) == 2 and int(rb.size) == 5
-    np.testing.assert_array_equal(np.asarray(rb.records.decision), [12, 13, 3, 10, 11])
+    assert int(rb.pos[0]) == 2 and int(rb.size[0]) == 5
+    np.testing.assert_array_equal(np.asarray(rb.records.decision)[:5], [12, 13, 3, 10, 11])
 
 
 def test_batch_larger_than_the_ring_keeps_its_newest_records():
     rb = RB.init(3, outcomes=4)
     rb = RB.insert(rb, recs([T] * 7, 0))
-    assert int(rb.size) == 3
-    assert sorted(np.asarray(rb.records.decision).tolist()) == [4, 5, 6]
+    assert int(rb.size[0]) == 3
+    assert sorted(np.asarray(rb.records.decision)[:3].tolist()) == [4, 5, 6]
 
 
 def test_self_imitation_weight_follows_the_outcome_and_is_zero_while_pending():
-    rb = RB.init(8, outcomes=4)
+    rb = RB.init((8, 8, 2), outcomes=4)
     rb = RB.insert(rb, recs([X, X, X], 0, exec_ids=[7, 7, 9]))
     np.testing.assert_array_equal(np.asarray(RB.exec_weight(rb, jnp.asarray([7, 9]))), [0.0, 0.0])
     # execution 7 ends with score 1, execution 9 with score 0
@@ -97,7 +97,7 @@ def test_stored_labels_match_the_oracle_recomputed_from_the_stored_compact_state
     for k in jax.random.split(jax.random.PRNGKey(4), 3):
         ps, em = roll(ps, k, cfg.values(), 96)
         rep = RB.insert_emission(rep, em)
-    r = jax.tree.map(lambda x: np.asarray(x[:int(rep.size)]), rep.records)
+    r = jax.tree.map(lambda x: np.asarray(x[:int(rep.size[0])]), rep.records)  # the transition segment
     lab = (r.kind == RB.TRANSITION) & r.has_label
     assert lab.sum() > 1000
     r = jax.tree.map(lambda x: x[lab], r)
@@ -124,3 +124,58 @@ def test_stored_labels_match_the_oracle_recomputed_from_the_stored_compact_state
     grid = np.asarray(jax.vmap(W.planes)(jnp.asarray(r.cells), jnp.asarray(r.agent, jnp.int32)))
     assert (grid[..., 0].reshape(len(r.kind), -1).sum(1) == 1).all()
     np.testing.assert_array_equal(grid[np.arange(len(r.kind)), r.agent[:, 0], r.agent[:, 1], 0], 1)
+
+
+def test_each_kind_has_its_own_ring():
+    rb = RB.init((3, 2, 2), outcomes=4)
+    O = RB.OUTCOME
+    rb = RB.insert(rb, recs([T, X, O, T, X, X, T, T], 0))
+    np.testing.assert_array_equal(np.asarray(rb.size), [3, 2, 1])
+    np.testing.assert_array_equal(np.asarray(rb.pos), [1, 1, 1])
+    dec, kind = np.asarray(rb.records.decision), np.asarray(rb.records.kind)
+    # transitions 0, 3, 6, 7 in a ring of 3: 7 overwrote 0; exec 1, 4, 5 in a ring of 2: 5 overwrote 1
+    np.testing.assert_array_equal(dec[:3], [7, 3, 6])
+    np.testing.assert_array_equal(dec[3:5], [5, 4])
+    assert dec[5] == 2 and kind[6] == RB.EMPTY
+    assert (kind[:3] == T).all() and (kind[3:5] == X).all() and kind[5] == O
+    assert int(RB.total(rb)) == 6
+
+
+def test_fixed_batch_shares_hold_in_every_batch():
+    """With shares (0.5, 0.25, 0.25) a batch of 128 holds exactly 64 transitions, 32 execution
+    records and 32 outcomes, however rare a kind is in the replay; uniform sampling instead
+    follows the stored proportions (here 1000 : 100 : 10)."""
+    O = RB.OUTCOME
+    rb = RB.init((2000, 200, 20), outcomes=16)
+    rb = RB.insert(rb, recs([T] * 1000 + [X] * 100 + [O] * 10, 0))
+    for k in range(5):
+        r, _ = RB.sample(rb, jax.random.PRNGKey(k), 128, shares=(0.5, 0.25, 0.25))
+        kinds = np.asarray(r.kind)
+        assert [(kinds == x).sum() for x in (T, X, O)] == [64, 32, 32]
+        tags = np.asarray(r.decision)
+        assert (tags[kinds == T] < 1000).all() and ((tags[kinds == O] >= 1100) & (tags[kinds == O] < 1110)).all()
+    r, _ = RB.sample(rb, jax.random.PRNGKey(9), 111_000)
+    counts = np.array([(np.asarray(r.kind) == x).sum() for x in (T, X, O)]) / 111_000
+    np.testing.assert_allclose(counts, [1000 / 1110, 100 / 1110, 10 / 1110], atol=0.004)
+    assert RB.share_counts(128, (0.5, 0.25, 0.25)) == (64, 32, 32)
+    assert RB.share_counts(10, (1 / 3, 1 / 3, 1 / 3)) == (4, 3, 3) and sum(RB.share_counts(7, (0.6, 0.3, 0.1))) == 7
+
+
+def test_a_kind_with_no_records_yet_gives_empty_records():
+    rb = RB.init((100, 10, 10), outcomes=4)
+    rb = RB.insert(rb, recs([T] * 5, 0))
+    r, _ = RB.sample(rb, jax.random.PRNGKey(0), 16, shares=(0.5, 0.25, 0.25))
+    kinds = np.asarray(r.kind)
+    assert (kinds[:8] == T).all() and (kinds[8:] == RB.EMPTY).all()
+
+
+def test_outcome_weight_is_the_score_once_known():
+    """Sampled EXEC records carry their execution's score as weight: 1 for a satisfied
+    execution, 0 for a failed one, 0 while pending."""
+    rb = RB.init((4, 16, 4), outcomes=8)
+    rb = RB.insert(rb, recs([X] * 6, 0, exec_ids=[1, 1, 2, 2, 3, 3]), jnp.asarray([1, 2]), jnp.asarray([1.0, 0.0]),
+                   jnp.asarray([True, True]))
+    r, w = RB.sample(rb, jax.random.PRNGKey(3), 300, shares=(0.0, 1.0, 0.0))
+    ids, w = np.asarray(r.exec_id), np.asarray(w)
+    assert set(ids.tolist()) == {1, 2, 3}
+    np.testing.assert_array_equal(w, np.where(ids == 1, 1.0, 0.0))

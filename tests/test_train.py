@@ -11,7 +11,9 @@ import pytest
 import ceil_jax
 from ceil_jax import Config, Values
 from ceil_jax import protocol as P
+from ceil_jax import replay as RB
 from ceil_jax import training as TR
+from ceil_jax import world as W
 
 TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=96, eval_every=48, eval_layouts=4, replay_ratio=1.0,
             learning_starts=16)
@@ -111,8 +113,9 @@ def _fixed_batch_learner(algo, lanes=1):
     tr = trainer(cfg, lanes)
     run = TR.Run(cfg, jax.random.PRNGKey(3), trainer=tr)
     run.step()  # acting only (learning_starts is never reached)
-    assert int(run.learner.replay.size[0]) >= 16
-    run.learner = run.learner.replace(replay=run.learner.replay.replace(size=jnp.full(1, 16, jnp.int32)))
+    assert int(RB.total(run.learner.replay)[0]) >= 16
+    rep = run.learner.replay  # at most 16 records of each kind, the first ones written
+    run.learner = run.learner.replace(replay=rep.replace(size=jnp.minimum(rep.size, 16)))
     return cfg, tr, run
 
 
@@ -125,7 +128,7 @@ def test_updates_on_a_fixed_batch_reduce_the_loss(algo):
     losses = []
     for _ in range(30):
         learner, terms = tr.update(learner, values.replace(lr=jnp.full(1, 1e-3, jnp.float32)), active)
-        losses.append(float(terms[0, -1]))
+        losses.append(float(terms[0, TR.LOSS_NAMES.index("total")]))
     first, last = np.mean(losses[:3]), np.mean(losses[-3:])
     assert last < 0.5 * first, losses
 
@@ -188,3 +191,114 @@ def test_kernel_init_reaches_the_network():
         kernel = np.asarray(learner.params["Dense_0"]["kernel"])
         assert kernel.shape[-2:] == (1024, 256)
         assert abs(kernel.std() / std - 1) < 0.02, (name, kernel.std())
+
+
+def _choose(q, logit, legal, eps=0.0, gated=True, greedy=False, **values):
+    b = q.shape[0]
+    return TR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
+                     Values.make(**values), jnp.full(b, eps, jnp.float32), jax.random.PRNGKey(7), gated=gated,
+                     greedy=greedy)
+
+
+def test_the_gate_takes_do_and_otherwise_excludes_it():
+    """SPEC 6: [do] is taken where it is legal and sigmoid(logit) >= tau (or with probability
+    eps_do); otherwise the choice excludes [do] even where Q([do]) is the largest."""
+    b = 4
+    q = np.zeros((b, P.N_DECISIONS))
+    q[:, P.DO] = 5.0  # [do] has the highest value everywhere
+    q[:, P.PRIM0 + 2] = 1.0  # the best other decision
+    legal = np.ones((b, P.N_DECISIONS), bool)
+    legal[3, P.DO] = False  # inside an execution [do] is not legal
+    logit = np.array([3.0, -3.0, 0.0, 3.0])  # sigmoid: 0.95, 0.05, 0.5 (= tau: opens), 0.95
+    for greedy in (True, False):
+        u, gate = _choose(q, logit, legal, eps_do=0.0, greedy=greedy)
+        assert np.asarray(gate).tolist() == [True, False, True, True]
+        assert np.asarray(u).tolist() == [P.DO, P.PRIM0 + 2, P.DO, P.PRIM0 + 2]
+    # eps_do = 1 opens every gate while exploring, never in greedy evaluation
+    u, gate = _choose(q, np.full(b, -9.0), legal, eps_do=1.0)
+    assert np.asarray(u).tolist() == [P.DO] * 3 + [P.PRIM0 + 2]
+    u, gate = _choose(q, np.full(b, -9.0), legal, eps_do=1.0, greedy=True)
+    assert not np.asarray(gate).any() and (np.asarray(u) == P.PRIM0 + 2).all()
+    # algorithms without a gate never take [do]
+    u, gate = _choose(q, np.full(b, 9.0), legal, gated=False)
+    assert not np.asarray(gate).any() and (np.asarray(u) == P.PRIM0 + 2).all()
+
+
+def test_choose_explores_with_epsilon_over_the_legal_decisions_without_do():
+    n = 4000
+    q = np.zeros((n, P.N_DECISIONS))
+    q[:, 3] = 1.0
+    legal = np.zeros((n, P.N_DECISIONS), bool)
+    legal[:, [3, 7, P.PRIM0, P.DONE, P.DO]] = True
+    u, _ = _choose(q, np.full(n, -9.0), legal, eps=0.2, eps_do=0.0)
+    counts = {d: int((np.asarray(u) == d).sum()) for d in (3, 7, P.PRIM0, P.DONE, P.DO)}
+    assert counts[P.DO] == 0
+    # greedy 80%, plus a quarter of the 20% random draws over the 4 legal non-[do] decisions
+    assert abs(counts[3] / n - 0.85) < 0.03
+    for d in (7, P.PRIM0, P.DONE):
+        assert abs(counts[d] / n - 0.05) < 0.015
+    assert sum(counts.values()) == n
+
+
+def test_training_keys_and_layouts_are_disjoint_from_evaluation():
+    """Lane keys come from the training stream: no lane key is the eval stream's key, and no
+    layout a learner trains on (its first worlds and its reset bank) equals an evaluation layout."""
+    cfg = tiny(seeds=3, eval_layouts=64, bank_size=64)
+    key = jax.random.PRNGKey(0)
+    keys = np.asarray(TR.Run.lane_keys(key, 3))
+    eval_stream = np.asarray(W.stream(key, "eval"))
+    assert not any(np.array_equal(k, eval_stream) for k in keys)
+    run = TR.Run(cfg, key, trainer=trainer(cfg, 3))
+    ev = jax.vmap(W.reset, in_axes=(0, None, None))(P.eval_keys(cfg.eval_seed, cfg.eval_layouts), cfg.task_id,
+                                                    cfg.layout_params)
+    ev_maps = {(np.asarray(c).tobytes(), tuple(np.asarray(a))) for c, a in zip(ev.cells, ev.agent)}
+    ps = run.learner.proto
+    train = [(ps.conv.world.cells, ps.conv.world.agent), (ps.bank.cells, ps.bank.agent)]
+    n = 0
+    for cells, agent in train:
+        for c, a in zip(np.asarray(cells).reshape(-1, 10, 10), np.asarray(agent).reshape(-1, 2)):
+            assert (c.tobytes(), tuple(a)) not in ev_maps
+            n += 1
+    assert n == 3 * (cfg.n_worlds + 64)
+
+
+def test_a_lane_past_its_budget_writes_nothing_updates_nothing_and_adds_no_stats():
+    cfg = tiny(seeds=2)
+    tr = trainer(cfg, 2)
+    run = TR.Run(cfg, jax.random.PRNGKey(5), trainer=tr)
+    run.step()
+    run.step()
+    run.counters["done"][1] = True  # lane 1 has spent its budget
+    before = jax.tree.map(np.array, (run.learner.params, run.learner.replay.size, run.learner.proto.requests))
+    tot = run.counters["tot_stats"].copy()
+    run.step()
+    after = (run.learner.params, run.learner.replay.size, run.learner.proto.requests)
+    moved = 0
+    for a, b in zip(jax.tree.leaves(before[0]), jax.tree.leaves(after[0])):
+        np.testing.assert_array_equal(a[1], np.asarray(b)[1])  # frozen parameters
+        moved += not np.array_equal(a[0], np.asarray(b)[0])
+    assert moved > 0  # lane 0 still learns
+    np.testing.assert_array_equal(before[1][1], np.asarray(after[1])[1])  # no records written
+    assert int(before[2][1]) == int(np.asarray(after[2])[1])
+    np.testing.assert_array_equal(run.counters["tot_stats"][1], tot[1])  # no requests, steps, episodes
+    assert (run.counters["tot_stats"][0, [5, 8]] > tot[0, [5, 8]]).all()
+    assert int(np.asarray(run.learner.updates)[1]) < int(np.asarray(run.learner.updates)[0])
+
+
+def test_beta_schedule_goes_linearly_from_beta_to_beta_end():
+    cfg = tiny(beta=1.0, beta_end=0.2, beta_decay=0.5, budget=1000)
+    np.testing.assert_allclose(cfg.beta_at([0, 250, 500, 900]), [1.0, 0.6, 0.2, 0.2], rtol=1e-6)
+    assert (tiny(preset="paper").beta_at([0, 10**6]) == 0).all()
+
+
+def test_presets_resolve_the_spec_6b_fields():
+    paper = Config(preset="paper")
+    assert (paper.intention_input, paper.norm, paper.beta, paper.grad_clip, paper.batch_shares) == \
+        ("late", "none", 0.0, 0.0, "uniform")
+    assert float(paper.values().lr) == pytest.approx(5e-5) and float(Config(algo="hil", preset="paper").values().lr) \
+        == pytest.approx(1e-4)
+    d = Config()
+    assert (d.intention_input, d.norm, d.beta, d.batch_shares) == ("early", "layer", 1.0, (0.5, 0.25, 0.25))
+    assert Config(algo="hil").batch_shares == "uniform"  # hil writes transitions only
+    # an explicit field wins over the preset
+    assert Config(preset="paper", norm="layer").norm == "layer"
