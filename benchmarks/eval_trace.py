@@ -27,6 +27,7 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
     the share of episodes that ran into the primitive cap, the share of moves that undo the
     previous move, and the most frequent wrong (intention, decision) pairs."""
     proto = P.make(config)
+    net = N.for_config(config)
     n = n_layouts
     keys = P.eval_keys(config.eval_seed, n)
     worlds = jax.vmap(W.reset, in_axes=(0, None, None))(keys, config.task_id, config.layout_params)
@@ -40,7 +41,7 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
     def step(c, key):
         legal = jax.vmap(proto.legal_one, in_axes=(0, None))(c, known)
         top, base = c.stack_task[rows, c.depth - 1], c.stack_base[rows, c.depth - 1]
-        q, _ = N.apply(params, jax.vmap(W.planes)(c.world.cells, c.world.agent), c.world.inventory, top)
+        q, _ = N.apply(params, jax.vmap(W.planes)(c.world.cells, c.world.agent), c.world.inventory, top, net)
         u = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=1).astype(jnp.int32)
         chain, _, a_star, sat = jax.vmap(O.valid_chain)(c.world, top, base)
         correct = jnp.where(sat, u == P.DONE, jnp.any(chain == u[:, None], axis=1) | (u == P.PRIM0 + a_star))

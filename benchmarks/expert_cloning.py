@@ -33,7 +33,7 @@ def expert_replay(proto, cfg, ps, key, n):
     roll = jax.jit(functools.partial(P.rollout, proto, Pol.oracle_talker(), None), static_argnums=(3,))
     insert = jax.jit(RB.insert_emission)
     rep = RB.init(n + cfg.n_worlds * 64)
-    while int(rep.size) < n:
+    while int(RB.total(rep)) < n:
         key, k1, k2 = jax.random.split(key, 3)
         ps, em = roll(ps, k1, cfg.values(), 64)
         ps = proto.refresh_bank(ps, k2)
@@ -63,7 +63,9 @@ def main():
     ap.add_argument("--seed", type=int, default=0, help="key of the network initialisation")
     ap.add_argument("--trace", action="store_true", help="after the last update, trace the greedy evaluation")
     args = ap.parse_args()
-    cfg = Config(algo="hil", n_worlds=256, batch_size=args.batch, replay_capacity=args.records, eval_layouts=100)
+    # the paper network (SPEC 6): what this diagnostic measured (README "Results")
+    cfg = Config(algo="hil", preset="paper", n_worlds=256, batch_size=args.batch, replay_capacity=args.records,
+                 eval_layouts=100)
     tr = TR.make_train(cfg, 1)
     values = TR.stack_values([cfg.values(lr=args.lr)])
     learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(args.seed), 1), values)
@@ -71,9 +73,8 @@ def main():
     ps = jax.tree.map(lambda x: x[0], learner.proto)
     rep, ps, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(1), args.records)
     held, _, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(2), args.held_out)
-    held = jax.tree.map(lambda x: x[:int(held.size)], held.records)
-    rep = rep.replace(records=jax.tree.map(lambda x: x[:args.records], rep.records),
-                      pos=jnp.int32(0), size=jnp.minimum(rep.size, args.records))
+    held = jax.tree.map(lambda x: x[:int(held.size[0])], held.records)
+    rep = RB.insert(RB.init(cfg.replay_segments), jax.tree.map(lambda x: x[:int(rep.size[0])], rep.records))
     learner = learner.replace(replay=jax.tree.map(lambda x: x[None], rep))
     accuracy = jax.jit(label_accuracy)
     active = jnp.ones(1, bool)
@@ -83,7 +84,7 @@ def main():
             rate, _ = tr.evaluate(learner, values, 0)
             move_acc, other_acc = accuracy(jax.tree.map(lambda x: x[0], learner.params), held)
             print(json.dumps({"benchmark": "expert_cloning", "lr": args.lr, "batch": args.batch, "seed": args.seed, "updates": i,
-                              "gradient_samples": i * cfg.batch_size, "expert_records": int(rep.size),
+                              "gradient_samples": i * cfg.batch_size, "expert_records": int(RB.total(rep)),
                               "held_out_move_accuracy": round(float(move_acc), 4),
                               "held_out_other_accuracy": round(float(other_acc), 4),
                               "eval_success": rate, "wall_s": round(time.perf_counter() - t0, 1)}), flush=True)

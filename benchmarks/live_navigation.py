@@ -44,7 +44,7 @@ def main():
     good = shortest_moves(cells, agent, intent)
     grid = N.planes_batch(jnp.asarray(cells), jnp.asarray(agent))
     inv = jnp.zeros((grid.shape[0], 19), jnp.uint8)
-    net = N.QNetwork(kernel_init=cfg.kernel_init)
+    net = N.for_config(cfg)
 
     @jax.jit
     def measure(params):

@@ -46,10 +46,10 @@ def main():
                          "outside the SPEC")
     ap.add_argument("--trace", action="store_true", help="after the last update, trace the greedy evaluation")
     a = ap.parse_args()
-    cfg = Config(algo="hil", n_worlds=256)
+    cfg = Config(algo="hil", preset="paper", n_worlds=256)
     proto = P.make(cfg)
     rep, _, k = expert_replay(proto, cfg, proto.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1), a.records)
-    r = jax.tree.map(lambda x: x[:int(rep.size)], rep.records)
+    r = jax.tree.map(lambda x: x[:int(rep.size[0])], rep.records)  # the transition ring
     r = jax.tree.map(lambda x: x[np.asarray(r.has_label & (r.kind == RB.TRANSITION))], r)
     n = r.kind.shape[0]
     train, test = jax.tree.map(lambda x: x[:n - a.held_out], r), jax.tree.map(lambda x: x[n - a.held_out:], r)

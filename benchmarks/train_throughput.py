@@ -25,9 +25,9 @@ from ceil_jax import network as N
 from ceil_jax import training as TR
 
 
-def bare_ceilings(n_worlds, batch, lanes, repeats):
-    """Samples/s of the bare forward at [lanes x n_worlds] and update at [lanes x batch]."""
-    params = jax.vmap(N.init_params)(jax.random.split(jax.random.PRNGKey(0), lanes))
+def bare_ceilings(n_worlds, batch, lanes, repeats, net):
+    """Samples/s of the bare forward at [lanes x n_worlds] and update at [lanes x batch] of ``net``."""
+    params = jax.vmap(lambda k: N.init_params(k, net))(jax.random.split(jax.random.PRNGKey(0), lanes))
     one = lambda p, l: jax.tree.map(lambda x: x[l], p)  # noqa: E731
 
     def inputs(b, k):
@@ -36,12 +36,12 @@ def bare_ceilings(n_worlds, batch, lanes, repeats):
 
     @jax.jit
     def fwd(p, g, i, t):
-        return [N.apply(one(p, l), g[l], i[l], t[l]) for l in range(lanes)]
+        return [N.apply(one(p, l), g[l], i[l], t[l], net) for l in range(lanes)]
 
     adam = optax.adam(1e-4)
 
     def loss(p, g, i, t):
-        out = [N.apply(one(p, l), g[l], i[l], t[l]) for l in range(lanes)]
+        out = [N.apply(one(p, l), g[l], i[l], t[l], net) for l in range(lanes)]
         return sum(jnp.mean(q ** 2) + jnp.mean(s ** 2) for q, s in out)
 
     def upd(p, o, g, i, t):
@@ -82,13 +82,14 @@ def bare_ceilings(n_worlds, batch, lanes, repeats):
 
 def measure(algo, args):
     cfg = Config(algo=algo, n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch, seeds=args.seeds,
-                 replay_capacity=args.replay, learning_starts=1, replay_ratio=args.ratio)
+                 replay_capacity=args.replay, learning_starts=1, replay_ratio=args.ratio, preset=args.preset)
     run = TR.Run(cfg, jax.random.PRNGKey(0))
     tr, lanes = run.trainer, run.lanes
     active = jnp.ones(lanes, bool)
     eps = run.frl_eps()[:, None]
+    beta = jnp.asarray(run.beta())
     t0 = time.perf_counter()
-    run.learner, _ = tr.act(run.learner, run.values, eps, active)
+    run.learner, _ = tr.act(run.learner, run.values, eps, beta, active)
     jax.block_until_ready(run.learner.proto.requests)
     compile_act = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -100,7 +101,7 @@ def measure(algo, args):
     n_upd = 0
     for _ in range(args.chunks):
         t0 = time.perf_counter()
-        run.learner, _ = tr.act(run.learner, run.values, eps, active)
+        run.learner, _ = tr.act(run.learner, run.values, eps, beta, active)
         jax.block_until_ready(run.learner.proto.requests)
         act_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
@@ -131,17 +132,20 @@ def main():
     ap.add_argument("--batch", type=int, default=128)
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--ratio", type=float, default=2.0)
+    ap.add_argument("--preset", default="paper", help="the network and options of this preset (SPEC 6b)")
     ap.add_argument("--replay", type=int, default=100_000)
     ap.add_argument("--chunks", type=int, default=6)
     args = ap.parse_args()
     # The ceilings are measured before and after the trainer, each as the fastest of three
     # windows, and the higher of each pair is used; the trainer's ratios compare its fastest
     # chunk with them (the same statistic), and the mean_* ratios its mean over all chunks.
-    fwd, upd = bare_ceilings(args.worlds, args.batch, args.seeds, 10)
+    c = Config(preset=args.preset)
+    net = N.for_config(c)
+    fwd, upd = bare_ceilings(args.worlds, args.batch, args.seeds, 10, net)
     rows = []
     for algo in args.algos.split(","):
         rows.append(measure(algo, args))
-    fwd2, upd2 = bare_ceilings(args.worlds, args.batch, args.seeds, 10)
+    fwd2, upd2 = bare_ceilings(args.worlds, args.batch, args.seeds, 10, net)
     fwd, upd = max(fwd, fwd2), max(upd, upd2)
     print(json.dumps({"benchmark": "train_throughput", "what": "bare_ceiling", "jax": jax.__version__,
                       "machine": platform.machine(), "cpus": os.cpu_count(), "forward_samples_per_s": fwd,

@@ -25,21 +25,22 @@ INTENTION_INPUTS = ("late", "early")  # SPEC 6b: after the encoder only (paper) 
 NORMS = ("none", "layer")  # SPEC 6b: LayerNorm before every ReLU
 IMITATION_LOSSES = ("margin", "ce")  # SPEC 6b: the imitation loss of hil and fil
 HAS_EXECUTIONS = ("ceil", "ahil")  # algorithms that write EXEC and OUTCOME records
+UPDATE_UNITS = ("micro_step", "request")  # what replay_ratio counts gradient samples per
 
 # Presets (SPEC 6b): the values of the preset-controlled fields (those left None at construction)
 # and the learning rate.  "paper" is SPEC 6 read literally (Algorithm 1 follows the learner, the
 # intention enters after the encoder, no normalisation, uniform replay, the paper's rates);
 # "default" is the measured recipe (README "Results" gives the measurements behind it).
 PRESETS = ("default", "paper")
-_PRESET_FIELDS = {
+PRESET_FIELDS = {
     "paper": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
-                  beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0),
+                  beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
+                  update_unit="micro_step"),
     "default": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
                     beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares=(0.5, 0.25, 0.25),
-                    replay_ratio=8.0),
+                    replay_ratio=8.0, update_unit="request"),
 }
-_PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
-DEFAULT_LR = PAPER_LR  # kept for callers of the paper table
+PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
 
 # Learn-from-scratch starts with the bake_pork tree plus get_iron, a plausible wrong utterance.
 DEFAULT_KNOWN = tuple(T.NAMES[t] for t in T.subtree("bake_pork")) + ("get_iron",)
@@ -91,8 +92,9 @@ class Config:
         Executions are never corrected.
 
     Preset (SPEC 6b): ``preset`` names the values that fields left None take (PRESETS; see
-    ``_PRESET_FIELDS``): intention_input, norm, imitation_loss, beta, beta_end, beta_decay,
-    td_corrected, grad_clip, batch_shares, replay_ratio, and the learning rate of ``values()``.
+    ``PRESET_FIELDS``): intention_input, norm, imitation_loss, beta, beta_end, beta_decay,
+    td_corrected, grad_clip, batch_shares, replay_ratio, update_unit, and the learning rate of
+    ``values()``.
     """
 
     algo: str = "ceil"
@@ -147,7 +149,10 @@ class Config:
     #   grad_clip: global gradient-norm clipping per learner (0: none); batch_shares: 'uniform'
     #   (records drawn uniformly from the whole replay) or fractions (transition, exec, outcome) of
     #   each batch drawn from each record kind; replay_split: fractions of replay_capacity held for
-    #   each kind (None: all to transitions for algorithms without executions, else 0.5/0.4/0.1).
+    #   each kind (None: all to transitions for algorithms without executions, else 0.5/0.4/0.1);
+    #   update_unit: UPDATE_UNITS, replay_ratio gradient samples per micro-step (every decision,
+    #   silent ones inside executions included) or per feedback request (so the updates a budget
+    #   buys do not depend on how much the learner executes).
     intention_input: str | None = None
     norm: str | None = None
     imitation_loss: str | None = None
@@ -158,12 +163,13 @@ class Config:
     grad_clip: float | None = None
     batch_shares: tuple[float, float, float] | str | None = None
     replay_split: tuple[float, float, float] | None = None
+    update_unit: str | None = None
 
     def __post_init__(self):
         _choice("algorithm", self.algo, ALGOS)
         _choice("teacher", self.teacher, TEACHERS)
         _choice("preset", self.preset, PRESETS)
-        for name, value in _PRESET_FIELDS[self.preset].items():
+        for name, value in PRESET_FIELDS[self.preset].items():
             if getattr(self, name) is None:
                 if name == "batch_shares" and self.algo not in HAS_EXECUTIONS:
                     value = "uniform"  # only transitions are written
@@ -203,6 +209,7 @@ class Config:
 
     def _check_6b(self):
         _choice("intention_input", self.intention_input, INTENTION_INPUTS)
+        _choice("update_unit", self.update_unit, UPDATE_UNITS)
         _choice("norm", self.norm, NORMS)
         _choice("imitation_loss", self.imitation_loss, IMITATION_LOSSES)
         if self.imitation_loss == "ce" and self.algo not in ("hil", "fil"):
@@ -263,10 +270,7 @@ class Config:
 
     def values(self, **kw) -> "Values":
         """Default Values for this algorithm (the preset's learning rate), with overrides."""
-        return Values.make(**({"lr": _PRESET_LR[self.preset][self.algo]} | kw))
-
-    def preset_lr(self) -> float:
-        return _PRESET_LR[self.preset][self.algo]
+        return Values.make(**({"lr": PRESET_LR[self.preset][self.algo]} | kw))
 
 
 @struct.dataclass

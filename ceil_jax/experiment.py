@@ -24,8 +24,8 @@ import numpy as np
 from . import checkpoint as CK
 from . import tasks as T
 from . import training as TR
-from .config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS, Config,
-                     Values, _PRESET_FIELDS, _PRESET_LR)
+from .config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS,
+                     UPDATE_UNITS, Config, Values, PRESET_FIELDS, PRESET_LR)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
@@ -73,7 +73,7 @@ def parser() -> argparse.ArgumentParser:
     p = ap.add_argument_group(
         "SPEC 6b options (default: the --preset's value; " + "; ".join(
             f"{name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in fields.items()) + f", lr={_lr_text(name)}"
-            for name, fields in _PRESET_FIELDS.items()) + ")")
+            for name, fields in PRESET_FIELDS.items()) + ")")
     p.add_argument("--preset", choices=PRESETS, default="default",
                    help="'paper': SPEC 6 read literally; 'default': the measured recipe (README Results)")
     p.add_argument("--intention-input", choices=INTENTION_INPUTS, default=None)
@@ -89,6 +89,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--grad-clip", type=float, default=None, help="global gradient-norm clip (0: none)")
     p.add_argument("--batch-shares", default=None, metavar="uniform|T,X,O",
                    help="'uniform' or the fractions of transition, exec and outcome records per batch")
+    p.add_argument("--update-unit", choices=UPDATE_UNITS, default=None,
+                   help="--replay-ratio counts gradient samples per micro-step or per request")
     p.add_argument("--target-every", type=int, default=1000, help="updates between target-network copies")
     g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr: the preset's, see above)")
     for name, flag in VALUE_FLAGS.items():
@@ -101,7 +103,7 @@ def _fmt(v):
 
 
 def _lr_text(preset):
-    lrs = _PRESET_LR[preset]
+    lrs = PRESET_LR[preset]
     if len(set(lrs.values())) == 1:
         return f"{next(iter(lrs.values())):g}"
     return " ".join(f"{a} {v:g}" for a, v in lrs.items())
@@ -143,7 +145,7 @@ def build(args) -> tuple[Config, Values, dict]:
                         imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
                         beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
                         td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
-                        target_every=args.target_every)
+                        target_every=args.target_every, update_unit=args.update_unit)
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None

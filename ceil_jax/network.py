@@ -57,6 +57,11 @@ class QNetwork(nn.Module):
         return q, logit
 
 
+def for_config(config) -> QNetwork:
+    """The network a ``Config`` asks for (its kernel_init, intention_input and norm)."""
+    return QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm)
+
+
 def dummy_inputs(batch: int = 1):
     return (jnp.zeros((batch, R.SIZE, R.SIZE, W.N_PLANES), jnp.uint8), jnp.zeros((batch, R.N_ITEMS), jnp.uint8),
             jnp.zeros((batch,), jnp.int32))

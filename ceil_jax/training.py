@@ -4,7 +4,7 @@
 independent learner: a seed, or a seed x swept-values pair):
 
   init(keys [L], values [L]) -> Learner [L]
-  act(learner, values, eps_frl, active) -> (learner, stats)      a chunk of micro-steps (scan,
+  act(learner, values, eps_frl, beta, active) -> (learner, stats) a chunk of micro-steps (scan,
         forward passes only) for every world of every lane, inserted into the replay
   update(learner, values, active) -> (learner, losses)           one fused update per lane
 
@@ -155,7 +155,7 @@ class Trainer(NamedTuple):
 
 # Fields that only steer the Python driver; they never change a compiled program.
 DRIVER_FIELDS = ("budget", "seeds", "replay_ratio", "learning_starts", "target_every", "eval_every",
-                 "frl_eps_start", "frl_eps_end", "frl_eps_fraction", "beta", "beta_end", "beta_decay")
+                 "frl_eps_start", "frl_eps_end", "frl_eps_fraction", "beta", "beta_end", "beta_decay", "update_unit")
 
 
 def program_config(config: Config) -> Config:
@@ -174,7 +174,7 @@ def make_train(config: Config, lanes: int | None = None) -> Trainer:
 def _build(config: Config, lanes: int) -> Trainer:
     proto = P.make(config)
     algo, terms = proto.algo, LOSS_TERMS[config.algo]
-    net = N.QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm)
+    net = N.for_config(config)
     adam = optax.scale_by_adam()
     if config.grad_clip > 0:  # per learner: the update is vmapped over lanes
         adam = optax.chain(optax.clip_by_global_norm(config.grad_clip), adam)
@@ -358,7 +358,7 @@ class Run:
             "next_eval": [0] * self.lanes, "done": [False] * self.lanes,
             "acc_stats": np.zeros((self.lanes, len(STAT_NAMES))), "acc_levels": np.zeros((self.lanes, 4)),
             "acc_losses": np.zeros((self.lanes, len(LOSS_NAMES) + len(DIAG_NAMES))), "acc_updates": np.zeros(self.lanes),
-            "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))),
+            "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))), "update_credit": 0.0,
         }
         self.rows: list[dict] = []
 
@@ -384,6 +384,20 @@ class Run:
         frac = np.clip(self.requests() / (c.frl_eps_fraction * c.budget), 0.0, 1.0)
         return jnp.asarray(c.frl_eps_start + frac * (c.frl_eps_end - c.frl_eps_start), jnp.float32)
 
+    def updates_due(self, stats) -> int:
+        """Updates after a chunk whose statistics are ``stats`` [L, STAT_NAMES]: replay_ratio
+        gradient samples per micro-step (``updates_per_chunk``), or per request made in the chunk
+        (mean over the active lanes), with the fraction carried to the next chunk."""
+        c = self.config
+        if c.update_unit == "micro_step":
+            return self.updates_per_chunk
+        active = self.active()
+        made = float(stats[active, STAT_NAMES.index("requests")].mean()) if active.any() else 0.0
+        credit = self.counters.get("update_credit", 0.0) + c.replay_ratio * made / c.batch_size
+        n = int(credit)
+        self.counters["update_credit"] = credit - n
+        return n
+
     def beta(self) -> np.ndarray:
         """The follow-the-teacher probability of each lane now (SPEC 6b schedule)."""
         return self.config.beta_at(self.requests())
@@ -404,7 +418,7 @@ class Run:
         self.counters["tot_stats"] += stats
         self.counters["acc_levels"] += levels
         if int(np.min(np.asarray(RB.total(self.learner.replay)))) >= max(c.learning_starts, 1):
-            for _ in range(self.updates_per_chunk):
+            for _ in range(self.updates_due(stats)):
                 self.learner, lterms = tr.update(self.learner, self.values, active)
                 self.counters["updates"] += 1
                 self.counters["acc_losses"] += np.asarray(lterms) * np.asarray(active)[:, None]

@@ -134,7 +134,7 @@ def test_updates_on_a_fixed_batch_reduce_the_loss(algo):
 
 
 def test_target_network_syncs_on_schedule():
-    cfg = tiny(target_every=3, learning_starts=1)
+    cfg = tiny(target_every=3, learning_starts=1, update_unit="micro_step")
     tr = trainer(cfg, 1)
     run = TR.Run(cfg, jax.random.PRNGKey(4), trainer=tr)
     assert run.updates_per_chunk == 2
@@ -302,3 +302,20 @@ def test_presets_resolve_the_spec_6b_fields():
     assert Config(algo="hil").batch_shares == "uniform"  # hil writes transitions only
     # an explicit field wins over the preset
     assert Config(preset="paper", norm="layer").norm == "layer"
+
+
+def test_updates_per_request_follow_the_requests_made():
+    """update_unit='request': replay_ratio gradient samples per feedback request, the fraction
+    carried between chunks, so after any number of chunks the updates are exactly
+    floor(ratio * requests / batch) (learning starts with the first record); 'micro_step'
+    gives a fixed number per chunk whatever the requests."""
+    cfg = tiny(algo="ceil", learning_starts=1, replay_ratio=3.0, update_unit="request")
+    run = TR.Run(cfg, jax.random.PRNGKey(6), trainer=trainer(cfg, 1))
+    for _ in range(4):
+        run.step()
+        req = int(run.requests()[0])
+        assert run.counters["updates"] == int(3.0 * req / cfg.batch_size), (run.counters["updates"], req)
+    micro = TR.Run(cfg.replace(update_unit="micro_step"), jax.random.PRNGKey(6), trainer=trainer(cfg, 1))
+    micro.step()
+    micro.step()
+    assert micro.counters["updates"] == 2 * micro.updates_per_chunk == 2 * int(3.0 * 4 * 8 / 16)
