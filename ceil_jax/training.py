@@ -358,7 +358,7 @@ class Run:
             "next_eval": [0] * self.lanes, "done": [False] * self.lanes,
             "acc_stats": np.zeros((self.lanes, len(STAT_NAMES))), "acc_levels": np.zeros((self.lanes, 4)),
             "acc_losses": np.zeros((self.lanes, len(LOSS_NAMES) + len(DIAG_NAMES))), "acc_updates": np.zeros(self.lanes),
-            "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))), "update_credit": 0.0,
+            "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))), "update_credit": [0.0] * self.lanes,
         }
         self.rows: list[dict] = []
 
@@ -384,18 +384,19 @@ class Run:
         frac = np.clip(self.requests() / (c.frl_eps_fraction * c.budget), 0.0, 1.0)
         return jnp.asarray(c.frl_eps_start + frac * (c.frl_eps_end - c.frl_eps_start), jnp.float32)
 
-    def updates_due(self, stats) -> int:
-        """Updates after a chunk whose statistics are ``stats`` [L, STAT_NAMES]: replay_ratio
-        gradient samples per micro-step (``updates_per_chunk``), or per request made in the chunk
-        (mean over the active lanes), with the fraction carried to the next chunk."""
-        c = self.config
+    def updates_due(self, stats) -> np.ndarray:
+        """Updates of each lane (int [L]) after a chunk whose statistics are ``stats``
+        [L, STAT_NAMES]: replay_ratio gradient samples per micro-step (``updates_per_chunk``), or
+        per request the lane made in the chunk, its fraction carried to the next chunk; 0 for a
+        lane past its budget.  A lane with fewer updates due than another is masked out of the
+        extra ones (its parameters and optimizer stay), so each lane gets its own schedule."""
+        c, active = self.config, self.active()
         if c.update_unit == "micro_step":
-            return self.updates_per_chunk
-        active = self.active()
-        made = float(stats[active, STAT_NAMES.index("requests")].mean()) if active.any() else 0.0
-        credit = self.counters.get("update_credit", 0.0) + c.replay_ratio * made / c.batch_size
-        n = int(credit)
-        self.counters["update_credit"] = credit - n
+            return np.where(active, self.updates_per_chunk, 0)
+        credit = np.asarray(self.counters["update_credit"], np.float64)
+        credit = credit + c.replay_ratio * stats[:, STAT_NAMES.index("requests")] / c.batch_size
+        n = np.where(active, np.floor(credit), 0).astype(int)
+        self.counters["update_credit"] = (credit - n).tolist()
         return n
 
     def beta(self) -> np.ndarray:
@@ -418,13 +419,16 @@ class Run:
         self.counters["tot_stats"] += stats
         self.counters["acc_levels"] += levels
         if int(np.min(np.asarray(RB.total(self.learner.replay)))) >= max(c.learning_starts, 1):
-            for _ in range(self.updates_due(stats)):
-                self.learner, lterms = tr.update(self.learner, self.values, active)
+            due = self.updates_due(stats)
+            for i in range(int(due.max(initial=0))):
+                mask = due > i  # lanes that still have an update due in this chunk
+                self.learner, lterms = tr.update(self.learner, self.values, jnp.asarray(mask))
                 self.counters["updates"] += 1
-                self.counters["acc_losses"] += np.asarray(lterms) * np.asarray(active)[:, None]
-                self.counters["acc_updates"] += np.asarray(active)
-                if self.counters["updates"] % c.target_every == 0:
-                    self.learner = tr.sync_target(self.learner, active)
+                self.counters["acc_losses"] += np.asarray(lterms) * mask[:, None]
+                self.counters["acc_updates"] += mask
+                sync = mask & (np.asarray(self.learner.updates) % c.target_every == 0)
+                if sync.any():
+                    self.learner = tr.sync_target(self.learner, jnp.asarray(sync))
         jax.block_until_ready(self.learner.params)
         dt = time.perf_counter() - t0
         if first:

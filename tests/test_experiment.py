@@ -8,6 +8,7 @@ import sys
 
 import pytest
 
+from ceil_jax import checkpoint as CK
 from ceil_jax import experiment as EX
 from ceil_jax import training as TR
 
@@ -82,10 +83,12 @@ def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, m
     whole, part = str(tmp_path / "whole"), str(tmp_path / "part")
     assert run_cli(*args, "--out", whole) == 0
     real_step, calls = TR.Run.step, {"n": 0}
+    ckdir = os.path.join(part, "checkpoints", "state")
 
     def interrupted(self):
         calls["n"] += 1
-        if calls["n"] == 4:  # after the checkpoint at 64 requests, before the end
+        if CK.steps(ckdir):  # after the first checkpoint (64 requests), before the end
+            assert int(self.requests().min()) < 160
             raise KeyboardInterrupt
         return real_step(self)
 

@@ -263,12 +263,13 @@ def test_training_keys_and_layouts_are_disjoint_from_evaluation():
 
 
 def test_a_lane_past_its_budget_writes_nothing_updates_nothing_and_adds_no_stats():
-    cfg = tiny(seeds=2)
+    cfg = tiny(seeds=2, update_unit="micro_step")
     tr = trainer(cfg, 2)
     run = TR.Run(cfg, jax.random.PRNGKey(5), trainer=tr)
     run.step()
     run.step()
     run.counters["done"][1] = True  # lane 1 has spent its budget
+    updates = np.asarray(run.learner.updates).copy()
     before = jax.tree.map(np.array, (run.learner.params, run.learner.replay.size, run.learner.proto.requests))
     tot = run.counters["tot_stats"].copy()
     run.step()
@@ -282,7 +283,7 @@ def test_a_lane_past_its_budget_writes_nothing_updates_nothing_and_adds_no_stats
     assert int(before[2][1]) == int(np.asarray(after[2])[1])
     np.testing.assert_array_equal(run.counters["tot_stats"][1], tot[1])  # no requests, steps, episodes
     assert (run.counters["tot_stats"][0, [5, 8]] > tot[0, [5, 8]]).all()
-    assert int(np.asarray(run.learner.updates)[1]) < int(np.asarray(run.learner.updates)[0])
+    np.testing.assert_array_equal(np.asarray(run.learner.updates) - updates, [run.updates_per_chunk, 0])
 
 
 def test_beta_schedule_goes_linearly_from_beta_to_beta_end():
@@ -305,17 +306,21 @@ def test_presets_resolve_the_spec_6b_fields():
 
 
 def test_updates_per_request_follow_the_requests_made():
-    """update_unit='request': replay_ratio gradient samples per feedback request, the fraction
-    carried between chunks, so after any number of chunks the updates are exactly
-    floor(ratio * requests / batch) (learning starts with the first record); 'micro_step'
-    gives a fixed number per chunk whatever the requests."""
-    cfg = tiny(algo="ceil", learning_starts=1, replay_ratio=3.0, update_unit="request")
-    run = TR.Run(cfg, jax.random.PRNGKey(6), trainer=trainer(cfg, 1))
+    """update_unit='request': replay_ratio gradient samples per feedback request of each lane,
+    the fraction carried between chunks, so after any number of chunks each lane has made
+    exactly floor(ratio * its requests / batch) updates (learning starts with the first record),
+    whatever the other lane did; 'micro_step' gives a fixed number per chunk."""
+    cfg = tiny(algo="ceil", learning_starts=1, replay_ratio=3.0, update_unit="request", seeds=2)
+    values = [cfg.values(), cfg.values(eps_do=1.0)]  # lane 1 executes at every talking decision
+    run = TR.Run(cfg, jax.random.PRNGKey(6), values, trainer=trainer(cfg, 2))
     for _ in range(4):
         run.step()
-        req = int(run.requests()[0])
-        assert run.counters["updates"] == int(3.0 * req / cfg.batch_size), (run.counters["updates"], req)
-    micro = TR.Run(cfg.replace(update_unit="micro_step"), jax.random.PRNGKey(6), trainer=trainer(cfg, 1))
+        req = run.requests()
+        want = (3.0 * req / cfg.batch_size).astype(int)
+        np.testing.assert_array_equal(np.asarray(run.learner.updates), want)
+        assert run.counters["updates"] == want.max()
+    assert req[0] != req[1]
+    micro = TR.Run(cfg.replace(update_unit="micro_step", seeds=1), jax.random.PRNGKey(6), trainer=trainer(cfg, 1))
     micro.step()
     micro.step()
     assert micro.counters["updates"] == 2 * micro.updates_per_chunk == 2 * int(3.0 * 4 * 8 / 16)
