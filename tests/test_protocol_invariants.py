@@ -106,7 +106,8 @@ def _state(proto, worlds, rho=None, known=None, stack=None) -> P.ProtocolState:
         known=_known_mask(proto.config.known_tasks) if known is None else known,
         rho=jnp.zeros(T.N_TASKS, jnp.float32) if rho is None else jnp.asarray(rho, jnp.float32),
         bank=_broadcast(jax.tree.map(lambda x: x[0], worlds), 2),
-        cursor=jnp.int32(0), next_exec_id=jnp.int32(0), requests=jnp.int32(0), episodes=jnp.int32(0))
+        cursor=jnp.int32(0), next_exec_id=jnp.int32(0), requests=jnp.int32(0), episodes=jnp.int32(0),
+        beta=jnp.float32(proto.config.beta))
 
 
 _make_bank = jax.jit(W.make_bank, static_argnums=(3,))
@@ -121,7 +122,8 @@ def _fresh_state(proto, key) -> P.ProtocolState:
     bank = _make_bank(k_bank, cfg.task_id, cfg.layout_params, cfg.bank_size or 4 * cfg.n_worlds)
     return P.ProtocolState(conv=jax.vmap(proto.new_conversation)(start), known=_known_mask(cfg.known_tasks),
                            rho=jnp.zeros(T.N_TASKS, jnp.float32), bank=bank, cursor=jnp.int32(0),
-                           next_exec_id=jnp.int32(0), requests=jnp.int32(0), episodes=jnp.int32(0))
+                           next_exec_id=jnp.int32(0), requests=jnp.int32(0), episodes=jnp.int32(0),
+                           beta=jnp.float32(cfg.beta))
 
 
 @functools.lru_cache(maxsize=None)
@@ -131,8 +133,9 @@ def _stepper(cfg: Config):
 
 
 def _freq_proto(teacher, algo="ceil"):
-    # exec_cap=2 only matters inside executions (the rho tests share the performance one)
-    return _stepper(Config(algo=algo, teacher=teacher, n_worlds=B_FREQ, bank_size=2, exec_cap=2))
+    # exec_cap=2 only matters inside executions (the rho tests share the performance one); beta=0:
+    # the scripted decisions are applied as they are (Algorithm 1), wrong ones included
+    return _stepper(Config(algo=algo, teacher=teacher, n_worlds=B_FREQ, bank_size=2, exec_cap=2, beta=0.0))
 
 
 def _full(x, n=B_FREQ, dtype=jnp.int32):
