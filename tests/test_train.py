@@ -78,16 +78,7 @@ def test_sweep_three_costs_two_seeds_in_one_compiled_program(monkeypatch):
         return real_run(self, *args, **kw)
 
     monkeypatch.setattr(TR.Run, "run", recording_run)
-    # This program is compiled by this test alone, so it is kept out of the session's persistent
-    # cache: in two full-suite runs on a fresh clone, serialising its executable for the cache
-    # crashed the process (abort / segfault in jax's compilation_cache.put_executable_and_time;
-    # not reproduced with test_train.py alone).
-    min_time = jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1e9)
-    try:
-        res = ceil_jax.sweep(cfg, costs=costs, seeds=2, key=jax.random.PRNGKey(2))
-    finally:
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", min_time)
+    res = ceil_jax.sweep(cfg, costs=costs, seeds=2, key=jax.random.PRNGKey(2))
     assert res.run.trainer is TR.make_train(cfg.replace(budget=7, target_every=9), 6)  # shared program
     assert res.eval_success.shape[:2] == (3, 2) and res.requests.shape == res.eval_success.shape
     assert res.run.lanes == 6
