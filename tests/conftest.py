@@ -13,3 +13,20 @@ _session_cache = tempfile.mkdtemp(prefix="ceil_jax_test_cache_")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
 os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Drop every compiled program after each test module.  A full suite compiles thousands of
+    XLA executables in one process; two fresh-clone suites segfaulted inside XLA's compiler at
+    the same test, 40% of the way through, which fits the process running out of memory maps
+    (vm.max_map_count is 65,530 here).  Clearing between modules only costs recompiles."""
+    yield
+    import jax
+
+    from ceil_jax import training
+
+    training._build.cache_clear()
+    jax.clear_caches()
