@@ -26,6 +26,7 @@ NORMS = ("none", "layer")  # SPEC 6b: LayerNorm before every ReLU
 IMITATION_LOSSES = ("margin", "ce")  # SPEC 6b: the imitation loss of hil and fil
 HAS_EXECUTIONS = ("ceil", "ahil")  # algorithms that write EXEC and OUTCOME records
 UPDATE_UNITS = ("micro_step", "request")  # what replay_ratio counts gradient samples per
+MARGIN_OVER = ("all", "wrong")  # the imitation term's competitors: every other legal decision, or the wrong ones
 
 # Presets (SPEC 6b): the values of the preset-controlled fields (those left None at construction)
 # and the learning rate.  "paper" is SPEC 6 read literally (Algorithm 1 follows the learner, the
@@ -35,10 +36,10 @@ PRESETS = ("default", "paper")
 PRESET_FIELDS = {
     "paper": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
                   beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
-                  update_unit="micro_step"),
+                  update_unit="micro_step", margin_over="all"),
     "default": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
                     beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares=(0.5, 0.25, 0.25),
-                    replay_ratio=8.0, update_unit="request"),
+                    replay_ratio=8.0, update_unit="request", margin_over="wrong"),
 }
 PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
 
@@ -93,8 +94,8 @@ class Config:
 
     Preset (SPEC 6b): ``preset`` names the values that fields left None take (PRESETS; see
     ``PRESET_FIELDS``): intention_input, norm, imitation_loss, beta, beta_end, beta_decay,
-    td_corrected, grad_clip, batch_shares, replay_ratio, update_unit, and the learning rate of
-    ``values()``.
+    td_corrected, grad_clip, batch_shares, replay_ratio, update_unit, margin_over, and the
+    learning rate of ``values()``.
     """
 
     algo: str = "ceil"
@@ -152,7 +153,11 @@ class Config:
     #   each kind (None: all to transitions for algorithms without executions, else 0.5/0.4/0.1);
     #   update_unit: UPDATE_UNITS, replay_ratio gradient samples per micro-step (every decision,
     #   silent ones inside executions included) or per feedback request (so the updates a budget
-    #   buys do not depend on how much the learner executes).
+    #   buys do not depend on how much the learner executes); margin_over: MARGIN_OVER, the
+    #   competitors of an instructive label in the imitation term: 'all' (SPEC 6: every other
+    #   legal decision but [do]) or 'wrong' (only the decisions the teacher would reject, so that
+    #   two correct decisions of one state, e.g. a push of chain[0] and a*, never demand opposite
+    #   orders and TD on costs is left to rank them; self-imitation keeps 'all').
     intention_input: str | None = None
     norm: str | None = None
     imitation_loss: str | None = None
@@ -164,6 +169,7 @@ class Config:
     batch_shares: tuple[float, float, float] | str | None = None
     replay_split: tuple[float, float, float] | None = None
     update_unit: str | None = None
+    margin_over: str | None = None
 
     def __post_init__(self):
         _choice("algorithm", self.algo, ALGOS)
@@ -173,6 +179,8 @@ class Config:
             if getattr(self, name) is None:
                 if name == "batch_shares" and self.algo not in HAS_EXECUTIONS:
                     value = "uniform"  # only transitions are written
+                if name == "margin_over" and self.algo not in HAS_EXECUTIONS:
+                    value = "all"  # hil / fil were measured with it (README "Results")
                 object.__setattr__(self, name, value)
         self._check_6b()
         t = T.index(self.task)
@@ -210,6 +218,7 @@ class Config:
     def _check_6b(self):
         _choice("intention_input", self.intention_input, INTENTION_INPUTS)
         _choice("update_unit", self.update_unit, UPDATE_UNITS)
+        _choice("margin_over", self.margin_over, MARGIN_OVER)
         _choice("norm", self.norm, NORMS)
         _choice("imitation_loss", self.imitation_loss, IMITATION_LOSSES)
         if self.imitation_loss == "ce" and self.algo not in ("hil", "fil"):
@@ -282,7 +291,8 @@ class Values:
     gamma: discount; margin: the max-margin lambda; eps_talk / eps_exec: epsilon-greedy rates when
     talking / executing; eps_do: chance to open the [do] gate anyway; tau: the gate's threshold
     on sigmoid(success logit); td_weight: the weight of the TD term in the fused loss (SPEC 6b: the
-    relative weight of J_com; 1 is SPEC 6's plain sum)."""
+    relative weight of J_com; 1 is SPEC 6's plain sum); si_weight: the weight of the self-imitation
+    term (1 is SPEC 6's plain sum)."""
 
     cost_correct: jnp.ndarray = np.float32(0.01)
     cost_wrong: jnp.ndarray = np.float32(0.05)
@@ -295,6 +305,7 @@ class Values:
     eps_do: jnp.ndarray = np.float32(0.03)
     tau: jnp.ndarray = np.float32(0.5)
     td_weight: jnp.ndarray = np.float32(1.0)
+    si_weight: jnp.ndarray = np.float32(1.0)
 
     @classmethod
     def make(cls, **kw) -> "Values":
@@ -311,7 +322,7 @@ class Values:
                 raise ValueError(f"{k} must lie in [0, 1], got {v}")
             if k == "lr" and float(v) <= 0:
                 raise ValueError(f"lr must be > 0, got {v}")
-            if k == "td_weight" and float(v) < 0:
-                raise ValueError(f"td_weight must be >= 0, got {v}")
+            if k in ("td_weight", "si_weight") and float(v) < 0:
+                raise ValueError(f"{k} must be >= 0, got {v}")
         full = {f.name: float(f.default) for f in dataclasses.fields(cls)} | kw
         return cls(**{k: jnp.float32(v) for k, v in full.items()})

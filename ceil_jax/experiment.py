@@ -25,7 +25,7 @@ from . import checkpoint as CK
 from . import tasks as T
 from . import training as TR
 from .config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS,
-                     UPDATE_UNITS, Config, Values, PRESET_FIELDS, PRESET_LR)
+                     UPDATE_UNITS, MARGIN_OVER, Config, Values, PRESET_FIELDS, PRESET_LR)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
@@ -91,6 +91,9 @@ def parser() -> argparse.ArgumentParser:
                    help="'uniform' or the fractions of transition, exec and outcome records per batch")
     p.add_argument("--update-unit", choices=UPDATE_UNITS, default=None,
                    help="--replay-ratio counts gradient samples per micro-step or per request")
+    p.add_argument("--margin-over", choices=MARGIN_OVER, default=None,
+                   help="competitors of a label in the imitation term: all other legal decisions, or the "
+                        "ones the teacher would reject")
     p.add_argument("--target-every", type=int, default=1000, help="updates between target-network copies")
     g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr: the preset's, see above)")
     for name, flag in VALUE_FLAGS.items():
@@ -145,7 +148,8 @@ def build(args) -> tuple[Config, Values, dict]:
                         imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
                         beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
                         td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
-                        target_every=args.target_every, update_unit=args.update_unit)
+                        target_every=args.target_every, update_unit=args.update_unit,
+                        margin_over=args.margin_over)
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None

@@ -26,10 +26,14 @@ def td_errors(q, decision, reward, q_next_target, next_legal, terminal, gamma):
     return (q_sa - jax.lax.stop_gradient(target)) ** 2
 
 
-def margins(q, label, legal, lam):
+def margins(q, label, legal, lam, accept=None):
     """Max-margin losses [B]: max(0, lam + max_{u in legal, u not in {[do], label}} Q(s,u) - Q(s,label));
-    0 where no competitor is legal."""
+    0 where no competitor is legal.  With ``accept`` (bool [B, 30], the decisions the teacher
+    accepts at s) the other accepted decisions are no competitors either: the label only has to
+    beat the wrong ones (``Config.margin_over='wrong'``)."""
     comp = legal & (jnp.arange(N_DECISIONS) != DO) & (jnp.arange(N_DECISIONS)[None, :] != label[:, None])
+    if accept is not None:
+        comp = comp & ~accept
     best = jnp.max(jnp.where(comp, q, NEG), axis=1)
     q_label = jnp.take_along_axis(q, label[:, None], axis=1)[:, 0]
     return jnp.where(jnp.any(comp, axis=1), jax.nn.relu(lam + best - q_label), 0.0)
@@ -40,9 +44,14 @@ def bce(logit, target):
     return jnp.maximum(logit, 0) - logit * target + jnp.log1p(jnp.exp(-jnp.abs(logit)))
 
 
-def cross_entropy(q, label, legal):
+def cross_entropy(q, label, legal, accept=None):
     """Softmax cross-entropy [B] of the label over the legal decisions other than [do] (the SPEC 6b
-    imitation loss of hil and fil): logsumexp_{u in legal, u != [do]} Q(s,u) - Q(s,label)."""
-    support = (legal & (jnp.arange(N_DECISIONS) != DO)) | (jnp.arange(N_DECISIONS)[None, :] == label[:, None])
+    imitation loss of hil and fil): logsumexp_{u in legal, u != [do]} Q(s,u) - Q(s,label).  With
+    ``accept`` the other accepted decisions leave the support (as in ``margins``)."""
+    dec = jnp.arange(N_DECISIONS)[None, :]
+    others = legal & (dec != DO)
+    if accept is not None:
+        others = others & ~accept
+    support = others | (dec == label[:, None])
     q_label = jnp.take_along_axis(q, label[:, None], axis=1)[:, 0]
     return jax.nn.logsumexp(jnp.where(support, q, NEG), axis=1) - q_label

@@ -96,6 +96,7 @@ class Transition:
     next_legal: jax.Array  # bool [30], [do] legal only where the gate opened
     terminal: jax.Array  # bool
     corrected: jax.Array  # bool: the teacher's answer was applied instead of this wrong decision
+    accept: jax.Array  # bool [30]: the decisions the teacher accepts as correct at obs (SPEC 4 step 3)
 
 
 @struct.dataclass
@@ -179,7 +180,7 @@ def _empty_transition() -> Transition:
     snap = Snapshot(jnp.zeros((R.SIZE, R.SIZE), jnp.uint8), jnp.zeros(2, jnp.int32), jnp.zeros(R.N_ITEMS, jnp.uint8))
     z, f = jnp.int32(0), jnp.array(False)
     legal = jnp.zeros(N_DECISIONS, bool)
-    return Transition(f, snap, z, legal, z, jnp.float32(0), z, f, snap, z, legal, f, f)
+    return Transition(f, snap, z, legal, z, jnp.float32(0), z, f, snap, z, legal, f, f, legal)
 
 
 class Protocol(NamedTuple):
@@ -279,6 +280,8 @@ def make(config: Config) -> Protocol:
         chain, length, a_star, satisfied = O.valid_chain(w, top, base)
         in_chain = jnp.any(chain == u)
         correct = jnp.where(satisfied, u == DONE, in_chain | (u == PRIM0 + a_star))
+        dec = jnp.arange(N_DECISIONS)
+        accept = jnp.where(satisfied, dec == DONE, jnp.any(dec[None, :] == chain[:, None], axis=0) | (dec == PRIM0 + a_star))
         ask = talking & ok & (u != DO) & (not algo.silent)
         u_star = jnp.where(correct, u, teacher_choice(key, chain, length, a_star, satisfied, u, rho, d >= DEPTH))
         cost_i = jnp.where(correct, values.cost_correct, values.cost_wrong)
@@ -314,7 +317,7 @@ def make(config: Config) -> Protocol:
         pending = jax.tree.map(lambda a, b: jnp.where(makes_pending, a, b), Transition(
             valid=jnp.array(True), obs=obs, intention=top, legal=legal, decision=u,
             reward=jnp.float32(reward), label=u_star, has_label=ask, next_obs=obs, next_intention=top,
-            next_legal=legal, terminal=jnp.array(False), corrected=corrected), pending)
+            next_legal=legal, terminal=jnp.array(False), corrected=corrected, accept=accept), pending)
 
         # 4. the end of an execution: its instance popped, or a cap hit (then unwind from it up)
         steps2 = w2.steps

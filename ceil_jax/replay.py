@@ -45,6 +45,7 @@ class Records:
     corrected: jax.Array  # bool (TRANSITION: the teacher's answer was applied instead)
     exec_id: jax.Array  # int32 (EXEC)
     score: jax.Array  # float32 (OUTCOME)
+    accept: jax.Array  # bool [30] (TRANSITION with a label: the decisions the teacher accepts as correct)
 
 
 KINDS = (TRANSITION, EXEC, OUTCOME)
@@ -80,7 +81,8 @@ def _zeros(n):
                    label=z((), jnp.int32), has_label=z((), bool), next_cells=z((R.SIZE, R.SIZE), jnp.uint8),
                    next_agent=z((2,), jnp.uint8), next_inventory=z((R.N_ITEMS,), jnp.uint8),
                    next_intention=z((), jnp.int32), next_legal=z((P.N_DECISIONS,), bool), terminal=z((), bool),
-                   corrected=z((), bool), exec_id=z((), jnp.int32), score=z((), jnp.float32))
+                   corrected=z((), bool), exec_id=z((), jnp.int32), score=z((), jnp.float32),
+                   accept=z((P.N_DECISIONS,), bool))
 
 
 def init(capacity: int | tuple[int, int, int], outcomes: int | None = None) -> Replay:
@@ -121,11 +123,12 @@ def from_emission(em: P.Emission) -> Records:
     oc, oa, oi = snap(o.obs)
     kind = lambda valid, k: jnp.where(valid, k, EMPTY).astype(jnp.uint8)  # noqa: E731
     trans = Records(kind(t.valid, TRANSITION), tc, ta, ti, t.intention, t.legal, t.decision, t.reward, t.label,
-                    t.has_label, nc, na, ni, t.next_intention, t.next_legal, t.terminal, t.corrected, i32, f32)
+                    t.has_label, nc, na, ni, t.next_intention, t.next_legal, t.terminal, t.corrected, i32, f32,
+                    t.accept)
     execs = Records(kind(x.valid, EXEC), xc, xa, xi, x.intention, x.legal, x.decision, f32, i32, fls,
-                    xc, xa, xi, x.intention, nolegal, fls, fls, x.exec_id, f32)
+                    xc, xa, xi, x.intention, nolegal, fls, fls, x.exec_id, f32, nolegal)
     outs = Records(kind(o.valid, OUTCOME), oc, oa, oi, o.intention, nolegal, i32 + P.DO, f32, i32, fls,
-                   oc, oa, oi, o.intention, nolegal, fls, fls, o.exec_id, o.score)
+                   oc, oa, oi, o.intention, nolegal, fls, fls, o.exec_id, o.score, nolegal)
     return jax.tree.map(lambda *a: jnp.concatenate(a), trans, execs, outs)
 
 

@@ -57,7 +57,7 @@ LOSS_NAMES = ("td", "margin", "self_imitation", "success", "total")
 # Diagnostics computed with the losses of every update (not trained): the spread of Q over the
 # legal decisions (max - min, mean over labelled transitions) and the share of each record kind in
 # the batch (EMPTY records, drawn from a kind with nothing stored yet, are in none).
-DIAG_NAMES = ("q_spread", "batch_transition", "batch_exec", "batch_outcome")
+DIAG_NAMES = ("q_spread", "margin_vs_wrong", "batch_transition", "batch_exec", "batch_outcome")
 STAT_NAMES = ("episodes", "successes", "episode_requests", "episode_cost", "episode_steps", "requests",
               "instructive", "evaluative", "micro_steps", "accepted")
 
@@ -101,14 +101,19 @@ def choose(q, logit, legal, values: Values, eps, key, *, gated: bool, greedy: bo
     return u.astype(jnp.int32), gate
 
 
-def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: bool = True):
+def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: bool = True,
+                    margin_over: str = "all"):
     """The fused loss of one lane's batch for an algorithm's ``terms``:
     ``(q [B,30], logit [B], q_next_target [B,30], records, self-imitation weight [B], values) ->
     [td, margin, self_imitation, success, total, *DIAG_NAMES]``; every term is a mean over the
     records it applies to (TRANSITION for TD, without corrected decisions unless
     ``td_corrected``; labelled TRANSITION for the imitation term, the margin or with
-    ``imitation_loss='ce'`` softmax cross-entropy; EXEC, weighted by its execution's score, for
-    self-imitation; OUTCOME for the success head).  total = td_weight * td + the others."""
+    ``imitation_loss='ce'`` softmax cross-entropy, against every other legal decision or with
+    ``margin_over='wrong'`` only against those the teacher would not accept; EXEC, weighted by its
+    execution's score, for self-imitation; OUTCOME for the success head).  total = td_weight * td
+    + si_weight * self_imitation + the others.  Diagnostics: the spread of Q over the legal decisions, the margin against wrong
+    decisions only (whichever margin is trained; its gap to the full margin is the part owed to
+    other correct decisions), and the batch share of each record kind."""
 
     def lane_losses(q, logit, q_next, recs, weight, v: Values):
         """Loss terms [5] and diagnostics [4] of one lane's batch."""
@@ -119,12 +124,14 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
         td_on = is_t if td_corrected else is_t & ~recs.corrected
         td = L.masked_mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
                            td_on) if terms.td else zero
+        accept = recs.accept if margin_over == "wrong" else None
         if not terms.margin:
             margin = zero
         elif imitation_loss == "ce":
-            margin = L.masked_mean(L.cross_entropy(q, recs.label, recs.legal), labelled)
+            margin = L.masked_mean(L.cross_entropy(q, recs.label, recs.legal, accept), labelled)
         else:
-            margin = L.masked_mean(L.margins(q, recs.label, recs.legal, v.margin), labelled)
+            margin = L.masked_mean(L.margins(q, recs.label, recs.legal, v.margin, accept), labelled)
+        vs_wrong = L.masked_mean(L.margins(q, recs.label, recs.legal, v.margin, recs.accept), labelled)
         if terms.self_imitation:
             si = jnp.sum(jnp.where(is_x, weight * L.margins(q, recs.decision, recs.legal, v.margin), 0.0)) \
                 / jnp.maximum(jnp.sum(is_x.astype(jnp.float32)), 1.0)
@@ -134,8 +141,9 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
         no_do = recs.legal & (jnp.arange(P.N_DECISIONS) != P.DO)
         spread = jnp.max(jnp.where(no_do, q, L.NEG), 1) - jnp.min(jnp.where(no_do, q, -L.NEG), 1)
         f32 = lambda x: jnp.mean(x.astype(jnp.float32))  # noqa: E731
-        return jnp.stack([td, margin, si, succ, v.td_weight * td + margin + si + succ,
-                          L.masked_mean(spread, labelled & jnp.any(no_do, 1)), f32(is_t), f32(is_x), f32(is_o)])
+        return jnp.stack([td, margin, si, succ, v.td_weight * td + margin + v.si_weight * si + succ,
+                          L.masked_mean(spread, labelled & jnp.any(no_do, 1)), vs_wrong, f32(is_t), f32(is_x),
+                          f32(is_o)])
 
     return lane_losses
 
@@ -251,7 +259,7 @@ def _build(config: Config, lanes: int) -> Trainer:
         levels = jnp.where(active[:, None], em.levels.sum((1, 2)), 0)
         return learner.replace(proto=ps, replay=replay, key=next_key), (stats, levels)
 
-    lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected)
+    lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over)
 
     @functools.partial(jax.jit, donate_argnums=(0,))
     def update(learner: Learner, values: Values, active):
@@ -267,7 +275,7 @@ def _build(config: Config, lanes: int) -> Trainer:
 
         def loss_fn(params):
             q, logit = net_lanes(params, grid, recs.inventory, recs.intention)
-            terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values)  # [L, 9]
+            terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values)  # [L, 10]
             return terms_[:, len(LOSS_NAMES) - 1].sum(), terms_
 
         grads, terms_ = jax.grad(loss_fn, has_aux=True)(learner.params)

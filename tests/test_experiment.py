@@ -207,3 +207,20 @@ def test_load_init_loads_parameters_known_set_and_rho(pretrained):
     for lane in range(2):
         np.testing.assert_array_equal(np.asarray(run.learner.proto.known[lane]), data["known"])
         np.testing.assert_allclose(np.asarray(run.learner.proto.rho[lane]), data["rho"])
+
+
+def test_spec_6b_flags_reach_the_config_and_unset_ones_take_the_preset():
+    args = EX.parser().parse_args(["--algo", "ahil", "--intention-input", "late", "--norm", "none", "--beta", "0.5",
+                                   "--beta-end", "0", "--beta-decay", "0.5", "--td-corrected", "yes",
+                                   "--grad-clip", "3", "--batch-shares", "0.6,0.2,0.2", "--update-unit",
+                                   "micro_step", "--margin-over", "all"])
+    cfg = EX.build(args)[0]
+    assert (cfg.intention_input, cfg.norm, cfg.beta, cfg.beta_end, cfg.beta_decay, cfg.td_corrected) == \
+        ("late", "none", 0.5, 0.0, 0.5, True)
+    assert (cfg.grad_clip, cfg.batch_shares, cfg.update_unit, cfg.margin_over) == \
+        (3.0, (0.6, 0.2, 0.2), "micro_step", "all")
+    plain = EX.build(EX.parser().parse_args(["--algo", "ahil"]))[0]
+    preset = EX.PRESET_FIELDS["default"]
+    assert all(getattr(plain, k) == (tuple(v) if isinstance(v, tuple) else v) for k, v in preset.items())
+    paper = EX.build(EX.parser().parse_args(["--algo", "ahil", "--preset", "paper"]))[0]
+    assert all(getattr(paper, k) == v for k, v in EX.PRESET_FIELDS["paper"].items())

@@ -161,3 +161,53 @@ def test_hil_with_cross_entropy_uses_it_as_its_imitation_term():
                                                                                   jnp.zeros(2), values))
     expect = np.mean(np.asarray(L.cross_entropy(q, recs.label, recs.legal)))
     assert out[1] == pytest.approx(expect, rel=1e-6) and out[0] == 0.0
+
+
+def test_margin_over_wrong_decisions_only_by_hand():
+    """With the accepted set, other correct decisions are no competitors: label 5 (Q 1.0) against
+    a correct 6 (Q 4.0) and a wrong 7 (Q 1.5) costs 0.8 + 1.5 - 1.0 = 1.3 (against all: 0.8 + 4 - 1
+    = 3.8); where every other legal decision is correct there is no competitor and no loss."""
+    q = jnp.asarray([q_row({5: 1.0, 6: 4.0, 7: 1.5}), q_row({5: 1.0, 6: 4.0, 7: 1.5})])
+    legal = jnp.asarray([mask(5, 6, 7, P.DO), mask(5, 6, P.DO)])
+    accept = jnp.asarray([mask(5, 6), mask(5, 6)])
+    np.testing.assert_allclose(np.asarray(L.margins(q, jnp.asarray([5, 5]), legal, 0.8)), [3.8, 3.8], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(L.margins(q, jnp.asarray([5, 5]), legal, 0.8, accept)), [1.3, 0.0],
+                               rtol=1e-6)
+    # cross-entropy: the support is the label and the wrong legal decisions
+    ce = np.asarray(L.cross_entropy(q, jnp.asarray([5, 5]), legal, accept))
+    np.testing.assert_allclose(ce, [np.log(np.e ** 1.0 + np.e ** 1.5) - 1.0, 0.0], rtol=1e-6, atol=1e-6)
+
+
+def test_lane_losses_margin_over_and_its_diagnostic():
+    """margin_over='wrong' trains the margin against wrong decisions only; the margin_vs_wrong
+    diagnostic is that margin whichever is trained, so under 'all' the gap between the two is the
+    part owed to other correct decisions."""
+    q, recs = _two_transitions([False, False])  # labels 3 and 4; Q(1) = 1 and Q(2) = 3
+    recs = recs.replace(accept=jnp.asarray([mask(3, 1), mask(4, 2)]))  # the high competitors are correct
+    values = Config(algo="ahil").values()
+    z = jnp.zeros((2, P.N_DECISIONS))
+    run = lambda over: np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["ahil"], margin_over=over)(  # noqa: E731
+        q, jnp.zeros(2), z, recs, jnp.zeros(2), values))
+    full, wrong = run("all"), run("wrong")
+    vs_wrong = len(TR.LOSS_NAMES) + TR.DIAG_NAMES.index("margin_vs_wrong")
+    assert full[1] == pytest.approx(((0.8 + 1.0) + (0.8 + 3.0)) / 2, rel=1e-6)
+    assert wrong[1] == pytest.approx(0.8, rel=1e-6)  # every wrong competitor has Q 0
+    assert full[vs_wrong] == wrong[vs_wrong] == pytest.approx(0.8, rel=1e-6)
+    assert Config(algo="ceil").margin_over == Config(algo="ahil").margin_over == "wrong"
+    assert Config(algo="hil").margin_over == "all" and Config(algo="ceil", preset="paper").margin_over == "all"
+
+
+def test_si_weight_scales_self_imitation_in_the_total():
+    """One execution record of a successful execution (weight 1): label = its decision 1 (Q 0)
+    against competitor 2 (Q 0.5) gives 0.8 + 0.5; si_weight 0.25 puts a quarter of it in the total."""
+    recs = RB._zeros(2).replace(kind=jnp.asarray([RB.EXEC, RB.TRANSITION], jnp.uint8),
+                                legal=jnp.asarray([mask(1, 2), mask(1, 2)]), decision=jnp.asarray([1, 1]),
+                                terminal=jnp.ones(2, bool))
+    q = jnp.asarray([q_row({2: 0.5}), q_row({})])
+    z, w = jnp.zeros((2, P.N_DECISIONS)), jnp.asarray([1.0, 0.0])
+    values = Config(algo="ahil").values()
+    f = TR.lane_losses_for(TR.LOSS_TERMS["ahil"])
+    one = np.asarray(f(q, jnp.zeros(2), z, recs, w, values))
+    quarter = np.asarray(f(q, jnp.zeros(2), z, recs, w, values.replace(si_weight=jnp.float32(0.25))))
+    assert one[2] == quarter[2] == pytest.approx(1.3, rel=1e-6)
+    assert quarter[4] == pytest.approx(one[4] - 0.75 * 1.3, rel=1e-6)

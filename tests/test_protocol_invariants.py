@@ -811,6 +811,7 @@ def test_micro_step_does_not_retrace():
     (dict(grad_clip=-1.0), ("grad_clip", ">= 0")),
     (dict(grad_clip=float("nan")), ("grad_clip",)),
     (dict(td_corrected="no"), ("td_corrected", "True or False")),
+    (dict(margin_over="correct"), ("margin_over", "all", "wrong")),
     (dict(batch_shares=(0.5, 0.5)), ("batch_shares", "uniform", "three fractions")),
     (dict(batch_shares=(0.5, 0.5, 0.5)), ("batch_shares", "summing to 1")),
     (dict(batch_shares="even"), ("batch_shares", "uniform")),

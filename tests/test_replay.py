@@ -73,7 +73,8 @@ def test_stored_labels_match_the_oracle_recomputed_from_the_stored_compact_state
     """The records a talking hil learner writes pair each state with its own label: for every
     labelled record, recomputing the top-down teacher's answer from the stored compact state
     (cells, agent, inventory) and intention alone gives the stored label (chain[0] when the chain
-    is not empty, else a* or [done]); rebuilt planes put the agent where the stored state says."""
+    is not empty, else a* or [done]) and the stored accepted set; rebuilt planes put the agent where
+    the stored state says."""
     import functools
 
     from ceil_jax import Config
@@ -121,6 +122,14 @@ def test_stored_labels_match_the_oracle_recomputed_from_the_stored_compact_state
     np.testing.assert_array_equal(r.label[ok], expect[ok])
     prim = ok & (r.label >= P.PRIM0) & (r.label < P.DO)
     assert prim.sum() > 100
+    # the stored accepted set is what the teacher accepts (SPEC 4 step 3): [done] alone where the
+    # intention is satisfied, else the valid chain and a*; the decision taken is in it iff correct
+    dec = np.arange(P.N_DECISIONS)
+    accept = np.where(sat[:, None], dec[None] == P.DONE,
+                      (chain[:, :, None] == dec[None, None]).any(1) | (dec[None] == (P.PRIM0 + a_star)[:, None]))
+    np.testing.assert_array_equal(r.accept[fresh], accept[fresh])
+    np.testing.assert_array_equal(r.accept[np.arange(len(u)), u][fresh], correct[fresh])
+    assert (r.accept[fresh].sum(1) >= 2).mean() > 0.3  # several correct decisions are common
     grid = np.asarray(jax.vmap(W.planes)(jnp.asarray(r.cells), jnp.asarray(r.agent, jnp.int32)))
     assert (grid[..., 0].reshape(len(r.kind), -1).sum(1) == 1).all()
     np.testing.assert_array_equal(grid[np.arange(len(r.kind)), r.agent[:, 0], r.agent[:, 1], 0], 1)
