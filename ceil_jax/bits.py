@@ -29,8 +29,3 @@ def spread(rows, passable):
     up = jnp.concatenate([rows[1:], zero])
     horiz = (rows << 1) | (rows >> 1)
     return (rows | horiz | up | down) & passable
-
-
-def bit(rows, r, c):
-    """Whether cell (r, c) is set (traceable r, c)."""
-    return ((rows[r] >> c.astype(jnp.uint32)) & 1) != 0

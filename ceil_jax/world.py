@@ -273,11 +273,6 @@ def take(bank: WorldState, index) -> WorldState:
     return jax.tree.map(lambda x: x[index], bank)
 
 
-def where(pred, a: WorldState, b: WorldState) -> WorldState:
-    """Per-leaf select: ``a`` where ``pred`` else ``b`` (pred a scalar bool)."""
-    return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
-
-
 def reset_done(states: WorldState, done, bank: WorldState, cursor):
     """Replace the finished worlds of a batch with fresh layouts from ``bank``.
 
