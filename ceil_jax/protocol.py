@@ -202,9 +202,10 @@ class Protocol(NamedTuple):
 
 
 def make(config: Config) -> Protocol:
-    """Build the protocol of ``config`` (computes T* and the caps once; Python-level)."""
+    """Build the protocol of ``config`` (computes T* and the caps once; Python-level).  T* and
+    the episode cap come from the expert on the layouts the learner trains on (``config.layout``)."""
     algo = ALGORITHMS[config.algo]
-    t_star_tasks = O.t_star()
+    t_star_tasks = O.t_star(config.layout_params)
     t_star = np.concatenate([t_star_tasks, np.ones(R.N_ACTIONS), [0.0, 0.0]]).astype(np.float32)
     main = config.task_id
     episode_cap = config.episode_cap or int(round(4 * t_star_tasks[main]))

@@ -180,7 +180,6 @@ def test_expert_solves_shifted_layouts():
 def test_t_star_table():
     ts = O.t_star()
     assert ts.shape == (T.N_TASKS,)
-    assert O.t_star() is ts or np.array_equal(O.t_star(), ts)  # cached
     leaf = [N(t) for t in ("get_wood", "get_stone", "get_string")]
     assert (ts[leaf] >= 1).all() and (ts[leaf] < 10).all()
     # a task takes longer than each of its children (it has to do them and then its own step)
@@ -189,3 +188,60 @@ def test_t_star_table():
             if c >= 0:
                 assert ts[t] > ts[c], (T.NAMES[t], T.NAMES[c])
     assert 60 <= ts[N("bake_pork")] <= 80
+
+
+def test_t_star_is_computed_once_per_distribution_and_cached_on_disk(monkeypatch, tmp_path):
+    """The expert's rollouts (replaced here by a counting stand-in) run once per layout
+    distribution: later calls get the process's copy, a new process reads the disk copy, and an
+    unreadable disk copy is recomputed.  T* is refused where the expert failed a layout."""
+    monkeypatch.setenv(O.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(O, "_CACHE", {})
+    calls = []
+
+    def fake_lengths(key, params, n):
+        calls.append(n)
+        steps = np.arange(1, T.N_TASKS + 1)[:, None] * len(calls) + np.zeros((1, n), np.int32)
+        return np.ones((T.N_TASKS, n), bool), steps
+
+    monkeypatch.setattr(O, "_expert_lengths", fake_lengths)
+    ts = O.t_star()
+    np.testing.assert_array_equal(ts, np.arange(1, T.N_TASKS + 1))
+    assert calls == [O.T_STAR_LAYOUTS] and O.t_star() is ts and O.t_star(W.LayoutParams.train()) is ts
+    assert len(list(tmp_path.iterdir())) == 1
+    O._CACHE.clear()  # a new process: the disk copy
+    np.testing.assert_array_equal(O.t_star(), ts)
+    assert len(calls) == 1
+    shifted = O.t_star(W.LayoutParams.shifted())  # another distribution: computed, cached apart
+    assert len(calls) == 2 and not np.array_equal(shifted, ts) and len(list(tmp_path.iterdir())) == 2
+    for f in tmp_path.iterdir():
+        f.write_bytes(b"not an npz")
+    O._CACHE.clear()
+    np.testing.assert_array_equal(O.t_star(), 3 * np.arange(1, T.N_TASKS + 1))
+    assert len(calls) == 3
+
+    def failing(key, params, n):
+        ok, steps = fake_lengths(key, params, n)
+        ok[N("get_coal"), 0] = False  # one failed layout
+        return ok, steps
+
+    monkeypatch.setattr(O, "_expert_lengths", failing)
+    O._CACHE.clear()
+    with pytest.raises(RuntimeError, match="get_coal"):
+        O.t_star(W.LayoutParams.make(rocks=(0, 1)))
+
+
+def test_t_star_and_the_episode_caps_come_from_the_training_layouts():
+    """A learner trained on shifted layouts gets T* and the caps of the expert on shifted layouts
+    (more obstacles and distractors change its mean length), not those of the train layouts."""
+    from ceil_jax import Config
+    from ceil_jax import protocol as P
+
+    train, shifted = O.t_star(), O.t_star(W.LayoutParams.shifted())
+    caps = set()
+    for layout, ts in (("train", train), ("shifted", shifted)):
+        proto = P.make(Config(layout=layout, n_worlds=2))
+        np.testing.assert_allclose(proto.t_star[: T.N_TASKS], ts, rtol=1e-6)
+        assert proto.episode_cap == round(4 * ts[N("bake_pork")]) == proto.exec_cap
+        assert proto.decision_cap == 2 * proto.episode_cap
+        caps.add(proto.episode_cap)
+    assert len(caps) == 2  # the two distributions give different caps, so the test tells them apart
