@@ -1,0 +1,266 @@
+"""Configuration (Config, Values): bad input is refused up front with a ValueError naming what is
+allowed, good input is accepted, and random input (property-based) never escapes as another
+exception type or yields a Config whose fields the program cannot use."""
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from ceil_jax import tasks as T
+from ceil_jax.config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LANE_MAPS, MARGIN_OVER, NORMS,
+                             PRESETS, TEACHERS, UPDATE_UNITS, Config, Values)
+
+
+@pytest.mark.parametrize("kwargs, names", [
+    (dict(algo="dqn"), ("dqn",) + ALGOS),
+    (dict(teacher="oracle"), ("oracle",) + TEACHERS),
+    (dict(beta=1.5), ("beta", "[0, 1]")),
+    (dict(beta_end=-0.1), ("beta_end", "[0, 1]")),
+    (dict(beta_decay=0.0), ("beta_decay", "(0, 1]")),
+    (dict(preset="fast"), ("fast", "default", "paper")),
+    (dict(intention_input="middle"), ("middle", "late", "early")),
+    (dict(norm="batch"), ("batch", "none", "layer")),
+    (dict(imitation_loss="l2"), ("l2", "margin", "ce")),
+    (dict(algo="ceil", imitation_loss="ce"), ("'ce'", "hil and fil", "margin")),
+    (dict(grad_clip=-1.0), ("grad_clip", ">= 0")),
+    (dict(grad_clip=float("nan")), ("grad_clip",)),
+    (dict(td_corrected="no"), ("td_corrected", "True or False")),
+    (dict(margin_over="correct"), ("margin_over", "all", "wrong")),
+    (dict(batch_shares=(0.5, 0.5)), ("batch_shares", "uniform", "three fractions")),
+    (dict(batch_shares=(0.5, 0.5, 0.5)), ("batch_shares", "summing to 1")),
+    (dict(batch_shares="even"), ("batch_shares", "uniform")),
+    (dict(algo="hil", batch_shares=(0.5, 0.25, 0.25)), ("hil", "uniform", "(1, 0, 0)")),
+    (dict(replay_split=(1.0, 0.0, 0.0), batch_shares=(0.5, 0.25, 0.25)), ("replay_split", "exec")),
+    (dict(task="get_wood"), ("get_wood", "bake_pork", "bake_beef", "smelt_silver")),
+    (dict(task="bake_bread"), ("bake_bread", "bake_pork", "get_wood")),
+    (dict(layout="eval"), ("eval", "train", "shifted")),
+    (dict(n_worlds=0), ("n_worlds", "positive integer")),
+    (dict(n_worlds=-3), ("n_worlds", "positive integer")),
+    (dict(n_worlds=2.5), ("n_worlds", "positive integer")),
+    (dict(n_worlds=True), ("n_worlds", "positive integer")),
+    (dict(episode_cap=0), ("episode_cap", "positive integer")),
+    (dict(episode_cap=-5), ("episode_cap", "positive integer")),
+    (dict(decision_cap=0), ("decision_cap", "positive integer")),
+    (dict(exec_cap=-1), ("exec_cap", "positive integer")),
+    (dict(bank_size=0), ("bank_size", "positive integer")),
+    (dict(known=("get_wood", "chop_tree")), ("chop_tree", "get_wood", "bake_pork")),
+    (dict(rho_rate=0.0), ("rho_rate",)),
+    (dict(rho_rate=1.5), ("rho_rate",)),
+    (dict(rho_rate=float("nan")), ("rho_rate",)),
+    (dict(rho_floor=0.0), ("rho_floor",)),
+    (dict(rho_floor=float("inf")), ("rho_floor",)),
+    (dict(budget=0), ("budget", "positive integer")),
+    (dict(budget=-5), ("budget", "positive integer")),
+    (dict(batch_size=512, replay_capacity=256), ("batch_size", "larger than the replay")),
+    (dict(lane_map="pmap"), ("pmap",) + LANE_MAPS),
+    (dict(replay_ratio=float("nan")), ("replay_ratio",)),
+    (dict(kernel_init="orthogonal"), ("orthogonal",) + KERNEL_INITS),
+    (dict(frl_eps_start=0.1, frl_eps_end=0.5), ("frl epsilon", "end <= start")),
+])
+def test_bad_config_is_rejected_naming_what_is_allowed(kwargs, names):
+    with pytest.raises(ValueError) as err:
+        Config(**kwargs)
+    msg = str(err.value)
+    for name in names:
+        assert name in msg, f"{name!r} not named in {msg!r}"
+
+
+def test_a_main_task_without_a_tree_is_not_offered_as_allowed():
+    with pytest.raises(ValueError) as err:
+        Config(task="get_wood")
+    allowed = str(err.value).split("allowed:")[1]
+    assert "get_wood" not in allowed and "get_stone" not in allowed and "make_stick" in allowed
+
+
+@pytest.mark.parametrize("kwargs, names", [
+    (dict(cost_wrong=float("nan")), ("cost_wrong", "finite")),
+    (dict(cost_correct=float("inf")), ("cost_correct", "finite")),
+    (dict(cost_evaluate=-0.2), ("cost_evaluate", ">= 0")),
+    (dict(cost_worng=0.1), ("cost_worng", "cost_wrong", "cost_correct", "cost_evaluate")),
+    (dict(lr=0.0), ("lr", "> 0")),
+    (dict(eps_talk=1.5), ("eps_talk", "[0, 1]")),
+    (dict(gama=0.9), ("gama", "gamma")),
+    (dict(si_weight=-1.0), ("si_weight", ">= 0")),
+])
+def test_bad_values_are_rejected_naming_what_is_allowed(kwargs, names):
+    with pytest.raises(ValueError) as err:
+        Values.make(**kwargs)
+    msg = str(err.value)
+    for name in names:
+        assert name in msg, f"{name!r} not named in {msg!r}"
+
+
+def test_good_config_and_values_are_accepted():
+    cfg = Config(algo="hil", teacher="performance", beta=1.0, task="smelt_silver", layout="shifted",
+                 n_worlds=3, episode_cap=5, known=["get_wood", "make_stick"])
+    assert cfg.known == ("get_wood", "make_stick") and hash(cfg) == hash(cfg.replace())
+    v = Values.make(cost_wrong=0.1)
+    assert v.cost_wrong.dtype == jnp.float32 and float(v.cost_wrong) == pytest.approx(0.1)
+    assert float(v.cost_correct) == pytest.approx(0.01) and float(v.cost_evaluate) == pytest.approx(0.2)
+
+
+# --- property-based: random input gives a usable Config or a one-line ValueError ---------------
+
+FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+POSITIVE_INTS = ("n_worlds", "budget", "seeds", "batch_size", "replay_capacity", "chunk", "target_every",
+                 "eval_every", "eval_layouts", "heldout_states")
+OPTIONAL_POSITIVE_INTS = ("episode_cap", "decision_cap", "exec_cap", "bank_size")
+CHOICES = {"algo": ALGOS, "teacher": TEACHERS, "preset": PRESETS, "task": ("bake_pork", "bake_beef", "smelt_silver"),
+           "layout": ("train", "shifted"), "lane_map": LANE_MAPS, "kernel_init": KERNEL_INITS,
+           "intention_input": INTENTION_INPUTS, "norm": NORMS, "imitation_loss": IMITATION_LOSSES,
+           "update_unit": UPDATE_UNITS, "margin_over": MARGIN_OVER}
+FRACTIONS = ("rho_rate", "beta", "beta_end", "beta_decay", "frl_eps_start", "frl_eps_end", "frl_eps_fraction")
+
+# Values of every type a user (or a JSON file, or a typo) could hand over.
+WILD = st.one_of(
+    st.none(), st.booleans(), st.integers(-2 ** 70, 2 ** 70), st.integers(-3, 3),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=6),
+    st.sampled_from(["uniform", "train", "ceil", "get_wood", "bake_pork", "1", "0.5", "nan"]),
+    st.lists(st.one_of(st.integers(-1, 2), st.floats(0, 1), st.sampled_from(T.NAMES)), max_size=4),
+    st.tuples(st.floats(-1, 2), st.floats(-1, 2), st.floats(-1, 2)), st.just(1 + 2j),
+    st.dictionaries(st.sampled_from(T.NAMES), st.integers(0, 2), max_size=2))
+
+
+def _good(name):
+    """Values that pass this field's own check (so that random input also reaches later checks)."""
+    if name in CHOICES:
+        return st.sampled_from(CHOICES[name])
+    if name in POSITIVE_INTS:
+        return st.integers(1, 5000)
+    if name in OPTIONAL_POSITIVE_INTS:
+        return st.one_of(st.none(), st.integers(1, 500))
+    if name in FRACTIONS:
+        return st.floats(0.01, 1.0)
+    if name == "known":
+        return st.one_of(st.none(), st.lists(st.sampled_from(T.NAMES), max_size=4))
+    if name in ("batch_shares", "replay_split"):
+        return st.sampled_from([None, "uniform", (1.0, 0.0, 0.0), (0.5, 0.25, 0.25), (0.6, 0.3, 0.1)])
+    if name == "td_corrected":
+        return st.sampled_from([None, True, False])
+    if name in ("learning_starts", "eval_seed"):
+        return st.integers(0, 10 ** 6)
+    return st.floats(0.0, 100.0)  # rho_floor, replay_ratio, grad_clip
+
+
+CONFIG_INPUT = st.fixed_dictionaries({}, optional={name: st.one_of(_good(name), WILD) for name in FIELDS})
+
+
+def _real(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def check_usable(cfg: Config):
+    """What the compiled program and the driver rely on for every accepted Config."""
+    assert hash(cfg) == hash(cfg.replace()) and cfg == cfg.replace()
+    for name in POSITIVE_INTS:
+        v = getattr(cfg, name)
+        assert isinstance(v, int) and not isinstance(v, bool) and v > 0, (name, v)
+    for name in OPTIONAL_POSITIVE_INTS:
+        v = getattr(cfg, name)
+        assert v is None or (isinstance(v, int) and not isinstance(v, bool) and v > 0), (name, v)
+    v = cfg.learning_starts
+    assert isinstance(v, int) and not isinstance(v, bool) and v >= 0, v
+    v = cfg.eval_seed  # a PRNG seed: a 64-bit integer
+    assert isinstance(v, int) and not isinstance(v, bool) and -2 ** 63 <= v < 2 ** 63, v
+    for name in CHOICES:
+        assert getattr(cfg, name) in CHOICES[name], name
+    for name in FRACTIONS + ("rho_floor", "replay_ratio", "grad_clip"):
+        assert _real(getattr(cfg, name)), (name, getattr(cfg, name))
+    assert 0 < cfg.rho_rate <= 1 and cfg.rho_floor > 0 and cfg.replay_ratio > 0 and cfg.grad_clip >= 0
+    assert isinstance(cfg.td_corrected, bool)
+    assert all(isinstance(k, str) for k in cfg.known_tasks)
+    for k in cfg.known_tasks:
+        T.index(k)  # raises for an unknown name
+    for shares in (cfg.batch_shares, cfg.replay_split):
+        assert shares in ("uniform", None) or (len(shares) == 3 and all(_real(x) and x >= 0 for x in shares)), shares
+    assert min(cfg.replay_segments) >= 1
+    cfg.values()
+
+
+def config_or_value_error(kw):
+    """``Config(**kw)``: the Config, or None after a one-line ValueError; anything else fails."""
+    try:
+        cfg = Config(**kw)
+    except ValueError as e:
+        msg = str(e)
+        assert msg and "\n" not in msg, f"not a one-line message: {msg!r}"
+        return None
+    check_usable(cfg)
+    return cfg
+
+
+# Inputs the fuzz found mishandled (reported in issue #11 with a fix for config.py); they are
+# kept out of the property below and pinned here, strict, so the fix turns them into failures to
+# remove the marker, and the exclusion with it.
+KNOWN_BAD_CONFIG = [
+    dict(rho_rate="x"), dict(rho_rate=None), dict(rho_floor="0.1"), dict(learning_starts="5"), dict(replay_ratio=[1]),
+    dict(frl_eps_start="x"), dict(frl_eps_end=None), dict(frl_eps_fraction=1 + 2j), dict(known=5),  # TypeError
+    dict(learning_starts=1.5), dict(learning_starts=float("nan")), dict(learning_starts=True),  # accepted, not an int
+    dict(eval_seed="x"), dict(eval_seed=1.0), dict(eval_seed=2 ** 70),  # accepted, not a usable PRNG seed
+    dict(rho_rate=True), dict(replay_ratio=True),  # a bool taken as a number
+]
+_UNCHECKED_TYPES = ("rho_rate", "rho_floor", "learning_starts", "replay_ratio", "frl_eps_start", "frl_eps_end",
+                    "frl_eps_fraction", "eval_seed")
+
+
+def _hits_known_bug(kw):
+    for name in _UNCHECKED_TYPES:
+        if name in kw and not (isinstance(kw[name], (int, float)) and not isinstance(kw[name], bool)):
+            return True
+    if "known" in kw and not isinstance(kw["known"], (list, tuple, dict, str, type(None))):
+        return True
+    ls = kw.get("learning_starts", 0)
+    if isinstance(ls, float) and not isinstance(ls, bool):
+        return True
+    es = kw.get("eval_seed", 0)
+    return not (isinstance(es, int) and -2 ** 63 <= es < 2 ** 63)
+
+
+@pytest.mark.xfail(strict=True, reason="config.py checks types after comparing (issue #11 report)")
+@pytest.mark.parametrize("kw", KNOWN_BAD_CONFIG, ids=[repr(k) for k in KNOWN_BAD_CONFIG])
+def test_known_bad_config_input(kw):
+    assert config_or_value_error(kw) is None
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(CONFIG_INPUT)
+def test_random_config_input_gives_a_usable_config_or_a_one_line_value_error(kw):
+    if _hits_known_bug(kw):
+        return
+    config_or_value_error(kw)
+
+
+VALUE_NAMES = [f.name for f in dataclasses.fields(Values)]
+F32_MAX = float(np.finfo(np.float32).max)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.dictionaries(st.one_of(st.sampled_from(VALUE_NAMES), st.text(max_size=4)),
+                       st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10 ** 3, 10 ** 3),
+                                 st.sampled_from(["0.5", "x", ""]))))
+def test_random_values_input_gives_values_or_a_one_line_value_error(kw):
+    if any(isinstance(v, float) and math.isfinite(v) and abs(v) > F32_MAX for v in kw.values()):
+        return  # a known bug, pinned below
+    try:
+        v = Values.make(**kw)
+    except ValueError as e:
+        assert str(e) and "\n" not in str(e)
+        return
+    for name in VALUE_NAMES:
+        x = getattr(v, name)
+        assert x.dtype == jnp.float32 and x.shape == () and math.isfinite(float(x)), (name, x)
+    assert float(v.lr) > 0 and 0 <= float(v.gamma) <= 1
+
+
+# TypeError, OverflowError; finite as a float but inf as the float32 it is stored as (found by the fuzz)
+KNOWN_BAD_VALUES = [dict(lr=None), dict(lr=[1e-3]), dict(gamma=10 ** 400), dict(cost_correct=3.4028235677973366e+38)]
+
+
+@pytest.mark.xfail(strict=True, reason="Values.make converts before checking (issue #11 report)")
+@pytest.mark.parametrize("kw", KNOWN_BAD_VALUES, ids=[repr(k)[:30] for k in KNOWN_BAD_VALUES])
+def test_known_bad_values_input(kw):
+    with pytest.raises(ValueError):
+        Values.make(**kw)
