@@ -1,5 +1,6 @@
 """The protocol (SPEC 4-5) on scripted policies: hand-counted requests and costs on a hand-built
-corridor layout, the paper's example, who is followed (beta), the full-stack refusal and evaluation."""
+corridor layout, the paper's example, who is followed (beta), the full-stack refusal and evaluation.
+The teachers' answers one decision at a time are in test_protocol_invariants.py."""
 import functools
 
 import jax
@@ -174,26 +175,11 @@ def test_paper_example_wrong_get_iron(beta, pushed):
     assert t.has_label.all() and (t.label == N("get_coal")).all()
 
 
-@pytest.mark.parametrize("u, correct", [
-    (N("get_coal"), True), (N("make_stone_pickaxe"), True), (N("get_stone"), True),
-    (P.PRIM0 + R.ACTION_ID["RIGHT"], True),  # a*: the stone is to the right
-    (P.PRIM0 + R.ACTION_ID["LEFT"], False), (P.DONE, False), (N("hit_pig"), False),
-])
-def test_correctness_rule_at_fresh_bake_pork(u, correct):
-    proto = proto_for(n_worlds=2)
-    s1, em = _one_step(proto, start_on(proto, corridor_world()), u)
-    np.testing.assert_allclose(np.asarray(em.cost), 0.01 if correct else 0.05)
-    label = np.asarray(s1.conv.pending.label)
-    assert (label == (u if correct else N("get_coal"))).all()
-
-
-def test_done_is_the_only_correct_answer_when_satisfied():
+def test_done_at_a_satisfied_root_ends_a_successful_episode():
+    """(That [done] is then the only correct answer, for every teacher: test_protocol_invariants.)"""
     proto = proto_for(n_worlds=2)
     w = corridor_world().replace(inventory=jnp.zeros(R.N_ITEMS, jnp.uint8).at[R.ITEM_ID["baked_pork"]].set(1))
     s0 = start_on(proto, w)
-    s1, em = _one_step(proto, s0, N("get_coal"))
-    np.testing.assert_allclose(np.asarray(em.cost), 0.05)
-    assert (np.asarray(s1.conv.pending.label) == P.DONE).all()
     s1, em = _one_step(proto, s0, P.DONE)
     np.testing.assert_allclose(np.asarray(em.cost), 0.01)
     assert np.asarray(em.episode.valid).all() and np.asarray(em.episode.success).all()
@@ -220,17 +206,6 @@ def test_full_stack_refuses_pushes():
     np.testing.assert_allclose(np.asarray(em.cost), 0.05)
     assert (np.asarray(s1.conv.pending.label) == P.PRIM0 + R.ACTION_ID["RIGHT"]).all()
     assert (np.asarray(s1.conv.world.agent) == [1, 2]).all() and (np.asarray(s1.conv.depth) == 8).all()
-
-
-def test_unknown_task_enters_the_known_set_when_the_teacher_utters_it():
-    proto = proto_for(n_worlds=2, known=("bake_pork", "get_iron"))
-    s0 = start_on(proto, corridor_world())
-    assert not np.asarray(s0.known)[N("get_coal")]
-    legal = np.asarray(proto.legal(s0))
-    assert legal[:, N("get_iron")].all() and not legal[:, N("get_coal")].any()
-    s1, _ = _one_step(proto, s0, N("get_iron"))
-    known = np.asarray(s1.known)
-    assert known[N("get_coal")] and known.sum() == 3
 
 
 def test_evaluation_is_deterministic_and_separates_policies():

@@ -8,8 +8,8 @@
 3. a random legal policy never breaks the protocol's bookkeeping invariants, for every algorithm;
 4. silent execution (an oracle executor under ceil) costs exactly one evaluative request per episode;
 5. micro_step and rollout compile once (chex.assert_max_traces);
-6. bad configurations raise ValueError naming what is allowed;
-and a failing test for a bug of the test-time evaluator (test_BUG_..., see its docstring).
+and a regression test for a bug once found in the test-time evaluator (an illegal decision must be
+a no-op).  Bad configurations are refused in tests/test_config.py.
 
 Worlds are hand-built where the expected answer depends on the map, so these tests do not depend
 on the layout generator.
@@ -31,7 +31,7 @@ from ceil_jax import protocol as P
 from ceil_jax import rules as R
 from ceil_jax import tasks as T
 from ceil_jax import world as W
-from ceil_jax.config import ALGOS, TEACHERS, Config, Values
+from ceil_jax.config import TEACHERS, Config, Values
 
 N = T.index
 PRIM0, DO, DONE, ND = P.PRIM0, P.DO, P.DONE, P.N_DECISIONS
@@ -178,10 +178,7 @@ def test_t_star_table_has_the_spec_shape():
     assert ts.shape == (ND,)
     np.testing.assert_allclose(ts[: T.N_TASKS], O.t_star(), rtol=1e-6)
     np.testing.assert_array_equal(ts[PRIM0:DO], 1.0)
-    assert ts[DONE] == 0.0
-    assert np.all(ts[: T.N_TASKS] > 1.0)
-    # more abstract tasks take longer: get_stone < make_stone_pickaxe < get_coal < bake_pork
-    assert ts[GET_STONE] < ts[MAKE_STONE_PICKAXE] < ts[GET_COAL] < ts[BAKE_PORK]
+    assert ts[DONE] == 0.0  # the task entries' values: tests/test_oracle.py
 
 
 @pytest.mark.parametrize("wrong", [GET_IRON, USE_4, DONE], ids=["get_iron", "USE_4", "done"])
@@ -214,19 +211,30 @@ def test_language_teacher_answer_frequencies(wrong):
 
 
 def test_language_teacher_frequencies_change_with_the_learners_utterance():
-    """Power check: the two wrong utterances GET_IRON and DONE give clearly different answer
-    distributions, and both differ from the uniform one."""
-    proto, _ = _freq_proto("language")
+    """Power check: the teacher's answers to the wrong utterances GET_IRON and DONE follow clearly
+    different distributions, and the frequency test tells them apart: each sample is refused
+    against the other utterance's distribution and against the uniform one."""
+    proto, step = _freq_proto("language")
     chain, a_star = _pork_chain()
     ts = np.asarray(proto.t_star, np.float64)
     support = chain + [a_star]
 
-    def dist(u):
+    def expected(u):
         w = 1.0 / (np.abs(ts[support] - ts[u]) + 1.0)
-        return w / w.sum()
+        return dict(zip(support, w / w.sum()))
 
-    assert np.max(np.abs(dist(GET_IRON) - dist(DONE))) > 0.3
-    assert np.max(np.abs(dist(GET_IRON) - 0.25)) > 0.3
+    s = _state(proto, _broadcast(_pork_world(), B_FREQ))
+    labels = {}
+    for i, u in enumerate((GET_IRON, DONE)):
+        s1, _ = step(s, _full(u), _full(False, dtype=bool), jax.random.PRNGKey(13 + i), VALUES)
+        labels[u] = np.asarray(s1.conv.pending.label)
+    freq = {u: np.array([(lab == d).mean() for d in support]) for u, lab in labels.items()}
+    assert np.max(np.abs(freq[GET_IRON] - freq[DONE])) > 0.3
+    for u, other in ((GET_IRON, DONE), (DONE, GET_IRON)):
+        _assert_frequencies(labels[u], expected(u))
+        for wrong_dist in (expected(other), dict.fromkeys(support, 1 / len(support))):
+            with pytest.raises(AssertionError, match="frequency"):
+                _assert_frequencies(labels[u], wrong_dist)
 
 
 @pytest.mark.parametrize("wrong", [GET_IRON, USE_4], ids=["get_iron", "USE_4"])
@@ -793,85 +801,6 @@ def test_micro_step_does_not_retrace():
     # and the guard does catch a changed signature
     with pytest.raises(AssertionError, match="traced > 1"):
         step(s, jnp.zeros(n, jnp.int16), jnp.zeros(n, bool), jax.random.PRNGKey(6), VALUES)
-
-
-# --- 6. bad configuration --------------------------------------------------------------------------
-
-@pytest.mark.parametrize("kwargs, names", [
-    (dict(algo="dqn"), ("dqn",) + ALGOS),
-    (dict(teacher="oracle"), ("oracle",) + TEACHERS),
-    (dict(beta=1.5), ("beta", "[0, 1]")),
-    (dict(beta_end=-0.1), ("beta_end", "[0, 1]")),
-    (dict(beta_decay=0.0), ("beta_decay", "(0, 1]")),
-    (dict(preset="fast"), ("fast", "default", "paper")),
-    (dict(intention_input="middle"), ("middle", "late", "early")),
-    (dict(norm="batch"), ("batch", "none", "layer")),
-    (dict(imitation_loss="l2"), ("l2", "margin", "ce")),
-    (dict(algo="ceil", imitation_loss="ce"), ("'ce'", "hil and fil", "margin")),
-    (dict(grad_clip=-1.0), ("grad_clip", ">= 0")),
-    (dict(grad_clip=float("nan")), ("grad_clip",)),
-    (dict(td_corrected="no"), ("td_corrected", "True or False")),
-    (dict(margin_over="correct"), ("margin_over", "all", "wrong")),
-    (dict(batch_shares=(0.5, 0.5)), ("batch_shares", "uniform", "three fractions")),
-    (dict(batch_shares=(0.5, 0.5, 0.5)), ("batch_shares", "summing to 1")),
-    (dict(batch_shares="even"), ("batch_shares", "uniform")),
-    (dict(algo="hil", batch_shares=(0.5, 0.25, 0.25)), ("hil", "uniform", "(1, 0, 0)")),
-    (dict(replay_split=(1.0, 0.0, 0.0), batch_shares=(0.5, 0.25, 0.25)), ("replay_split", "exec")),
-    (dict(task="get_wood"), ("get_wood", "bake_pork", "bake_beef", "smelt_silver")),
-    (dict(task="bake_bread"), ("bake_bread", "bake_pork", "get_wood")),
-    (dict(layout="eval"), ("eval", "train", "shifted")),
-    (dict(n_worlds=0), ("n_worlds", "positive integer")),
-    (dict(n_worlds=-3), ("n_worlds", "positive integer")),
-    (dict(n_worlds=2.5), ("n_worlds", "positive integer")),
-    (dict(n_worlds=True), ("n_worlds", "positive integer")),
-    (dict(episode_cap=0), ("episode_cap", "positive integer")),
-    (dict(episode_cap=-5), ("episode_cap", "positive integer")),
-    (dict(decision_cap=0), ("decision_cap", "positive integer")),
-    (dict(exec_cap=-1), ("exec_cap", "positive integer")),
-    (dict(bank_size=0), ("bank_size", "positive integer")),
-    (dict(known=("get_wood", "chop_tree")), ("chop_tree", "get_wood", "bake_pork")),
-    (dict(rho_rate=0.0), ("rho_rate",)),
-    (dict(rho_rate=1.5), ("rho_rate",)),
-    (dict(rho_rate=float("nan")), ("rho_rate",)),
-    (dict(rho_floor=0.0), ("rho_floor",)),
-    (dict(rho_floor=float("inf")), ("rho_floor",)),
-])
-def test_bad_config_is_rejected_naming_what_is_allowed(kwargs, names):
-    with pytest.raises(ValueError) as err:
-        Config(**kwargs)
-    msg = str(err.value)
-    for name in names:
-        assert name in msg, f"{name!r} not named in {msg!r}"
-
-
-def test_a_main_task_without_a_tree_is_not_offered_as_allowed():
-    with pytest.raises(ValueError) as err:
-        Config(task="get_wood")
-    allowed = str(err.value).split("allowed:")[1]
-    assert "get_wood" not in allowed and "get_stone" not in allowed and "make_stick" in allowed
-
-
-@pytest.mark.parametrize("kwargs, names", [
-    (dict(cost_wrong=float("nan")), ("cost_wrong", "finite")),
-    (dict(cost_correct=float("inf")), ("cost_correct", "finite")),
-    (dict(cost_evaluate=-0.2), ("cost_evaluate", ">= 0")),
-    (dict(cost_worng=0.1), ("cost_worng", "cost_wrong", "cost_correct", "cost_evaluate")),
-])
-def test_bad_values_are_rejected_naming_what_is_allowed(kwargs, names):
-    with pytest.raises(ValueError) as err:
-        Values.make(**kwargs)
-    msg = str(err.value)
-    for name in names:
-        assert name in msg, f"{name!r} not named in {msg!r}"
-
-
-def test_good_config_and_values_are_accepted():
-    cfg = Config(algo="hil", teacher="performance", beta=1.0, task="smelt_silver", layout="shifted",
-                 n_worlds=3, episode_cap=5, known=["get_wood", "make_stick"])
-    assert cfg.known == ("get_wood", "make_stick") and hash(cfg) == hash(cfg.replace())
-    v = Values.make(cost_wrong=0.1)
-    assert v.cost_wrong.dtype == jnp.float32 and float(v.cost_wrong) == pytest.approx(0.1)
-    assert float(v.cost_correct) == pytest.approx(0.01) and float(v.cost_evaluate) == pytest.approx(0.2)
 
 
 # --- regression: a bug found while writing these tests --------------------------------------------------------
