@@ -47,11 +47,20 @@ def test_self_imitation_weight_follows_the_outcome_and_is_zero_while_pending():
     # execution 11 takes slot 11 % 4 = 3, the slot of 7: 7 is forgotten (weight 0), 11 known
     rb = RB.insert(rb, recs([E], 0), jnp.asarray([11]), jnp.asarray([1.0]), jnp.asarray([True]))
     np.testing.assert_array_equal(np.asarray(RB.exec_weight(rb, jnp.asarray([7, 11, 9]))), [0.0, 1.0, 0.0])
-    # sampling returns the weight of each sampled record
+    # sampling (uniform over the whole replay) returns the weight of each sampled record: 0 for
+    # the forgotten 7 and the failed 9
     r, w = RB.sample(rb, jax.random.PRNGKey(0), 64)
     ids = np.asarray(r.exec_id)
     assert set(ids.tolist()) <= {7, 9}
     np.testing.assert_array_equal(np.asarray(w), np.zeros(64))
+    # records of the known, successful execution 11 are sampled with its score 1, those of an
+    # execution ending with a fractional score with that score
+    rb = RB.insert(rb, recs([X, X, X, X], 0, exec_ids=[11, 11, 12, 12]), jnp.asarray([12]), jnp.asarray([0.25]),
+                   jnp.asarray([True]))
+    r, w = RB.sample(rb, jax.random.PRNGKey(1), 256)
+    ids, w = np.asarray(r.exec_id), np.asarray(w)
+    assert {7, 9, 11, 12} <= set(ids.tolist())
+    np.testing.assert_array_equal(w, np.select([ids == 11, ids == 12], [1.0, 0.25], 0.0))
 
 
 def test_sampling_is_uniform_over_the_filled_part():
