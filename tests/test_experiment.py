@@ -1,12 +1,16 @@
 """The experiment runner (experiments/run.py): outputs of every algorithm and setting, exact
 resume, adaptation from a checkpoint, and bad input refused without touching anything."""
+import contextlib
 import csv
+import io
+import itertools
 import json
 import os
 import subprocess
 import sys
 
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from ceil_jax import checkpoint as CK
 from ceil_jax import experiment as EX
@@ -144,19 +148,74 @@ def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys)
     assert _snapshot(pretrained) == before
 
 
-def test_resume_with_a_corrupt_checkpoint_fails_cleanly(pretrained, tmp_path, capsys):
+def _state_files(folder):
+    """The files of the Learner item of every checkpoint of a run folder (<step>/state/..., not the
+    JSON meta item), largest first."""
+    ckdir = os.path.join(folder, "checkpoints", "state")
+    found = [os.path.join(root, f) for root, _, files in os.walk(ckdir) for f in files]
+    found = [p for p in found if os.path.relpath(p, ckdir).split(os.sep)[1:2] == ["state"]]
+    return sorted(found, key=os.path.getsize, reverse=True)
+
+
+def _write_garbage(paths):
+    for p in paths:
+        with open(p, "wb") as fh:
+            fh.write(b"garbage")
+
+
+def _halve(paths):
+    for p in paths:
+        data = open(p, "rb").read()
+        with open(p, "wb") as fh:
+            fh.write(data[: len(data) // 2])
+
+
+def _flip_bytes(paths):
+    data = bytearray(open(paths[0], "rb").read())
+    for i in range(len(data) // 3, len(data) // 3 + 64):
+        data[i] ^= 0xFF
+    with open(paths[0], "wb") as fh:
+        fh.write(bytes(data))
+
+
+_DAMAGE = {
+    "garbage": lambda files: _write_garbage(files),  # every data file overwritten
+    "truncated": lambda files: _halve(files),  # every data file cut to half its length
+    # cut or edited in one array's data only: refused, with a multi-line TensorStore dump, or
+    # restored silently (no checksum); the edited run is then complete and --resume crashes
+    # trying to save its final step again (see test_resume_of_a_complete_run_is_refused)
+    "largest_truncated": pytest.param(lambda files: _halve(files[:1]), marks=pytest.mark.xfail(
+        strict=True, reason="the refusal is a multi-line message (issue #11 report: checkpoint.py)")),
+    "edited": pytest.param(_flip_bytes, marks=pytest.mark.xfail(
+        strict=True, reason="orbax keeps no checksum: restored silently (issue #11 report: checkpoint.py)")),
+}
+
+
+@pytest.mark.parametrize("damage", list(_DAMAGE.values()), ids=list(_DAMAGE))
+def test_resume_with_a_damaged_checkpoint_fails_cleanly(damage, pretrained, tmp_path, capsys):
     import shutil
     copy = str(tmp_path / "copy")
     shutil.copytree(pretrained, copy)
-    state = os.path.join(copy, "checkpoints", "state")
-    for root, _, files in os.walk(state):
-        for f in files:
-            if "meta" not in root:
-                with open(os.path.join(root, f), "wb") as fh:
-                    fh.write(b"garbage")
+    files = _state_files(copy)
+    assert len(files) > 3
+    damage(files)
     before = _snapshot(copy)
-    assert run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume", "--out", copy) == 2
-    assert "--resume" in capsys.readouterr().err
+    capsys.readouterr()
+    rc = run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume", "--out", copy)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("error: --resume: checkpoint"), err
+    assert _snapshot(copy) == before
+
+
+@pytest.mark.xfail(strict=True, reason="experiment.py re-saves the final step: orbax StepAlreadyExistsError "
+                                       "(issue #11 report)")
+def test_resume_of_a_complete_run_is_refused(pretrained, tmp_path, capsys):
+    import shutil
+    copy = str(tmp_path / "copy")
+    shutil.copytree(pretrained, copy)
+    before = _snapshot(copy)
+    rc = run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume", "--out", copy)
+    assert rc == 2 and "complete" in capsys.readouterr().err
     assert _snapshot(copy) == before
 
 
@@ -224,3 +283,135 @@ def test_spec_6b_flags_reach_the_config_and_unset_ones_take_the_preset():
     assert all(getattr(plain, k) == (tuple(v) if isinstance(v, tuple) else v) for k, v in preset.items())
     paper = EX.build(EX.parser().parse_args(["--algo", "ahil", "--preset", "paper"]))[0]
     assert all(getattr(paper, k) == v for k, v in EX.PRESET_FIELDS["paper"].items())
+
+
+# --- property-based: random command lines give a run or a one-line error, and touch nothing ---------
+
+class _WouldTrain(Exception):
+    """Raised instead of building a Run: the command line was accepted (a run would start)."""
+
+
+def _refuse_to_train(*args, **kw):
+    raise _WouldTrain
+
+
+# Most values parse (so that bad combinations reach build and the folder checks); one branch in
+# seven or so is text argparse refuses.
+_JUNK_TEXT = st.sampled_from(["abc", "", "0x10", "1e", " 3", "None", "--quiet", "1,2"])
+_SMALL_INT = st.integers(-3, 40).map(str)
+_INT_TEXT = st.one_of(_SMALL_INT, _SMALL_INT, _SMALL_INT, st.integers(-2 ** 62, 2 ** 62).map(str),
+                      st.sampled_from(["0", "-1", "1_000", "100000"]), _JUNK_TEXT)
+_FLOAT_TEXT = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.floats(-1, 2).map(repr),
+                        st.floats(0, 1).map(repr), st.sampled_from(["nan", "inf", "-inf", "1e309", "-0", "0", "1",
+                                                                     "0.5", "1e-9"]), _JUNK_TEXT)
+_SHARES_TEXT = st.sampled_from(["uniform", "0.5,0.25,0.25", "1,0,0", "nan,0,1", "a,b,c", "", "0.5,0.5", "1e400,0,0",
+                                "0.6, 0.3, 0.1", "-1,1,1"])
+_FOLDERS = ("existing_run", "fresh", "empty_dir", "file", "under_file", "missing")
+
+
+def _flag_values():
+    """Every option of the parser with a strategy for its value text (None: a switch)."""
+    out = {}
+    for action in EX.parser()._actions:
+        if not action.option_strings or action.option_strings[0] in ("-h", "--help"):
+            continue
+        flag = action.option_strings[0]
+        if action.nargs == 0:
+            out[flag] = None
+        elif action.choices:
+            out[flag] = st.sampled_from(list(action.choices) * 3 + ["", "none", "CEIL"])
+        elif flag in ("--out", "--init"):
+            out[flag] = st.sampled_from(_FOLDERS)
+        elif flag == "--batch-shares":
+            out[flag] = _SHARES_TEXT
+        else:
+            assert action.type in (int, float), flag  # a new kind of option: give it a strategy here
+            out[flag] = _INT_TEXT if action.type is int else _FLOAT_TEXT
+    return out
+
+
+_FLAGS = _flag_values()
+
+
+@st.composite
+def _argv(draw):
+    flags = draw(st.lists(st.sampled_from(sorted(_FLAGS)), max_size=7, unique=True))
+    argv = []
+    for flag in flags:
+        argv.append(flag)
+        if _FLAGS[flag] is not None:
+            argv.append(draw(_FLAGS[flag]))
+    return argv
+
+
+@pytest.fixture(scope="module")
+def cli_folders(tmp_path_factory):
+    """An existing run folder (its config.json is what the default command line writes), an empty
+    folder, a file, and names that do not exist yet."""
+    base = tmp_path_factory.mktemp("fuzz")
+    run = base / "existing_run"
+    (run / "checkpoints" / "state").mkdir(parents=True)
+    cfg = EX.build(EX.parser().parse_args(["--out", str(run)]))[0]
+    (run / "config.json").write_text(json.dumps({"config": CK.config_dict(cfg)}))
+    (run / "metrics.csv").write_text("seed,requests\n0,0\n")
+    (base / "empty_dir").mkdir()
+    (base / "file").write_text("not a folder\n")
+    return base
+
+
+def _paths(base, n):
+    return {"existing_run": base / "existing_run", "fresh": base / f"fresh{n}", "empty_dir": base / "empty_dir",
+            "file": base / "file", "under_file": base / "file" / "run", "missing": base / f"missing{n}"}
+
+
+def cli_outcome(argv):
+    """(exit status, or None where a run would start; stderr) of ``EX.main(argv)`` with Run
+    replaced by _refuse_to_train; any exception other than argparse's exit escapes."""
+    err = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        mp.setattr(TR, "Run", _refuse_to_train)
+        try:
+            rc = EX.main(argv)
+        except SystemExit as e:  # argparse: a bad type or choice
+            rc = e.code
+            assert rc == 2 and "error:" in err.getvalue().strip().splitlines()[-1], err.getvalue()
+            return rc, err.getvalue()
+        except _WouldTrain:
+            return None, err.getvalue()
+    lines = err.getvalue().strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("error: "), (rc, err.getvalue())
+    return rc, err.getvalue()
+
+
+_calls = itertools.count()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(argv=_argv())
+def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(argv, cli_folders):
+    """A run that would start (Run is never built here) is fine; so is exit status 2 with one
+    line on stderr ("error: ...", or argparse's usage and error); nothing else, and no file under
+    the folders changes, whatever --out and --init name."""
+    paths = _paths(cli_folders, next(_calls))
+    argv = ["--out", "fresh"] + argv  # a later --out wins; none falls back to runs/ in the working folder
+    argv = [str(paths[a]) if prev in ("--out", "--init") and a in paths else a for prev, a in zip([None] + argv, argv)]
+    before = _snapshot(str(cli_folders))
+    cli_outcome(argv)
+    assert _snapshot(str(cli_folders)) == before  # nothing written, nothing created
+    assert not os.path.exists(paths["fresh"]) and not os.listdir(paths["empty_dir"])
+
+
+KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"]]
+
+
+# Found by the fuzz or next to it (reported in issue #11 with a fix for experiment.py): a --key outside
+# 64 bits escapes as OverflowError; --out naming a file, and --init naming a folder without
+# evaluated policies, are refused only after the Run is built (compiled), or not at all (a file
+# as --out ends in FileExistsError).  Strict: the fix turns these into failures, to drop the marker.
+@pytest.mark.xfail(strict=True, reason="experiment.py checks --key, --out and --init late or not at all")
+@pytest.mark.parametrize("argv", KNOWN_BAD_CLI, ids=[" ".join(a) for a in KNOWN_BAD_CLI])
+def test_known_bad_cli_input(argv, cli_folders):
+    paths = _paths(cli_folders, next(_calls))
+    argv = [str(paths[a]) if a in paths else a for a in argv]
+    rc, _ = cli_outcome(argv)
+    assert rc == 2
