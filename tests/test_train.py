@@ -1,6 +1,7 @@
 """The learner and trainer: updates reduce the loss, the target network syncs on schedule, every
-algorithm trains for a tiny budget, seeds differ, keys reproduce, sweeps have the right shapes,
-nothing retraces, and bad configurations are refused up front."""
+algorithm trains for a tiny budget (its loss terms and batches as SPEC 6 says), seeds differ, keys
+reproduce, a sweep's per-lane Values reach its one compiled program, nothing retraces, evaluation
+uses the learner's known set.  Bad configurations: tests/test_config.py."""
 import functools
 
 import jax
@@ -10,6 +11,7 @@ import pytest
 
 import ceil_jax
 from ceil_jax import Config, Values
+from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import training as TR
@@ -34,10 +36,38 @@ def _finite_rows(rows):
                 assert np.isfinite(v) or (k.startswith("loss_") and r["updates"] == 0), (k, v)
 
 
+def _spy_act(tr, calls):
+    """The trainer with its act recording (requests before the chunk, eps_frl) at each call."""
+    def act(learner, values, eps_frl, beta, active):
+        calls.append((np.asarray(learner.proto.requests).copy(), np.asarray(eps_frl).copy()))
+        return tr.act(learner, values, eps_frl, beta, active)
+    return tr._replace(act=act)
+
+
+def _greedy_share(cfg, tr, run, eps):
+    """One more chunk of lane 0 (from a copy of the learner) with frl rate ``eps``: the share of its
+    decisions that are the greedy legal decision of the network at the recorded state."""
+    learner = jax.tree.map(jnp.copy, run.learner)  # act donates its learner
+    start = int(learner.replay.size[0, 0])
+    learner, _ = tr.act(learner, run.values, jnp.full((1, 1), eps, jnp.float32), jnp.zeros(1), jnp.ones(1, bool))
+    # a transition is written one micro-step late: the chunk's first records (one per world) are
+    # the previous chunk's last decisions
+    start += cfg.n_worlds
+    r = jax.tree.map(lambda x: np.asarray(x[0, start:int(learner.replay.size[0, 0])]), learner.replay.records)
+    assert len(r.decision) >= 16
+    params = jax.tree.map(lambda x: x[0], learner.params)
+    q, _ = N.for_config(cfg).apply({"params": params}, jax.vmap(W.planes)(r.cells, r.agent.astype(np.int32)),
+                                   r.inventory, r.intention)
+    greedy = np.argmax(np.where(r.legal & (np.arange(P.N_DECISIONS) != P.DO), np.asarray(q), -np.inf), axis=1)
+    return float((r.decision == greedy).mean())
+
+
 @pytest.mark.parametrize("algo", ["ceil", "ahil", "hil", "fil", "frl"])
 def test_every_algorithm_trains_for_a_tiny_budget(algo):
-    cfg = tiny(algo=algo)
-    run = TR.Run(cfg, jax.random.PRNGKey(0), trainer=trainer(cfg, 1)).run()
+    cfg = tiny(algo=algo, frl_eps_fraction=0.5)
+    calls = []
+    tr = trainer(cfg, 1)
+    run = TR.Run(cfg, jax.random.PRNGKey(0), trainer=_spy_act(tr, calls)).run()
     assert run.finished() and int(run.requests()[0]) >= cfg.budget
     assert run.counters["updates"] > 0
     rows = run.rows
@@ -46,11 +76,38 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     _finite_rows(rows)
     for leaf in jax.tree.leaves(run.learner.params):
         assert np.isfinite(np.asarray(leaf)).all()
-    on = TR.LOSS_TERMS[algo]
-    last = rows[-1]
-    for name, flag in zip(TR.LOSS_NAMES, on):
-        if not flag:
-            assert last[f"loss_{name}"] == 0.0
+    # the batches held the record kinds the algorithm writes: with executions (ceil, ahil) every
+    # kind, else transitions only
+    executes = algo in ("ceil", "ahil")
+    for r in rows:
+        if r["updates"] > 0:
+            assert (r["batch_exec"] > 0 and r["batch_outcome"] > 0) if executes else \
+                (r["batch_exec"] == r["batch_outcome"] == 0 and r["batch_transition"] == 1), r
+    # frl's epsilon decays linearly with the requests made, from start to end over the first
+    # frl_eps_fraction of the budget; each chunk acts with the value at its start
+    req, eps = np.array([c[0] for c in calls]), np.array([c[1] for c in calls])
+    frac = np.clip(req / (0.5 * cfg.budget), 0, 1)
+    np.testing.assert_allclose(eps[:, :, 0], 1.0 + frac * (0.05 - 1.0), rtol=1e-6)
+    assert ((frac > 0) & (frac < 1)).any() and (frac == 1).any()  # a decaying and a settled chunk
+    if algo == "frl":
+        # ... and it is frl's exploration rate: at 0 every decision is greedy on Q, at 1 most are not
+        greedy_share = [_greedy_share(cfg, tr, run, eps) for eps in (0.0, 1.0)]
+        assert greedy_share[0] == 1.0 and greedy_share[1] < 0.5, greedy_share
+    # one more update from the final replay, with every stored execution made a success (so the
+    # self-imitation weights are 1): each term the algorithm trains is positive and finite, and
+    # the others are exactly zero
+    rep = run.learner.replay
+    rep = rep.replace(outcome_score=jnp.where(rep.outcome_id >= 0, 1.0, 0.0))
+    if executes:
+        assert (np.asarray(rep.size)[0, 1:] > 0).all()  # execution and outcome records are stored
+    _, terms = tr.update(run.learner.replace(replay=rep), run.values, jnp.ones(1, bool))
+    terms = np.asarray(terms)[0]
+    for i, (name, on) in enumerate(zip(TR.LOSS_NAMES, TR.LOSS_TERMS[algo])):
+        if on:
+            assert np.isfinite(terms[i]) and terms[i] > 0, (name, terms[i])
+        else:
+            assert terms[i] == 0.0, name
+    assert np.isfinite(terms[4]) and terms[4] > 0
 
 
 def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
@@ -69,15 +126,25 @@ def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
 
 
 def test_sweep_three_costs_two_seeds_in_one_compiled_program(monkeypatch):
-    cfg = tiny(lane_map="vmap")  # six lanes: batched weights compile once instead of six times
-    costs = [(0.01, 0.05, 0.2), (0.0, 0.05, 0.2), {"cost_evaluate": 1.0}]
-    initial, real_run = {}, TR.Run.run
+    """Six lanes (3 Values settings x 2 seeds) in one program; each lane's Values reach it: the
+    costs in the protocol's accumulated episode costs, the learning rate in the first update."""
+    # six lanes: batched weights compile once instead of six times; one update per chunk
+    cfg = tiny(lane_map="vmap", update_unit="micro_step", replay_ratio=0.5)
+    costs = [(0.01, 0.05, 0.2), (0.0, 0.05, 0.2), {"cost_wrong": 0.2, "cost_evaluate": 1.0, "lr": 1e-4}]
+    lr = np.repeat([1e-3, 1e-3, 1e-4], 2)  # the default preset's lr, where not swept
+    seen, real_run, real_step = {}, TR.Run.run, TR.Run.step
 
     def recording_run(self, *args, **kw):
-        initial["params"] = jax.tree.map(np.array, self.learner.params)  # a copy: updates donate the buffers
+        seen["initial"] = jax.tree.map(np.array, self.learner.params)  # a copy: updates donate the buffers
         return real_run(self, *args, **kw)
 
+    def recording_step(self):
+        real_step(self)
+        if "first_update" not in seen and (np.asarray(self.learner.updates) == 1).all():
+            seen["first_update"] = jax.tree.map(np.array, self.learner.params)
+
     monkeypatch.setattr(TR.Run, "run", recording_run)
+    monkeypatch.setattr(TR.Run, "step", recording_step)
     res = ceil_jax.sweep(cfg, costs=costs, seeds=2, key=jax.random.PRNGKey(2))
     assert res.run.trainer is TR.make_train(cfg.replace(budget=7, target_every=9), 6)  # shared program
     assert res.eval_success.shape[:2] == (3, 2) and res.requests.shape == res.eval_success.shape
@@ -89,13 +156,35 @@ def test_sweep_three_costs_two_seeds_in_one_compiled_program(monkeypatch):
     assert {r["cost_correct"] for r in rows if r["cost_index"] == 1} == {0.0}
     assert res.final_success.shape == (3, 2)
     # lane = cost * 2 + seed: seed s starts from the same network under every cost setting
-    for leaf in jax.tree.leaves(initial["params"]):
+    for leaf in jax.tree.leaves(seen["initial"]):
         leaf = np.asarray(leaf)
         for s in (0, 1):
             np.testing.assert_array_equal(leaf[s], leaf[2 + s])
             np.testing.assert_array_equal(leaf[s], leaf[4 + s])
-    kernel = np.asarray(initial["params"]["Dense_0"]["kernel"])
+    kernel = np.asarray(seen["initial"]["Dense_0"]["kernel"])
     assert not np.array_equal(kernel[0], kernel[1])  # the two seeds differ
+    # the costs: every request a lane made (ended and running episodes) was priced with its own
+    # Values, and the counts tell the three settings apart in every lane
+    tot, running = res.run.counters["tot_stats"], np.asarray(res.run.learner.proto.conv.cost).sum(1)
+    col = {n: tot[:, TR.STAT_NAMES.index(n)] for n in ("episode_cost", "instructive", "accepted", "evaluative")}
+    paid = col["episode_cost"] + running
+
+    def price(c):  # [lanes] the cost of each lane's requests at setting c
+        cc, cw, ce = (float(getattr(res.run.values, f)[2 * c]) for f in ("cost_correct", "cost_wrong", "cost_evaluate"))
+        return cc * col["accepted"] + cw * (col["instructive"] - col["accepted"]) + ce * col["evaluative"]
+
+    prices = np.stack([price(c) for c in range(3)])  # [setting, lane]
+    np.testing.assert_allclose(paid, prices[np.arange(6) // 2, np.arange(6)], rtol=1e-4)
+    for lane in range(6):
+        assert len(np.unique(np.round(prices[:, lane], 3))) == 3, prices[:, lane]
+    # the learning rate: Adam's first step moves every parameter with a non-zero gradient by
+    # lr * g / (|g| + eps), that is by lr itself for all but vanishing gradients
+    for before, after in zip(jax.tree.leaves(seen["initial"]), jax.tree.leaves(seen["first_update"])):
+        for lane in range(6):
+            step = np.abs(after[lane] - before[lane]).ravel()
+            step = step[step > 0]
+            if step.size > 10:
+                assert np.median(step) / lr[lane] == pytest.approx(1.0, rel=0.02), (lane, np.median(step))
 
 
 def _fixed_batch_learner(algo, lanes=1):
@@ -137,34 +226,6 @@ def test_target_network_syncs_on_schedule():
     assert run.counters["updates"] == 4 and not same()
     run.step()  # updates 5 and 6: synced after the 6th
     assert run.counters["updates"] == 6 and same()
-
-
-@pytest.mark.parametrize("kw, match", [
-    (dict(algo="dqn"), "allowed: ceil, ahil, hil, fil, frl"),
-    (dict(teacher="oracle"), "allowed: top_down, language, performance"),
-    (dict(budget=0), "budget must be a positive integer"),
-    (dict(budget=-5), "budget must be a positive integer"),
-    (dict(batch_size=512, replay_capacity=256), "larger than the replay"),
-    (dict(lane_map="pmap"), "allowed: unroll, vmap"),
-    (dict(replay_ratio=float("nan")), "replay_ratio"),
-    (dict(kernel_init="orthogonal"), "allowed: lecun_normal, lecun_uniform, he_normal"),
-])
-def test_bad_configuration_is_refused(kw, match):
-    with pytest.raises(ValueError, match=match):
-        Config(**kw)
-
-
-@pytest.mark.parametrize("kw, match", [
-    (dict(cost_wrong=float("nan")), "must be finite"),
-    (dict(cost_correct=float("inf")), "must be finite"),
-    (dict(cost_evaluate=-1.0), "must be >= 0"),
-    (dict(lr=0.0), "lr must be > 0"),
-    (dict(eps_talk=1.5), r"\[0, 1\]"),
-    (dict(gama=0.9), "unknown values"),
-])
-def test_bad_values_are_refused(kw, match):
-    with pytest.raises(ValueError, match=match):
-        Values.make(**kw)
 
 
 def test_sweep_refuses_non_finite_costs_before_compiling():
@@ -275,6 +336,36 @@ def test_a_lane_past_its_budget_writes_nothing_updates_nothing_and_adds_no_stats
     np.testing.assert_array_equal(run.counters["tot_stats"][1], tot[1])  # no requests, steps, episodes
     assert (run.counters["tot_stats"][0, [5, 8]] > tot[0, [5, 8]]).all()
     np.testing.assert_array_equal(np.asarray(run.learner.updates) - updates, [run.updates_per_chunk, 0])
+
+
+def test_evaluation_uses_the_learners_known_set(monkeypatch):
+    """Trainer.evaluate runs each lane with its own known set: a learner that does not know a task
+    cannot push it in evaluation.  The network's greedy policy is replaced by one that pushes
+    get_iron whenever it may (outside bake_pork's tree: pushed over and over, the main task is
+    never done) and otherwise follows the expert (which solves every layout)."""
+    from types import SimpleNamespace
+
+    from ceil_jax import policies as POL
+    from ceil_jax import tasks as T
+
+    expert, get_iron = POL.oracle_executor(), T.index("get_iron")
+
+    def pusher(pv, key, conv, legal):
+        u, gate = expert(None, key, conv, legal)
+        return jnp.where(legal[:, get_iron], get_iron, u).astype(jnp.int32), gate
+
+    real = P.make_evaluator
+    monkeypatch.setattr(P, "make_evaluator", lambda proto, policy, n, **kw: real(proto, pusher, n, **kw))
+    cfg = tiny(eval_layouts=8)
+    tr = TR._build.__wrapped__(TR.program_config(cfg), 2)  # a fresh build, with the replaced policy
+    known = np.zeros((2, T.N_TASKS), bool)
+    known[:, [T.index(k) for k in cfg.known_tasks]] = True
+    assert known[0, get_iron]  # the default known set holds get_iron
+    known[1, get_iron] = False
+    learner = SimpleNamespace(params={"unused": jnp.zeros((2, 1))}, proto=SimpleNamespace(known=jnp.asarray(known)))
+    values = TR.stack_values([cfg.values()] * 2)
+    assert tr.evaluate(learner, values, 0)[0] == 0.0
+    assert tr.evaluate(learner, values, 1)[0] == 1.0
 
 
 def test_beta_schedule_goes_linearly_from_beta_to_beta_end():
