@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from ceil_jax import losses as L  # noqa: E402
 from ceil_jax import network as N  # noqa: E402
@@ -35,22 +36,7 @@ from ceil_jax import tasks as T  # noqa: E402
 from ceil_jax import training as TR  # noqa: E402
 from ceil_jax import world as W  # noqa: E402
 from ceil_jax.config import Config, Values  # noqa: E402
-
-
-def parse_pairs(items, names, flag):
-    out = {}
-    for item in items or []:
-        k, _, v = item.partition("=")
-        if k not in names or not v:
-            raise SystemExit(f"error: {flag} takes NAME=VALUE with NAME one of: {', '.join(sorted(names))}")
-        if "," in v:
-            out[k] = tuple(float(x) for x in v.split(","))
-        else:
-            try:
-                out[k] = int(v) if v.lstrip("-").isdigit() else float(v)
-            except ValueError:
-                out[k] = {"true": True, "false": False}.get(v.lower(), v)
-    return out
+from learning_curve import _pairs as parse_pairs  # noqa: E402  (the same NAME=VALUE parsing)
 
 
 def kind_of(u):

@@ -42,6 +42,10 @@ PRESET_FIELDS = {
                     replay_ratio=8.0, update_unit="request", margin_over="wrong"),
 }
 PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
+# Values other than the learning rate that a preset sets per algorithm (README "Results": with
+# td_weight 1 ceil's primitive Q-values stay collapsed, all moves equal, and it never learns to walk;
+# at 0.1 and 0.01 it does).
+PRESET_VALUES = {"paper": {}, "default": {"ceil": {"td_weight": 0.1}}}
 
 # Learn-from-scratch starts with the bake_pork tree plus get_iron, a plausible wrong utterance.
 DEFAULT_KNOWN = tuple(T.NAMES[t] for t in T.subtree("bake_pork")) + ("get_iron",)
@@ -278,8 +282,10 @@ class Config:
         return dataclasses.replace(self, **kw)
 
     def values(self, **kw) -> "Values":
-        """Default Values for this algorithm (the preset's learning rate), with overrides."""
-        return Values.make(**({"lr": PRESET_LR[self.preset][self.algo]} | kw))
+        """Default Values for this algorithm (the preset's learning rate and PRESET_VALUES), with
+        overrides."""
+        preset = {"lr": PRESET_LR[self.preset][self.algo]} | PRESET_VALUES[self.preset].get(self.algo, {})
+        return Values.make(**(preset | kw))
 
 
 @struct.dataclass
@@ -291,8 +297,8 @@ class Values:
     gamma: discount; margin: the max-margin lambda; eps_talk / eps_exec: epsilon-greedy rates when
     talking / executing; eps_do: chance to open the [do] gate anyway; tau: the gate's threshold
     on sigmoid(success logit); td_weight: the weight of the TD term in the fused loss (SPEC 6b: the
-    relative weight of J_com; 1 is SPEC 6's plain sum); si_weight: the weight of the self-imitation
-    term (1 is SPEC 6's plain sum)."""
+    relative weight of J_com; 1 is SPEC 6's plain sum); si_weight / success_weight: the
+    weights of the self-imitation and success-head terms (1 is SPEC 6's plain sum)."""
 
     cost_correct: jnp.ndarray = np.float32(0.01)
     cost_wrong: jnp.ndarray = np.float32(0.05)
@@ -306,6 +312,7 @@ class Values:
     tau: jnp.ndarray = np.float32(0.5)
     td_weight: jnp.ndarray = np.float32(1.0)
     si_weight: jnp.ndarray = np.float32(1.0)
+    success_weight: jnp.ndarray = np.float32(1.0)
 
     @classmethod
     def make(cls, **kw) -> "Values":
@@ -322,7 +329,7 @@ class Values:
                 raise ValueError(f"{k} must lie in [0, 1], got {v}")
             if k == "lr" and float(v) <= 0:
                 raise ValueError(f"lr must be > 0, got {v}")
-            if k in ("td_weight", "si_weight") and float(v) < 0:
+            if k in ("td_weight", "si_weight", "success_weight") and float(v) < 0:
                 raise ValueError(f"{k} must be >= 0, got {v}")
         full = {f.name: float(f.default) for f in dataclasses.fields(cls)} | kw
         return cls(**{k: jnp.float32(v) for k, v in full.items()})

@@ -25,7 +25,8 @@ from . import checkpoint as CK
 from . import tasks as T
 from . import training as TR
 from .config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS,
-                     UPDATE_UNITS, MARGIN_OVER, Config, Values, PRESET_FIELDS, PRESET_LR)
+                     UPDATE_UNITS, MARGIN_OVER, Config, Values, PRESET_FIELDS, PRESET_LR,
+                     PRESET_VALUES)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
@@ -73,6 +74,7 @@ def parser() -> argparse.ArgumentParser:
     p = ap.add_argument_group(
         "SPEC 6b options (default: the --preset's value; " + "; ".join(
             f"{name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in fields.items()) + f", lr={_lr_text(name)}"
+            + "".join(f", {a} {k}={v:g}" for a, vs in PRESET_VALUES[name].items() for k, v in vs.items())
             for name, fields in PRESET_FIELDS.items()) + ")")
     p.add_argument("--preset", choices=PRESETS, default="default",
                    help="'paper': SPEC 6 read literally; 'default': the measured recipe (README Results)")
@@ -95,7 +97,7 @@ def parser() -> argparse.ArgumentParser:
                    help="competitors of a label in the imitation term: all other legal decisions, or the "
                         "ones the teacher would reject")
     p.add_argument("--target-every", type=int, default=1000, help="updates between target-network copies")
-    g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr: the preset's, see above)")
+    g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr and PRESET_VALUES: the preset's, see above)")
     for name, flag in VALUE_FLAGS.items():
         g.add_argument(f"--{flag}", dest=name, type=float, default=None)
     return ap

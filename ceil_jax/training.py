@@ -110,13 +110,14 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
     ``td_corrected``; labelled TRANSITION for the imitation term, the margin or with
     ``imitation_loss='ce'`` softmax cross-entropy, against every other legal decision or with
     ``margin_over='wrong'`` only against those the teacher would not accept; EXEC, weighted by its
-    execution's score, for self-imitation; OUTCOME for the success head).  total = td_weight * td
-    + si_weight * self_imitation + the others.  Diagnostics: the spread of Q over the legal decisions, the margin against wrong
-    decisions only (whichever margin is trained; its gap to the full margin is the part owed to
-    other correct decisions), and the batch share of each record kind."""
+    execution's score, for self-imitation; OUTCOME for the success head).
+    total = td_weight * td + margin + si_weight * self_imitation + success_weight * success.
+    Diagnostics: the spread of Q over the legal decisions, the margin against wrong decisions only
+    (whichever margin is trained; its gap to the full margin is the part owed to other correct
+    decisions), and the batch share of each record kind."""
 
     def lane_losses(q, logit, q_next, recs, weight, v: Values):
-        """Loss terms [5] and diagnostics [4] of one lane's batch."""
+        """Loss terms [5] and diagnostics [5] of one lane's batch."""
         kind = recs.kind
         is_t, is_x, is_o = kind == RB.TRANSITION, kind == RB.EXEC, kind == RB.OUTCOME
         labelled = is_t & recs.has_label
@@ -141,7 +142,8 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
         no_do = recs.legal & (jnp.arange(P.N_DECISIONS) != P.DO)
         spread = jnp.max(jnp.where(no_do, q, L.NEG), 1) - jnp.min(jnp.where(no_do, q, -L.NEG), 1)
         f32 = lambda x: jnp.mean(x.astype(jnp.float32))  # noqa: E731
-        return jnp.stack([td, margin, si, succ, v.td_weight * td + margin + v.si_weight * si + succ,
+        total = v.td_weight * td + margin + v.si_weight * si + v.success_weight * succ
+        return jnp.stack([td, margin, si, succ, total,
                           L.masked_mean(spread, labelled & jnp.any(no_do, 1)), vs_wrong, f32(is_t), f32(is_x),
                           f32(is_o)])
 

@@ -115,8 +115,10 @@ CHOICES = {"algo": ALGOS, "teacher": TEACHERS, "preset": PRESETS, "task": ("bake
 FRACTIONS = ("rho_rate", "beta", "beta_end", "beta_decay", "frl_eps_start", "frl_eps_end", "frl_eps_fraction")
 
 # Values of every type a user (or a JSON file, or a typo) could hand over.
+EDGES = st.sampled_from([0, -1, 0.0, -0.0, 1, 1.0, 2, 1e-300, 1e300, float("nan"), float("inf"), -float("inf"), True,
+                         False, None, "", "1"])
 WILD = st.one_of(
-    st.none(), st.booleans(), st.integers(-2 ** 70, 2 ** 70), st.integers(-3, 3),
+    EDGES, EDGES, st.none(), st.booleans(), st.integers(-2 ** 70, 2 ** 70), st.integers(-3, 3),
     st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=6),
     st.sampled_from(["uniform", "train", "ceil", "get_wood", "bake_pork", "1", "0.5", "nan"]),
     st.lists(st.one_of(st.integers(-1, 2), st.floats(0, 1), st.sampled_from(T.NAMES)), max_size=4),
@@ -145,7 +147,14 @@ def _good(name):
     return st.floats(0.0, 100.0)  # rho_floor, replay_ratio, grad_clip
 
 
-CONFIG_INPUT = st.fixed_dictionaries({}, optional={name: st.one_of(_good(name), WILD) for name in FIELDS})
+@st.composite
+def config_input(draw):
+    """Keyword arguments: a few fields with values that pass their own check, and up to two with
+    values of any type (so that one bad value is not always hidden behind another)."""
+    names = sorted(FIELDS)
+    kw = {n: draw(_good(n)) for n in draw(st.lists(st.sampled_from(names), unique=True, max_size=8))}
+    kw.update({n: draw(WILD) for n in draw(st.lists(st.sampled_from(names), unique=True, max_size=2))})
+    return kw
 
 
 def _real(x):
@@ -225,8 +234,8 @@ def test_known_bad_config_input(kw):
     assert config_or_value_error(kw) is None
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(CONFIG_INPUT)
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(config_input())
 def test_random_config_input_gives_a_usable_config_or_a_one_line_value_error(kw):
     if _hits_known_bug(kw):
         return
@@ -237,12 +246,35 @@ VALUE_NAMES = [f.name for f in dataclasses.fields(Values)]
 F32_MAX = float(np.finfo(np.float32).max)
 
 
-@settings(max_examples=80, deadline=None)
-@given(st.dictionaries(st.one_of(st.sampled_from(VALUE_NAMES), st.text(max_size=4)),
-                       st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10 ** 3, 10 ** 3),
-                                 st.sampled_from(["0.5", "x", ""]))))
+def _good_value(name):
+    if name == "lr":
+        return st.floats(1e-7, 1.0)
+    if name in ("gamma", "eps_talk", "eps_exec", "eps_do", "tau"):
+        return st.floats(0.0, 1.0)
+    if name == "margin":
+        return st.floats(-2.0, 2.0)
+    return st.floats(0.0, 10.0)  # costs and weights: >= 0
+
+
+@st.composite
+def values_input(draw):
+    """A few Values fields with values in their ranges, and up to two wild entries (any float,
+    integer or text as a value; a misspelt name as a key)."""
+    kw = {n: draw(_good_value(n)) for n in draw(st.lists(st.sampled_from(VALUE_NAMES), unique=True, max_size=6))}
+    wild_value = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10 ** 3, 10 ** 3),
+                           st.sampled_from([0.0, -0.0, -1e-9, -1.0, 1.0, 1.0 + 1e-6, 2.0, float("nan"), float("inf"),
+                                            "0.5", "x", ""]))
+    for _ in range(draw(st.integers(0, 2))):
+        kw[draw(st.one_of(st.sampled_from(VALUE_NAMES), st.sampled_from(VALUE_NAMES), st.text(max_size=4)))] = \
+            draw(wild_value)
+    return kw
+
+
+@settings(max_examples=400, deadline=None)
+@given(values_input())
 def test_random_values_input_gives_values_or_a_one_line_value_error(kw):
-    if any(isinstance(v, float) and math.isfinite(v) and abs(v) > F32_MAX for v in kw.values()):
+    if any(isinstance(v, float) and math.isfinite(v) and (abs(v) > F32_MAX or (v != 0 and np.float32(v) == 0))
+           for v in kw.values()):
         return  # a known bug, pinned below
     try:
         v = Values.make(**kw)
@@ -255,12 +287,17 @@ def test_random_values_input_gives_values_or_a_one_line_value_error(kw):
     assert float(v.lr) > 0 and 0 <= float(v.gamma) <= 1
 
 
-# TypeError, OverflowError; finite as a float but inf as the float32 it is stored as (found by the fuzz)
-KNOWN_BAD_VALUES = [dict(lr=None), dict(lr=[1e-3]), dict(gamma=10 ** 400), dict(cost_correct=3.4028235677973366e+38)]
+# TypeError, OverflowError; checked as a float, stored as a float32 (found by the fuzz): finite
+# but inf, or a positive lr that is 0
+KNOWN_BAD_VALUES = [dict(lr=None), dict(lr=[1e-3]), dict(gamma=10 ** 400), dict(cost_correct=3.4028235677973366e+38),
+                    dict(lr=3.5e-161)]
 
 
 @pytest.mark.xfail(strict=True, reason="Values.make converts before checking (issue #11 report)")
 @pytest.mark.parametrize("kw", KNOWN_BAD_VALUES, ids=[repr(k)[:30] for k in KNOWN_BAD_VALUES])
 def test_known_bad_values_input(kw):
-    with pytest.raises(ValueError):
-        Values.make(**kw)
+    try:
+        v = Values.make(**kw)
+    except ValueError:
+        return
+    assert float(v.lr) > 0 and all(math.isfinite(float(getattr(v, n))) for n in VALUE_NAMES)

@@ -211,3 +211,15 @@ def test_si_weight_scales_self_imitation_in_the_total():
     quarter = np.asarray(f(q, jnp.zeros(2), z, recs, w, values.replace(si_weight=jnp.float32(0.25))))
     assert one[2] == quarter[2] == pytest.approx(1.3, rel=1e-6)
     assert quarter[4] == pytest.approx(one[4] - 0.75 * 1.3, rel=1e-6)
+
+
+def test_success_weight_scales_the_success_term_in_the_total():
+    """One outcome record (score 1) at logit 0: BCE log 2; success_weight 0.5 keeps half of it."""
+    recs = RB._zeros(1).replace(kind=jnp.asarray([RB.OUTCOME], jnp.uint8), score=jnp.ones(1))
+    q, z, w = jnp.zeros((1, P.N_DECISIONS)), jnp.zeros((1, P.N_DECISIONS)), jnp.zeros(1)
+    values = Config(algo="ceil").values(td_weight=1.0)
+    f = TR.lane_losses_for(TR.LOSS_TERMS["ceil"])
+    one = np.asarray(f(q, jnp.zeros(1), z, recs, w, values))
+    half = np.asarray(f(q, jnp.zeros(1), z, recs, w, values.replace(success_weight=jnp.float32(0.5))))
+    assert one[3] == half[3] == pytest.approx(np.log(2), rel=1e-6)
+    assert one[4] == pytest.approx(np.log(2), rel=1e-6) and half[4] == pytest.approx(0.5 * np.log(2), rel=1e-6)

@@ -385,6 +385,10 @@ def test_presets_resolve_the_spec_6b_fields():
     assert Config(algo="hil").batch_shares == "uniform"  # hil writes transitions only
     # an explicit field wins over the preset
     assert Config(preset="paper", norm="layer").norm == "layer"
+    # preset values: ceil's TD weight (README Results), 1 under the paper preset and for the others
+    assert float(d.values().td_weight) == pytest.approx(0.1) and float(paper.values().td_weight) == 1.0
+    assert float(Config(algo="ahil").values().td_weight) == 1.0
+    assert float(d.values(td_weight=0.5).td_weight) == 0.5  # an explicit value wins
 
 
 def test_updates_per_request_follow_the_requests_made():
