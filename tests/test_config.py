@@ -264,9 +264,8 @@ def values_input(draw):
     wild_value = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10 ** 3, 10 ** 3),
                            st.sampled_from([0.0, -0.0, -1e-9, -1.0, 1.0, 1.0 + 1e-6, 2.0, float("nan"), float("inf"),
                                             "0.5", "x", ""]))
-    for _ in range(draw(st.integers(0, 2))):
-        kw[draw(st.one_of(st.sampled_from(VALUE_NAMES), st.sampled_from(VALUE_NAMES), st.text(max_size=4)))] = \
-            draw(wild_value)
+    for _ in range(draw(st.sampled_from([1, 1, 2, 0]))):
+        kw[draw(st.sampled_from(VALUE_NAMES + ["gama", "lr_", "costwrong"]))] = draw(wild_value)
     return kw
 
 
