@@ -36,11 +36,17 @@ PRESETS = ("default", "paper")
 PRESET_FIELDS = {
     "paper": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
                   beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
-                  update_unit="micro_step", margin_over="all"),
+                  update_unit="micro_step", margin_over="all", batch_size=128),
     "default": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
-                    beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares=(0.5, 0.25, 0.25),
-                    replay_ratio=8.0, update_unit="request", margin_over="wrong"),
+                    beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares="uniform",
+                    replay_ratio=8.0, update_unit="request", margin_over="all", batch_size=128),
 }
+# Per-algorithm values of a preset, over PRESET_FIELDS.  The default preset's batches for ceil and
+# ahil hold as many transitions as the others' (128) plus 32 execution records and 32 outcomes,
+# with the updates per request unchanged (12 / 192 = 8 / 128): with 64 transitions a batch the
+# moves were not learned within 80K requests (README "Results").
+_GATED_DEFAULT = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 / 6, 1 / 6), margin_over="wrong")
+PRESET_ALGO_FIELDS = {"paper": {}, "default": {"ceil": _GATED_DEFAULT, "ahil": _GATED_DEFAULT}}
 PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
 # Values other than the learning rate that a preset sets per algorithm (README "Results": with
 # td_weight 1 ceil's primitive Q-values stay collapsed, all moves equal, and it never learns to walk;
@@ -98,8 +104,9 @@ class Config:
 
     Preset (SPEC 6b): ``preset`` names the values that fields left None take (PRESETS; see
     ``PRESET_FIELDS``): intention_input, norm, imitation_loss, beta, beta_end, beta_decay,
-    td_corrected, grad_clip, batch_shares, replay_ratio, update_unit, margin_over, and the
-    learning rate of ``values()``.
+    td_corrected, grad_clip, batch_shares, replay_ratio, update_unit, margin_over, batch_size
+    (with per-algorithm values in ``PRESET_ALGO_FIELDS``), and the learning rate and
+    ``PRESET_VALUES`` of ``values()``.
     """
 
     algo: str = "ceil"
@@ -131,7 +138,7 @@ class Config:
     #   starts at -3 whatever it is).
     budget: int = 100_000
     seeds: int = 1
-    batch_size: int = 128
+    batch_size: int | None = None  # None: the preset's value
     replay_capacity: int = 1_000_000
     chunk: int = 32
     replay_ratio: float | None = None  # None: the preset's value
@@ -179,12 +186,8 @@ class Config:
         _choice("algorithm", self.algo, ALGOS)
         _choice("teacher", self.teacher, TEACHERS)
         _choice("preset", self.preset, PRESETS)
-        for name, value in PRESET_FIELDS[self.preset].items():
+        for name, value in self.preset_fields(self.preset, self.algo).items():
             if getattr(self, name) is None:
-                if name == "batch_shares" and self.algo not in HAS_EXECUTIONS:
-                    value = "uniform"  # only transitions are written
-                if name == "margin_over" and self.algo not in HAS_EXECUTIONS:
-                    value = "all"  # hil / fil were measured with it (README "Results")
                 object.__setattr__(self, name, value)
         self._check_6b()
         t = T.index(self.task)
@@ -252,6 +255,11 @@ class Config:
                     if share > 0 and frac == 0:
                         raise ValueError(f"replay_split holds no {kind} records but batch_shares samples them")
             object.__setattr__(self, "replay_split", split)
+
+    @staticmethod
+    def preset_fields(preset: str, algo: str) -> dict:
+        """The values that ``preset`` gives its fields for ``algo``."""
+        return PRESET_FIELDS[preset] | PRESET_ALGO_FIELDS[preset].get(algo, {})
 
     @property
     def replay_segments(self) -> tuple[int, int, int]:

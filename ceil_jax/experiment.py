@@ -26,7 +26,7 @@ from . import tasks as T
 from . import training as TR
 from .config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS,
                      UPDATE_UNITS, MARGIN_OVER, Config, Values, PRESET_FIELDS, PRESET_LR,
-                     PRESET_VALUES)
+                     PRESET_VALUES, PRESET_ALGO_FIELDS)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
@@ -64,7 +64,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
     ap.add_argument("--worlds", type=int, default=32, help="conversations per learner")
     ap.add_argument("--chunk", type=int, default=32, help="micro-steps per jitted chunk")
-    ap.add_argument("--batch-size", type=int, default=128)
+    ap.add_argument("--batch-size", type=int, default=None, help="records per update (default: the preset's)")
     ap.add_argument("--replay-ratio", type=float, default=None,
                     help="gradient samples per micro-step (default: the preset's)")
     ap.add_argument("--replay-capacity", type=int, default=1_000_000, help="records per learner")
@@ -75,6 +75,8 @@ def parser() -> argparse.ArgumentParser:
         "SPEC 6b options (default: the --preset's value; " + "; ".join(
             f"{name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in fields.items()) + f", lr={_lr_text(name)}"
             + "".join(f", {a} {k}={v:g}" for a, vs in PRESET_VALUES[name].items() for k, v in vs.items())
+            + "".join(f"; {a}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in vs.items())
+                      for a, vs in PRESET_ALGO_FIELDS[name].items())
             for name, fields in PRESET_FIELDS.items()) + ")")
     p.add_argument("--preset", choices=PRESETS, default="default",
                    help="'paper': SPEC 6 read literally; 'default': the measured recipe (README Results)")

@@ -279,10 +279,13 @@ def test_spec_6b_flags_reach_the_config_and_unset_ones_take_the_preset():
     assert (cfg.grad_clip, cfg.batch_shares, cfg.update_unit, cfg.margin_over) == \
         (3.0, (0.6, 0.2, 0.2), "micro_step", "all")
     plain = EX.build(EX.parser().parse_args(["--algo", "ahil"]))[0]
-    preset = EX.PRESET_FIELDS["default"]
-    assert all(getattr(plain, k) == (tuple(v) if isinstance(v, tuple) else v) for k, v in preset.items())
+    preset = EX.Config.preset_fields("default", "ahil")
+    assert preset["batch_size"] == 192 and preset["margin_over"] == "wrong"  # the per-algorithm part
+    assert all(getattr(plain, k) == v for k, v in preset.items())
     paper = EX.build(EX.parser().parse_args(["--algo", "ahil", "--preset", "paper"]))[0]
     assert all(getattr(paper, k) == v for k, v in EX.PRESET_FIELDS["paper"].items())
+    hil = EX.build(EX.parser().parse_args(["--algo", "hil"]))[0]
+    assert (hil.batch_size, hil.batch_shares, hil.margin_over) == (128, "uniform", "all")
 
 
 # --- property-based: random command lines give a run or a one-line error, and touch nothing ---------

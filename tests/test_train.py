@@ -381,7 +381,8 @@ def test_presets_resolve_the_spec_6b_fields():
     assert float(paper.values().lr) == pytest.approx(5e-5) and float(Config(algo="hil", preset="paper").values().lr) \
         == pytest.approx(1e-4)
     d = Config()
-    assert (d.intention_input, d.norm, d.beta, d.batch_shares) == ("early", "layer", 1.0, (0.5, 0.25, 0.25))
+    assert (d.intention_input, d.norm, d.beta, d.batch_size, d.replay_ratio) == ("early", "layer", 1.0, 192, 12.0)
+    assert RB.share_counts(d.batch_size, d.batch_shares) == (128, 32, 32)
     assert Config(algo="hil").batch_shares == "uniform"  # hil writes transitions only
     # an explicit field wins over the preset
     assert Config(preset="paper", norm="layer").norm == "layer"
