@@ -97,11 +97,12 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     # self-imitation weights are 1): each term the algorithm trains is positive and finite, and
     # the others are exactly zero
     rep = run.learner.replay
-    rep = rep.replace(outcome_score=jnp.where(rep.outcome_id >= 0, 1.0, 0.0))
+    rep = rep.replace(outcome_score=(rep.outcome_id >= 0).astype(rep.outcome_score.dtype))
     if executes:
         assert (np.asarray(rep.size)[0, 1:] > 0).all()  # execution and outcome records are stored
     _, terms = tr.update(run.learner.replace(replay=rep), run.values, jnp.ones(1, bool))
     terms = np.asarray(terms)[0]
+    assert tr.act._cache_size() == 1 and tr.update._cache_size() == 1  # these checks compiled nothing new
     for i, (name, on) in enumerate(zip(TR.LOSS_NAMES, TR.LOSS_TERMS[algo])):
         if on:
             assert np.isfinite(terms[i]) and terms[i] > 0, (name, terms[i])
