@@ -4,7 +4,8 @@ decisions and a success logit (the execution classifier).
 
 SPEC 6b options: ``intention_input='early'`` also tiles the one-hot intention as 19 extra input
 planes of the first convolution (16 + 19 = 35 input channels); ``norm='layer'`` puts a LayerNorm
-before every ReLU (the six convolutions and the 256 layer after the concatenation).  Layers,
+before every ReLU (the six convolutions and the 256 layer after the concatenation);
+``success_head='detached'`` stops the success loss's gradient at the head's input.  Layers,
 widths and strides stay the paper's."""
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ class QNetwork(nn.Module):
     kernel_init: str = "lecun_normal"  # a name in config.KERNEL_INITS (the SPEC leaves it open)
     intention_input: str = "late"  # config.INTENTION_INPUTS: 'late' (paper) or 'early' (SPEC 6b)
     norm: str = "none"  # config.NORMS: 'none' (paper) or 'layer' (SPEC 6b)
+    success_head: str = "shared"  # config.SUCCESS_HEADS: 'shared' (paper) or 'detached'
 
     @nn.compact
     def __call__(self, grid, inventory, intention):
@@ -53,13 +55,17 @@ class QNetwork(nn.Module):
         z = jnp.concatenate([x, inventory.astype(jnp.float32), onehot], axis=-1)
         z = act(dense(256)(z))
         q = dense(N_DECISIONS)(z)
-        logit = dense(1, bias_init=nn.initializers.constant(self.success_bias))(z)[..., 0]
+        # 'detached': the success head reads the features without shaping them (no gradient of
+        # its loss reaches the layers below it)
+        zs = jax.lax.stop_gradient(z) if self.success_head == "detached" else z
+        logit = dense(1, bias_init=nn.initializers.constant(self.success_bias))(zs)[..., 0]
         return q, logit
 
 
 def for_config(config) -> QNetwork:
-    """The network a ``Config`` asks for (its kernel_init, intention_input and norm)."""
-    return QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm)
+    """The network a ``Config`` asks for (its kernel_init, intention_input, norm, success_head)."""
+    return QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm,
+                    success_head=config.success_head)
 
 
 def dummy_inputs(batch: int = 1):

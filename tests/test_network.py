@@ -94,3 +94,21 @@ def test_layer_norm_sits_before_every_relu():
         # the LayerNorm's input is that layer's output: normalising it by hand gives its output
         mu, var = pre.mean(-1, keepdims=True), pre.var(-1, keepdims=True)
         np.testing.assert_allclose(normed, (pre - mu) / np.sqrt(var + 1e-6), atol=2e-3)
+
+
+def test_a_detached_success_head_trains_itself_only():
+    """success_head='detached': the success logit's gradient reaches its own Dense layer and no
+    other parameter; 'shared' (SPEC 6) reaches the encoder too.  The Q-values are the same."""
+    grid, inv, it = N.dummy_inputs(4)
+    grid = grid.at[:, 2, 3, 0].set(1).at[:, 5, 5, 3].set(1)
+    params = N.init_params(jax.random.PRNGKey(0), N.QNetwork(norm="layer"))
+    for head, reaches_encoder in (("shared", True), ("detached", False)):
+        net = N.QNetwork(norm="layer", success_head=head)
+        g = jax.grad(lambda p: net.apply({"params": p}, grid, inv, it)[1].sum())(params)
+        norms = {k: float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(v))) for k, v in g.items()}
+        head_layer = max(k for k in norms if k.startswith("Dense_"))  # the last Dense: the success head
+        assert norms[head_layer] > 0
+        assert (norms["Conv_0"] > 0) == reaches_encoder and (norms["Dense_1"] > 0) == reaches_encoder
+    q_shared = N.QNetwork(norm="layer").apply({"params": params}, grid, inv, it)[0]
+    q_det = N.QNetwork(norm="layer", success_head="detached").apply({"params": params}, grid, inv, it)[0]
+    np.testing.assert_array_equal(np.asarray(q_shared), np.asarray(q_det))

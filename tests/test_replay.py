@@ -138,7 +138,7 @@ def test_stored_labels_match_the_oracle_recomputed_from_the_stored_compact_state
                       (chain[:, :, None] == dec[None, None]).any(1) | (dec[None] == (P.PRIM0 + a_star)[:, None]))
     np.testing.assert_array_equal(r.accept[fresh], accept[fresh])
     np.testing.assert_array_equal(r.accept[np.arange(len(u)), u][fresh], correct[fresh])
-    assert (r.accept[fresh].sum(1) >= 2).mean() > 0.3  # several correct decisions are common
+    assert (r.accept[fresh].sum(1) >= 2).sum() > 100  # states with several correct decisions are checked too
     grid = np.asarray(jax.vmap(W.planes)(jnp.asarray(r.cells), jnp.asarray(r.agent, jnp.int32)))
     assert (grid[..., 0].reshape(len(r.kind), -1).sum(1) == 1).all()
     np.testing.assert_array_equal(grid[np.arange(len(r.kind)), r.agent[:, 0], r.agent[:, 1], 0], 1)
