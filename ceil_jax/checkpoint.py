@@ -10,6 +10,7 @@ A checkpoint step (named by the total requests of all lanes) holds two items:
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 
@@ -48,6 +49,16 @@ def _unjson(x):
     return x
 
 
+def _digest(state, meta: dict) -> str:
+    """sha256 of every array of ``state`` and of ``meta`` (without its own digest)."""
+    h = hashlib.sha256(json.dumps({k: v for k, v in meta.items() if k != "digest"}, sort_keys=True).encode())
+    for leaf in jax.tree.leaves(state):
+        a = np.asarray(leaf)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
 def config_dict(config: Config) -> dict:
     return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
 
@@ -58,6 +69,8 @@ def save(directory: str, run, max_to_keep: int | None = 2) -> int:
     meta = {"counters": _jsonable(run.counters), "rows": _jsonable(run.rows), "config": config_dict(run.config),
             "values": {f.name: np.asarray(getattr(run.values, f.name)).tolist()
                        for f in dataclasses.fields(run.values)}}
+    meta = json.loads(json.dumps(meta))  # as it will be read back
+    meta["digest"] = _digest(run.learner, meta)
     with _manager(directory, max_to_keep) as mngr:
         mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(run.learner),
                                                 meta=ocp.args.JsonSave(meta)), force=True)
@@ -93,8 +106,13 @@ def restore(directory: str, run, step: int | None = None):
             out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
                                                              meta=ocp.args.JsonRestore()))
         except Exception as e:  # orbax raises several types for unreadable or mismatched data
-            raise ValueError(f"checkpoint {step} in {directory} cannot be restored into this run: {e}") from e
+            detail = (str(e).strip().splitlines() or [""])[0][:200]
+            raise ValueError(f"checkpoint {step} in {directory} cannot be restored into this run (truncated or "
+                             f"corrupt files?): {type(e).__name__}: {detail}") from e
     meta = out["meta"]
+    if "digest" in meta and meta["digest"] != _digest(out["state"], meta):
+        raise ValueError(f"checkpoint {step} in {directory} does not match the digest saved with it "
+                         "(edited or corrupt files)")
     if meta["config"] != json.loads(json.dumps(config_dict(run.config))):
         raise ValueError(f"checkpoint {step} in {directory} was written by another configuration")
     run.learner = out["state"]

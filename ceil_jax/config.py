@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import jax.numpy as jnp
 import numpy as np
@@ -26,6 +27,7 @@ NORMS = ("none", "layer")  # SPEC 6b: LayerNorm before every ReLU
 IMITATION_LOSSES = ("margin", "ce")  # SPEC 6b: the imitation loss of hil and fil
 HAS_EXECUTIONS = ("ceil", "ahil")  # algorithms that write EXEC and OUTCOME records
 UPDATE_UNITS = ("micro_step", "request")  # what replay_ratio counts gradient samples per
+SUCCESS_HEADS = ("shared", "detached")  # whether the success loss's gradient reaches the shared layers
 MARGIN_OVER = ("all", "wrong")  # the imitation term's competitors: every other legal decision, or the wrong ones
 
 # Presets (SPEC 6b): the values of the preset-controlled fields (those left None at construction)
@@ -36,10 +38,11 @@ PRESETS = ("default", "paper")
 PRESET_FIELDS = {
     "paper": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
                   beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
-                  update_unit="micro_step", margin_over="all", batch_size=128),
+                  update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared"),
     "default": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
                     beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares="uniform",
-                    replay_ratio=8.0, update_unit="request", margin_over="all", batch_size=128),
+                    replay_ratio=8.0, update_unit="request", margin_over="all", batch_size=128,
+                    success_head="shared"),
 }
 # Per-algorithm values of a preset, over PRESET_FIELDS.  The default preset's batches for ceil and
 # ahil hold as many transitions as the others' (128) plus 32 execution records and 32 outcomes,
@@ -74,6 +77,13 @@ def _fractions(label, value, prefix=""):
     return out
 
 
+def _number(label, value):
+    """A real number (not a bool), else ValueError."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{label} must be a number, got {value!r}")
+    return value
+
+
 def _positive_int(label, value, allow_none=False):
     if value is None and allow_none:
         return
@@ -104,7 +114,8 @@ class Config:
 
     Preset (SPEC 6b): ``preset`` names the values that fields left None take (PRESETS; see
     ``PRESET_FIELDS``): intention_input, norm, imitation_loss, beta, beta_end, beta_decay,
-    td_corrected, grad_clip, batch_shares, replay_ratio, update_unit, margin_over, batch_size
+    td_corrected, grad_clip, batch_shares, replay_ratio, update_unit, margin_over, batch_size,
+    success_head
     (with per-algorithm values in ``PRESET_ALGO_FIELDS``), and the learning rate and
     ``PRESET_VALUES`` of ``values()``.
     """
@@ -168,7 +179,9 @@ class Config:
     #   competitors of an instructive label in the imitation term: 'all' (SPEC 6: every other
     #   legal decision but [do]) or 'wrong' (only the decisions the teacher would reject, so that
     #   two correct decisions of one state, e.g. a push of chain[0] and a*, never demand opposite
-    #   orders and TD on costs is left to rank them; self-imitation keeps 'all').
+    #   orders and TD on costs is left to rank them; self-imitation keeps 'all'); success_head:
+    #   SUCCESS_HEADS, 'shared' (SPEC 6: the success head's cross-entropy trains the layers it
+    #   shares with the Q head) or 'detached' (it trains the head alone, on the same features).
     intention_input: str | None = None
     norm: str | None = None
     imitation_loss: str | None = None
@@ -181,6 +194,7 @@ class Config:
     replay_split: tuple[float, float, float] | None = None
     update_unit: str | None = None
     margin_over: str | None = None
+    success_head: str | None = None
 
     def __post_init__(self):
         _choice("algorithm", self.algo, ALGOS)
@@ -201,9 +215,14 @@ class Config:
         if isinstance(self.known, str):
             raise ValueError(f"known must be a sequence of task names, not the string {self.known!r}")
         if self.known is not None:
-            object.__setattr__(self, "known", tuple(self.known))
+            try:
+                object.__setattr__(self, "known", tuple(self.known))
+            except TypeError:
+                raise ValueError(f"known must be a sequence of task names, got {self.known!r}") from None
             for k in self.known:
                 T.index(k)
+        for name in ("rho_rate", "rho_floor", "replay_ratio", "frl_eps_start", "frl_eps_end", "frl_eps_fraction"):
+            _number(name, getattr(self, name))
         if not (0.0 < self.rho_rate <= 1.0):
             raise ValueError(f"rho_rate must lie in (0, 1], got {self.rho_rate}")
         if not (self.rho_floor > 0.0 and math.isfinite(self.rho_floor)):
@@ -211,8 +230,12 @@ class Config:
         for name in ("budget", "seeds", "batch_size", "replay_capacity", "chunk", "target_every",
                      "eval_every", "eval_layouts", "heldout_states"):
             _positive_int(name, getattr(self, name))
-        if self.learning_starts < 0:
-            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+        ls = self.learning_starts
+        if isinstance(ls, bool) or not isinstance(ls, numbers.Integral) or ls < 0:
+            raise ValueError(f"learning_starts must be an integer >= 0, got {ls!r}")
+        es = self.eval_seed
+        if isinstance(es, bool) or not isinstance(es, numbers.Integral) or not -2 ** 63 <= es < 2 ** 63:
+            raise ValueError(f"eval_seed must be a 64-bit integer, got {es!r}")
         if self.batch_size > self.replay_capacity:
             raise ValueError(f"batch_size {self.batch_size} is larger than the replay ({self.replay_capacity} records)")
         if not (self.replay_ratio > 0 and math.isfinite(self.replay_ratio)):
@@ -226,6 +249,7 @@ class Config:
         _choice("intention_input", self.intention_input, INTENTION_INPUTS)
         _choice("update_unit", self.update_unit, UPDATE_UNITS)
         _choice("margin_over", self.margin_over, MARGIN_OVER)
+        _choice("success_head", self.success_head, SUCCESS_HEADS)
         _choice("norm", self.norm, NORMS)
         _choice("imitation_loss", self.imitation_loss, IMITATION_LOSSES)
         if self.imitation_loss == "ce" and self.algo not in ("hil", "fil"):
@@ -329,8 +353,14 @@ class Values:
         if unknown:
             raise ValueError(f"unknown values {sorted(unknown)}; allowed: {', '.join(sorted(fields))}")
         for k, v in kw.items():
-            if not math.isfinite(float(v)):
-                raise ValueError(f"{k} must be finite, got {v}")
+            try:
+                x = float(v)
+            except (TypeError, ValueError, OverflowError):
+                raise ValueError(f"{k} must be a number, got {v!r}") from None
+            with np.errstate(over="ignore", under="ignore"):
+                v = kw[k] = float(np.float32(x))  # checked as it is stored
+            if not math.isfinite(v):
+                raise ValueError(f"{k} must be finite (as a float32), got {x}")
             if k.startswith("cost_") and float(v) < 0:
                 raise ValueError(f"{k} must be >= 0, got {v}")
             if k in ("eps_talk", "eps_exec", "eps_do", "tau", "gamma") and not 0 <= float(v) <= 1:

@@ -25,7 +25,7 @@ from . import checkpoint as CK
 from . import tasks as T
 from . import training as TR
 from .config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS,
-                     UPDATE_UNITS, MARGIN_OVER, Config, Values, PRESET_FIELDS, PRESET_LR,
+                     UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, PRESET_FIELDS, PRESET_LR,
                      PRESET_VALUES, PRESET_ALGO_FIELDS)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
@@ -95,6 +95,8 @@ def parser() -> argparse.ArgumentParser:
                    help="'uniform' or the fractions of transition, exec and outcome records per batch")
     p.add_argument("--update-unit", choices=UPDATE_UNITS, default=None,
                    help="--replay-ratio counts gradient samples per micro-step or per request")
+    p.add_argument("--success-head", choices=SUCCESS_HEADS, default=None,
+                   help="whether the success head's loss trains the shared layers (shared) or the head alone")
     p.add_argument("--margin-over", choices=MARGIN_OVER, default=None,
                    help="competitors of a label in the imitation term: all other legal decisions, or the "
                         "ones the teacher would reject")
@@ -153,10 +155,12 @@ def build(args) -> tuple[Config, Values, dict]:
                         beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
                         td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
                         target_every=args.target_every, update_unit=args.update_unit,
-                        margin_over=args.margin_over)
+                        margin_over=args.margin_over, success_head=args.success_head)
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None
+    if not -2 ** 63 <= args.key < 2 ** 63:
+        raise RunError(f"--key must be a 64-bit integer, got {args.key}")
     ckpt_every = args.checkpoint_every or 5 * eval_every
     if ckpt_every <= 0:
         raise RunError("--checkpoint-every must be positive")
@@ -199,9 +203,12 @@ def pick_init(folder: str, min_success: float) -> tuple[str, dict]:
     index = os.path.join(folder, "checkpoints", "evals", "index.jsonl")
     if not os.path.exists(index):
         raise RunError(f"--init {folder!r} has no evaluated policies (expected {index})")
-    with open(index) as f:
-        entries = [json.loads(line) for line in f if line.strip()]
-    ok = sorted((e for e in entries if e["eval_success"] >= min_success), key=lambda e: (e["requests"], e["lane"]))
+    try:
+        with open(index) as f:
+            entries = [json.loads(line) for line in f if line.strip()]
+        ok = sorted((e for e in entries if e["eval_success"] >= min_success), key=lambda e: (e["requests"], e["lane"]))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise RunError(f"--init {folder!r}: unreadable {index} ({type(e).__name__}: {e})") from None
     if not ok:
         best = max((e["eval_success"] for e in entries), default=float("nan"))
         raise RunError(f"no evaluated policy of {folder!r} reached success {min_success} (best {best})")
@@ -350,19 +357,28 @@ def _main(args) -> int:
             raise RunError(f"--resume: no checkpoint in {ckdir!r}")
     elif exists or (os.path.isdir(out) and os.listdir(out)):
         raise RunError(f"{out!r} already holds a run; pass --resume to continue it or choose another --out")
+    first = os.path.abspath(out)  # the nearest existing folder on the way must be a folder
+    while not os.path.exists(first):
+        first = os.path.dirname(first)
+    if not os.path.isdir(first):
+        raise RunError(f"--out {out!r}: {first!r} is a file, not a folder")
+    init_path = init_info = None
+    if opts["init"] and not args.resume:  # before building (compiling) anything
+        init_path, init_info = pick_init(opts["init"], opts["init_success"])
     key = jax.random.PRNGKey(opts["key"])
     run = TR.Run(config, key, values)
-    init_info = None
     if args.resume:
         try:
             CK.restore(ckdir, run)
         except (ValueError, FileNotFoundError) as e:
             raise RunError(f"--resume: {e}") from None
+        if run.finished():
+            raise RunError(f"--resume: the run in {out!r} is complete (requests {run.requests().tolist()}); "
+                           "nothing to resume")
         print(f"resumed {out} at requests {run.requests().tolist()}", file=sys.stderr)
     else:
-        if opts["init"]:
-            path, init_info = pick_init(opts["init"], opts["init_success"])
-            load_init(run, path)
+        if init_path:
+            load_init(run, init_path)
         os.makedirs(out, exist_ok=True)
         with open(os.path.join(out, "config.json"), "w") as f:
             json.dump({"config": CK.config_dict(config),

@@ -5,7 +5,6 @@ import dataclasses
 import math
 
 import jax.numpy as jnp
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
@@ -201,9 +200,8 @@ def config_or_value_error(kw):
     return cfg
 
 
-# Inputs the fuzz found mishandled (reported in issue #11 with a fix for config.py); they are
-# kept out of the property below and pinned here, strict, so the fix turns them into failures to
-# remove the marker, and the exclusion with it.
+# Inputs the fuzz found mishandled before the issue #11 fix (a TypeError from comparing before
+# checking the type, or a value accepted that the program cannot use); each must be refused.
 KNOWN_BAD_CONFIG = [
     dict(rho_rate="x"), dict(rho_rate=None), dict(rho_floor="0.1"), dict(learning_starts="5"), dict(replay_ratio=[1]),
     dict(frl_eps_start="x"), dict(frl_eps_end=None), dict(frl_eps_fraction=1 + 2j), dict(known=5),  # TypeError
@@ -211,24 +209,8 @@ KNOWN_BAD_CONFIG = [
     dict(eval_seed="x"), dict(eval_seed=1.0), dict(eval_seed=2 ** 70),  # accepted, not a usable PRNG seed
     dict(rho_rate=True), dict(replay_ratio=True),  # a bool taken as a number
 ]
-_UNCHECKED_TYPES = ("rho_rate", "rho_floor", "learning_starts", "replay_ratio", "frl_eps_start", "frl_eps_end",
-                    "frl_eps_fraction", "eval_seed")
 
 
-def _hits_known_bug(kw):
-    for name in _UNCHECKED_TYPES:
-        if name in kw and not (isinstance(kw[name], (int, float)) and not isinstance(kw[name], bool)):
-            return True
-    if "known" in kw and not isinstance(kw["known"], (list, tuple, dict, str, type(None))):
-        return True
-    ls = kw.get("learning_starts", 0)
-    if isinstance(ls, float) and not isinstance(ls, bool):
-        return True
-    es = kw.get("eval_seed", 0)
-    return not (isinstance(es, int) and -2 ** 63 <= es < 2 ** 63)
-
-
-@pytest.mark.xfail(strict=True, reason="config.py checks types after comparing (issue #11 report)")
 @pytest.mark.parametrize("kw", KNOWN_BAD_CONFIG, ids=[repr(k) for k in KNOWN_BAD_CONFIG])
 def test_known_bad_config_input(kw):
     assert config_or_value_error(kw) is None
@@ -237,13 +219,10 @@ def test_known_bad_config_input(kw):
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(config_input())
 def test_random_config_input_gives_a_usable_config_or_a_one_line_value_error(kw):
-    if _hits_known_bug(kw):
-        return
     config_or_value_error(kw)
 
 
 VALUE_NAMES = [f.name for f in dataclasses.fields(Values)]
-F32_MAX = float(np.finfo(np.float32).max)
 
 
 def _good_value(name):
@@ -272,9 +251,6 @@ def values_input(draw):
 @settings(max_examples=400, deadline=None)
 @given(values_input())
 def test_random_values_input_gives_values_or_a_one_line_value_error(kw):
-    if any(isinstance(v, float) and math.isfinite(v) and (abs(v) > F32_MAX or (v != 0 and np.float32(v) == 0))
-           for v in kw.values()):
-        return  # a known bug, pinned below
     try:
         v = Values.make(**kw)
     except ValueError as e:
@@ -286,13 +262,12 @@ def test_random_values_input_gives_values_or_a_one_line_value_error(kw):
     assert float(v.lr) > 0 and 0 <= float(v.gamma) <= 1
 
 
-# TypeError, OverflowError; checked as a float, stored as a float32 (found by the fuzz): finite
-# but inf, or a positive lr that is 0
+# Mishandled before the issue #11 fix: TypeError, OverflowError; checked as a float but stored as
+# a float32 (found by the fuzz): finite but inf, or a positive lr that is 0
 KNOWN_BAD_VALUES = [dict(lr=None), dict(lr=[1e-3]), dict(gamma=10 ** 400), dict(cost_correct=3.4028235677973366e+38),
                     dict(lr=3.5e-161)]
 
 
-@pytest.mark.xfail(strict=True, reason="Values.make converts before checking (issue #11 report)")
 @pytest.mark.parametrize("kw", KNOWN_BAD_VALUES, ids=[repr(k)[:30] for k in KNOWN_BAD_VALUES])
 def test_known_bad_values_input(kw):
     try:

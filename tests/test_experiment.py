@@ -181,13 +181,11 @@ def _flip_bytes(paths):
 _DAMAGE = {
     "garbage": lambda files: _write_garbage(files),  # every data file overwritten
     "truncated": lambda files: _halve(files),  # every data file cut to half its length
-    # cut or edited in one array's data only: refused, with a multi-line TensorStore dump, or
-    # restored silently (no checksum); the edited run is then complete and --resume crashes
-    # trying to save its final step again (see test_resume_of_a_complete_run_is_refused)
-    "largest_truncated": pytest.param(lambda files: _halve(files[:1]), marks=pytest.mark.xfail(
-        strict=True, reason="the refusal is a multi-line message (issue #11 report: checkpoint.py)")),
-    "edited": pytest.param(_flip_bytes, marks=pytest.mark.xfail(
-        strict=True, reason="orbax keeps no checksum: restored silently (issue #11 report: checkpoint.py)")),
+    # cut or edited in one array's data only: before the issue #11 fix, refused with a multi-line
+    # TensorStore dump, or restored silently (orbax keeps no checksum; checkpoint.py now saves a
+    # sha256 digest with each step)
+    "largest_truncated": lambda files: _halve(files[:1]),
+    "edited": _flip_bytes,
 }
 
 
@@ -207,8 +205,6 @@ def test_resume_with_a_damaged_checkpoint_fails_cleanly(damage, pretrained, tmp_
     assert _snapshot(copy) == before
 
 
-@pytest.mark.xfail(strict=True, reason="experiment.py re-saves the final step: orbax StepAlreadyExistsError "
-                                       "(issue #11 report)")
 def test_resume_of_a_complete_run_is_refused(pretrained, tmp_path, capsys):
     import shutil
     copy = str(tmp_path / "copy")
@@ -302,7 +298,7 @@ def _refuse_to_train(*args, **kw):
 # seven or so is text argparse refuses.
 _JUNK_TEXT = st.sampled_from(["abc", "", "0x10", "1e", " 3", "None", "--quiet", "1,2"])
 _SMALL_INT = st.integers(-3, 40).map(str)
-_INT_TEXT = st.one_of(_SMALL_INT, _SMALL_INT, _SMALL_INT, st.integers(-2 ** 62, 2 ** 62).map(str),
+_INT_TEXT = st.one_of(_SMALL_INT, _SMALL_INT, _SMALL_INT, st.integers(-2 ** 70, 2 ** 70).map(str),
                       st.sampled_from(["0", "-1", "1_000", "100000"]), _JUNK_TEXT)
 _FLOAT_TEXT = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.floats(-1, 2).map(repr),
                         st.floats(0, 1).map(repr), st.sampled_from(["nan", "inf", "-inf", "1e309", "-0", "0", "1",
@@ -407,11 +403,10 @@ def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(a
 KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"]]
 
 
-# Found by the fuzz or next to it (reported in issue #11 with a fix for experiment.py): a --key outside
-# 64 bits escapes as OverflowError; --out naming a file, and --init naming a folder without
-# evaluated policies, are refused only after the Run is built (compiled), or not at all (a file
-# as --out ends in FileExistsError).  Strict: the fix turns these into failures, to drop the marker.
-@pytest.mark.xfail(strict=True, reason="experiment.py checks --key, --out and --init late or not at all")
+# Found by the fuzz or next to it (fixed in experiment.py for issue #11): a --key outside 64 bits
+# escaped as OverflowError; --out naming a file, and --init naming a folder without evaluated
+# policies, were refused only after the Run was built (compiled), or not at all (a file as --out
+# ended in FileExistsError).  Each must be refused before a Run is built.
 @pytest.mark.parametrize("argv", KNOWN_BAD_CLI, ids=[" ".join(a) for a in KNOWN_BAD_CLI])
 def test_known_bad_cli_input(argv, cli_folders):
     paths = _paths(cli_folders, next(_calls))
