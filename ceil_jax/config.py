@@ -48,13 +48,17 @@ PRESET_FIELDS = {
 # ahil hold as many transitions as the others' (128) plus 32 execution records and 32 outcomes,
 # with the updates per request unchanged (12 / 192 = 8 / 128): with 64 transitions a batch the
 # moves were not learned within 80K requests (README "Results").
-_GATED_DEFAULT = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 / 6, 1 / 6), margin_over="wrong")
+# Their success head reads the shared features without training them: its cross-entropy through the
+# shared layers held the moves' Q-values collapsed (README "Results").
+_GATED_DEFAULT = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 / 6, 1 / 6), margin_over="wrong",
+                      success_head="detached")
 PRESET_ALGO_FIELDS = {"paper": {}, "default": {"ceil": _GATED_DEFAULT, "ahil": _GATED_DEFAULT}}
 PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
 # Values other than the learning rate that a preset sets per algorithm (README "Results": with
 # td_weight 1 ceil's primitive Q-values stay collapsed, all moves equal, and it never learns to walk;
 # at 0.1 and 0.01 it does).
-PRESET_VALUES = {"paper": {}, "default": {"ceil": {"td_weight": 0.1}}}
+# The same for self-imitation at weight 1 (its labels are the learner's own moves); at 0.1 ceil walks.
+PRESET_VALUES = {"paper": {}, "default": {"ceil": {"td_weight": 0.1, "si_weight": 0.1}, "ahil": {"si_weight": 0.1}}}
 
 # Learn-from-scratch starts with the bake_pork tree plus get_iron, a plausible wrong utterance.
 DEFAULT_KNOWN = tuple(T.NAMES[t] for t in T.subtree("bake_pork")) + ("get_iron",)

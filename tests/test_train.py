@@ -390,6 +390,8 @@ def test_presets_resolve_the_spec_6b_fields():
     # preset values: ceil's TD weight (README Results), 1 under the paper preset and for the others
     assert float(d.values().td_weight) == pytest.approx(0.1) and float(paper.values().td_weight) == 1.0
     assert float(Config(algo="ahil").values().td_weight) == 1.0
+    assert float(d.values().si_weight) == pytest.approx(0.1) and float(paper.values().si_weight) == 1.0
+    assert (d.success_head, paper.success_head, Config(algo="hil").success_head) == ("detached", "shared", "shared")
     assert float(d.values(td_weight=0.5).td_weight) == 0.5  # an explicit value wins
 
 
