@@ -94,7 +94,8 @@ def test_lane_losses_mask_terms_by_record_kind_and_algorithm(algo):
     for i, on in enumerate(tr_terms):
         if not on:
             assert base[i] == 0.0
-    assert base[4] == pytest.approx(base[:4].sum(), rel=1e-6)
+    w = np.asarray([values.td_weight, 1.0, values.si_weight, values.success_weight], np.float32)
+    assert base[4] == pytest.approx((w * base[:4]).sum(), rel=1e-6)  # the preset's weights (ceil: TD 0.1)
     # hand values of the terms that are on
     if tr_terms.margin:
         assert base[1] == pytest.approx(float(L.margins(q[:1], recs.label[:1], recs.legal[:1], 0.8)[0]), rel=1e-6)
@@ -205,7 +206,7 @@ def test_si_weight_scales_self_imitation_in_the_total():
                                 terminal=jnp.ones(2, bool))
     q = jnp.asarray([q_row({2: 0.5}), q_row({})])
     z, w = jnp.zeros((2, P.N_DECISIONS)), jnp.asarray([1.0, 0.0])
-    values = Config(algo="ahil").values()
+    values = Config(algo="ahil").values(si_weight=1.0)
     f = TR.lane_losses_for(TR.LOSS_TERMS["ahil"])
     one = np.asarray(f(q, jnp.zeros(2), z, recs, w, values))
     quarter = np.asarray(f(q, jnp.zeros(2), z, recs, w, values.replace(si_weight=jnp.float32(0.25))))
