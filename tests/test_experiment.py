@@ -1,5 +1,6 @@
-"""The experiment runner (experiments/run.py): outputs of every algorithm and setting, exact
-resume, adaptation from a checkpoint, and bad input refused without touching anything."""
+"""The experiment runner (experiments/run.py): a ceil run's outputs (every other algorithm's
+outputs: test_train.py), exact resume, adaptation from a checkpoint, and bad input refused
+without touching anything."""
 import contextlib
 import csv
 import io
@@ -15,30 +16,9 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from ceil_jax import checkpoint as CK
 from ceil_jax import experiment as EX
 from ceil_jax import training as TR
+from cli_helpers import check_outputs, run_cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = ["--worlds", "4", "--chunk", "8", "--batch-size", "16", "--replay-capacity", "4096", "--eval-layouts", "4",
-        "--seeds", "1", "--quiet"]
-OUTPUTS = ("config.json", "metrics.csv", "summary.json", "curves.png", "levels.png", "checkpoints")
-
-
-def run_cli(*args):
-    return EX.main(list(args) + TINY)
-
-
-def check_outputs(out, budget):
-    for name in OUTPUTS:
-        assert os.path.exists(os.path.join(out, name)), name
-    with open(os.path.join(out, "metrics.csv")) as f:
-        reader = csv.DictReader(f)
-        assert tuple(reader.fieldnames) == EX.METRIC_COLUMNS
-        rows = list(reader)
-    assert rows and float(rows[0]["requests"]) == 0 and float(rows[-1]["requests"]) >= budget
-    summ = json.load(open(os.path.join(out, "summary.json")))
-    assert 0.0 <= summ["final_success"]["mean"] <= 1.0 and summ["compile_s"] > 0
-    cfg = json.load(open(os.path.join(out, "config.json")))
-    assert cfg["versions"]["jax"] and cfg["config"]["budget"] == budget
-    return rows, cfg
 
 
 @pytest.fixture(scope="module")
@@ -55,15 +35,10 @@ def test_scratch_run_writes_every_output(pretrained):
     assert os.path.exists(os.path.join(pretrained, "checkpoints", "evals", "index.jsonl"))
 
 
-@pytest.mark.parametrize("algo", ["ahil", "hil", "fil", "frl"])
-def test_cli_smoke_every_algorithm(algo, tmp_path):
-    out = str(tmp_path / algo)
-    assert run_cli("--algo", algo, "--budget", "64", "--eval-every", "32", "--out", out) == 0
-    check_outputs(out, 64)
-
-
+# smelt_silver is the same code path as bake_beef with another task id (one more compiled program,
+# ~1 minute on 2 cores): slow, run with -m slow
 @pytest.mark.parametrize("setting, task", [("env_adapt", None), ("task_adapt", "bake_beef"),
-                                           ("task_adapt", "smelt_silver")])
+                                           pytest.param("task_adapt", "smelt_silver", marks=pytest.mark.slow)])
 def test_adaptation_settings_start_from_the_checkpoint(setting, task, pretrained, tmp_path):
     out = str(tmp_path / setting)
     extra = ["--task", task] if task else []

@@ -16,6 +16,7 @@ from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import training as TR
 from ceil_jax import world as W
+from cli_helpers import check_outputs, run_cli
 
 TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=96, eval_every=48, eval_layouts=4, replay_ratio=1.0,
             learning_starts=16)
@@ -109,6 +110,16 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
         else:
             assert terms[i] == 0.0, name
     assert np.isfinite(terms[4]) and terms[4] > 0
+
+
+@pytest.mark.parametrize("algo", ["ahil", "hil", "fil", "frl"])
+def test_cli_smoke_every_algorithm(algo, tmp_path):
+    """experiments/run.py writes every output for each algorithm (ceil: test_experiment's
+    pre-trained run).  It sits here, after the tiny-budget test, because its configuration is
+    the same program: the CLI run reuses that compiled trainer instead of compiling it again."""
+    out = str(tmp_path / algo)
+    assert run_cli("--algo", algo, "--budget", "64", "--eval-every", "32", "--out", out) == 0
+    check_outputs(out, 64)
 
 
 def test_seeds_are_different_learners_and_a_key_reproduces_its_run():

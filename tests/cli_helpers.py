@@ -1,0 +1,33 @@
+"""Helpers for tests that drive experiments/run.py's main (``experiment.main``) with a tiny
+configuration, shared by test_experiment.py and test_train.py (where the CLI run of each
+algorithm reuses the trainer that the tiny-budget test compiled: the same program)."""
+import csv
+import json
+import os
+
+from ceil_jax import experiment as EX
+
+TINY = ["--worlds", "4", "--chunk", "8", "--batch-size", "16", "--replay-capacity", "4096", "--eval-layouts", "4",
+        "--seeds", "1", "--quiet"]
+OUTPUTS = ("config.json", "metrics.csv", "summary.json", "curves.png", "levels.png", "checkpoints")
+
+
+def run_cli(*args):
+    return EX.main(list(args) + TINY)
+
+
+def check_outputs(out, budget):
+    """Every output of a run folder exists; metrics.csv has the columns and spans the budget;
+    summary.json and config.json hold what a user reads first.  Returns (rows, config.json)."""
+    for name in OUTPUTS:
+        assert os.path.exists(os.path.join(out, name)), name
+    with open(os.path.join(out, "metrics.csv")) as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames) == EX.METRIC_COLUMNS
+        rows = list(reader)
+    assert rows and float(rows[0]["requests"]) == 0 and float(rows[-1]["requests"]) >= budget
+    summ = json.load(open(os.path.join(out, "summary.json")))
+    assert 0.0 <= summ["final_success"]["mean"] <= 1.0 and summ["compile_s"] > 0
+    cfg = json.load(open(os.path.join(out, "config.json")))
+    assert cfg["versions"]["jax"] and cfg["config"]["budget"] == budget
+    return rows, cfg
