@@ -70,6 +70,9 @@ def main():
     ap.add_argument("--eval-layouts", type=int, default=100)
     ap.add_argument("--replay", type=int, default=1_000_000)
     ap.add_argument("--key", type=int, default=0)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="train seeds FIRST..FIRST+SEEDS-1: seed s is the same learner whether it runs alone or "
+                         "beside others, so the seeds of one curve can run as separate invocations into one --out")
     ap.add_argument("--set", nargs="*", default=None, metavar="FIELD=VALUE", help="Config fields")
     ap.add_argument("--value", nargs="*", default=None, metavar="NAME=VALUE", help="Values fields")
     ap.add_argument("--sweep", default=None, metavar="NAME=V1,V2", help="one lane per value of a Values field")
@@ -108,18 +111,20 @@ def main():
                          "replay_capacity": args.replay} | sets))
         lane_values = [cfg.values(**(vals | ({sweep_name: v} if sweep_name else {}))) for v in sweep_values]
         names = [label if v is None else f"{label} {sweep_name}={v:g}" for v in sweep_values]
-        rows = [r for r in rows if r["label"] not in names]
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        rows = [r for r in rows if not (r["label"] in names and int(r["seed"]) in seeds)]
         t0 = time.perf_counter()
         key = jax.random.PRNGKey(args.key)
         lanes = [v for v in lane_values for _ in range(args.seeds)]  # lane = value index * seeds + seed
-        run = TR.Run(cfg, key, lanes, keys=jnp.concatenate([TR.Run.lane_keys(key, args.seeds)] * len(lane_values)))
+        seed_keys = TR.Run.lane_keys(key, args.first_seed + args.seeds)[args.first_seed:]
+        run = TR.Run(cfg, key, lanes, keys=jnp.concatenate([seed_keys] * len(lane_values)))
         seen = 0
         while not run.finished():
             run.step()
             if len(run.rows) != seen:
                 for r in run.rows[seen:]:
                     vi, seed = divmod(r["lane"], args.seeds)
-                    rows.append({"label": names[vi], "algo": algo, "seed": seed}
+                    rows.append({"label": names[vi], "algo": algo, "seed": args.first_seed + seed}
                                 | {k: v for k, v in r.items() if k != "lane"})
                 seen = len(run.rows)
                 write_csv(csv_path, rows)
@@ -137,7 +142,7 @@ def main():
             reach = lambda rate: [int(r[np.flatnonzero(s >= rate)[0]]) if (s >= rate).any() else None  # noqa: E731
                                   for r, s in zip(req, succ)]
             line = {"benchmark": "learning_curve", "label": name, "algo": algo, "task": args.task,
-                    "teacher": args.teacher, "seeds": args.seeds, "budget": args.budget,
+                    "teacher": args.teacher, "seeds": list(seeds), "budget": args.budget,
                     "lanes_in_program": len(lanes), "config": {k: getattr(cfg, k) for k in sorted(fields)},
                     "values": {f.name: float(getattr(values, f.name)) for f in dataclasses.fields(Values)},
                     "final_success": last(succ), "best_success": np.nanmax(succ, 1).tolist(),
