@@ -116,6 +116,6 @@ def restore(directory: str, run, step: int | None = None):
     if meta["config"] != json.loads(json.dumps(config_dict(run.config))):
         raise ValueError(f"checkpoint {step} in {directory} was written by another configuration")
     run.learner = out["state"]
-    run.counters = _unjson(meta["counters"])
+    run.counters = run.counters | _unjson(meta["counters"])  # counters added since keep their fresh start
     run.rows = _unjson(meta["rows"])
     return run

@@ -259,7 +259,10 @@ def _build(config: Config, lanes: int) -> Trainer:
             f32(em.accepted).sum((1, 2))], axis=1)
         stats = jnp.where(active[:, None], stats, 0.0)  # a lane past its budget adds nothing
         levels = jnp.where(active[:, None], em.levels.sum((1, 2)), 0)
-        return learner.replace(proto=ps, replay=replay, key=next_key), (stats, levels)
+        oc = em.outcome  # ended executions: per executed intention, how many and how many satisfied
+        ended = jax.nn.one_hot(oc.intention, T.N_TASKS) * f32(oc.valid & active[:, None, None])[..., None]
+        execs = jnp.stack([ended.sum((1, 2)), (ended * oc.score[..., None]).sum((1, 2))], axis=1)  # [L, 2, tasks]
+        return learner.replace(proto=ps, replay=replay, key=next_key), (stats, levels, execs)
 
     lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over)
 
@@ -336,7 +339,9 @@ def metric_columns() -> tuple[str, ...]:
              "heldout_other_accuracy", "beta")
             + tuple(f"level_{x}" for x in ("I", "II", "III", "IV"))
             + tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES
-            + tuple(f"rho_{n}" for n in T.NAMES) + ("wall_s",))
+            + tuple(f"rho_{n}" for n in T.NAMES) + ("executions", "exec_success")
+            + tuple(f"executions_{n}" for n in T.NAMES) + tuple(f"exec_success_{n}" for n in T.NAMES)
+            + ("wall_s",))
 
 
 class Run:
@@ -367,6 +372,7 @@ class Run:
             "chunks": 0, "updates": 0, "wall_s": 0.0, "compile_s": 0.0, "init_s": time.perf_counter() - t0,
             "next_eval": [0] * self.lanes, "done": [False] * self.lanes,
             "acc_stats": np.zeros((self.lanes, len(STAT_NAMES))), "acc_levels": np.zeros((self.lanes, 4)),
+            "acc_execs": np.zeros((self.lanes, 2, T.N_TASKS)),
             "acc_losses": np.zeros((self.lanes, len(LOSS_NAMES) + len(DIAG_NAMES))), "acc_updates": np.zeros(self.lanes),
             "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))), "update_credit": [0.0] * self.lanes,
         }
@@ -422,12 +428,13 @@ class Run:
         t0 = time.perf_counter()
         active = jnp.asarray(self.active())
         first = self.counters["chunks"] == 0
-        self.learner, (stats, levels) = tr.act(self.learner, self.values, self.frl_eps()[:, None],
-                                               jnp.asarray(self.beta()), active)
+        self.learner, (stats, levels, execs) = tr.act(self.learner, self.values, self.frl_eps()[:, None],
+                                                      jnp.asarray(self.beta()), active)
         stats, levels = np.asarray(stats), np.asarray(levels)
         self.counters["acc_stats"] += stats
         self.counters["tot_stats"] += stats
         self.counters["acc_levels"] += levels
+        self.counters["acc_execs"] += np.asarray(execs)
         if int(np.min(np.asarray(RB.total(self.learner.replay)))) >= max(c.learning_starts, 1):
             due = self.updates_due(stats)
             for i in range(int(due.max(initial=0))):
@@ -486,10 +493,18 @@ class Run:
         rho = np.asarray(self.learner.proto.rho[lane])
         for i, name in enumerate(T.NAMES):
             row[f"rho_{name}"] = float(rho[i])
+        n_exec, n_ok = self.counters["acc_execs"][lane]
+        row["executions"] = int(n_exec.sum())
+        row["exec_success"] = float(n_ok.sum() / n_exec.sum()) if n_exec.sum() else float("nan")
+        for i, name in enumerate(T.NAMES):
+            row[f"executions_{name}"] = int(n_exec[i])
+        for i, name in enumerate(T.NAMES):
+            row[f"exec_success_{name}"] = float(n_ok[i] / n_exec[i]) if n_exec[i] else float("nan")
         row["wall_s"] = self.counters["wall_s"] + self.counters["compile_s"]
         self.rows.append(row)
         self.counters["acc_stats"][lane] = 0
         self.counters["acc_levels"][lane] = 0
+        self.counters["acc_execs"][lane] = 0
         self.counters["acc_losses"][lane] = 0
         self.counters["acc_updates"][lane] = 0
 

@@ -14,6 +14,7 @@ from ceil_jax import Config, Values
 from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
+from ceil_jax import tasks as T
 from ceil_jax import training as TR
 from ceil_jax import world as W
 from cli_helpers import check_outputs, run_cli
@@ -98,6 +99,19 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     # self-imitation weights are 1): each term the algorithm trains is positive and finite, and
     # the others are exactly zero
     rep = run.learner.replay
+    # the metrics' execution counts are the outcome records written (no ring wrapped at this
+    # budget), per executed intention, and their successes are those records' scores
+    n_out = int(np.asarray(rep.size)[0, 2])
+    assert n_out < cfg.replay_segments[2]
+    start = int(rep.start[2])
+    out_int = np.asarray(rep.records.intention[0, start:start + n_out])
+    out_score = np.asarray(rep.records.score[0, start:start + n_out])
+    assert sum(r["executions"] for r in rows) == n_out
+    assert (n_out > 0) == executes
+    for t, name in enumerate(T.NAMES):
+        assert sum(r[f"executions_{name}"] for r in rows) == int((out_int == t).sum()), name
+        ok = sum(r[f"exec_success_{name}"] * r[f"executions_{name}"] for r in rows if r[f"executions_{name}"])
+        assert ok == pytest.approx(float(out_score[out_int == t].sum())), name
     rep = rep.replace(outcome_score=(rep.outcome_id >= 0).astype(rep.outcome_score.dtype))
     if executes:
         assert (np.asarray(rep.size)[0, 1:] > 0).all()  # execution and outcome records are stored
