@@ -107,6 +107,11 @@ class Config:
       episode_cap / decision_cap / exec_cap: primitive steps per episode (None: 4x the expert's mean
         for the main task), decisions per episode (None: 2x the primitive cap), primitive steps per
         execution (None: what is left of the episode's).
+      exec_cap_scale: None (SPEC 4: an execution may use what is left of the episode's primitive
+        steps, so a failed one ends its episode), or k > 0: an execution of a subtask i also ends
+        after round(k * T*(i)) primitive steps (T*: the expert's mean steps for i on the training
+        layouts; at least 1), so a failed execution hands the conversation back to the teacher.
+        The main task's execution keeps the SPEC's cap, so test-time evaluation is unchanged.
       bank_size: fresh layouts held for auto-reset, regenerated between chunks (None: 4 * n_worlds).
       known: task names the learner knows at the start (None: the bake_pork tree + get_iron).
       rho_rate: the performance teacher's moving-average rate; rho_floor: added to rho when sampling.
@@ -133,6 +138,7 @@ class Config:
     episode_cap: int | None = None
     decision_cap: int | None = None
     exec_cap: int | None = None
+    exec_cap_scale: float | None = None
     bank_size: int | None = None
     known: tuple[str, ...] | None = None
     rho_rate: float = 0.01
@@ -216,6 +222,10 @@ class Config:
         _positive_int("n_worlds", self.n_worlds)
         for name in ("episode_cap", "decision_cap", "exec_cap", "bank_size"):
             _positive_int(name, getattr(self, name), allow_none=True)
+        if self.exec_cap_scale is not None:
+            k = _number("exec_cap_scale", self.exec_cap_scale)
+            if not (math.isfinite(k) and k > 0):
+                raise ValueError(f"exec_cap_scale must be None or a finite number > 0, got {k!r}")
         if isinstance(self.known, str):
             raise ValueError(f"known must be a sequence of task names, not the string {self.known!r}")
         if self.known is not None:

@@ -91,6 +91,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--td-corrected", choices=("yes", "no"), default=None,
                    help="whether corrected decisions enter the TD term")
     p.add_argument("--grad-clip", type=float, default=None, help="global gradient-norm clip (0: none)")
+    p.add_argument("--exec-cap-scale", type=float, default=None, metavar="K",
+                   help="an execution of a subtask i ends after K x T*(i) primitive steps (default: none, SPEC 4: "
+                   "what is left of the episode's)")
     p.add_argument("--batch-shares", default=None, metavar="uniform|T,X,O",
                    help="'uniform' or the fractions of transition, exec and outcome records per batch")
     p.add_argument("--update-unit", choices=UPDATE_UNITS, default=None,
@@ -155,7 +158,8 @@ def build(args) -> tuple[Config, Values, dict]:
                         beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
                         td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
                         target_every=args.target_every, update_unit=args.update_unit,
-                        margin_over=args.margin_over, success_head=args.success_head)
+                        margin_over=args.margin_over, success_head=args.success_head,
+                        exec_cap_scale=args.exec_cap_scale)
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None

@@ -192,6 +192,7 @@ class Protocol(NamedTuple):
     episode_cap: int
     decision_cap: int
     exec_cap: int
+    exec_caps: np.ndarray  # int [19] primitive steps an execution of each task may take
     init: Callable  # (key) -> ProtocolState
     legal: Callable  # (ProtocolState) -> bool [B, 30] before the gate
     micro_step: Callable  # (ProtocolState, u [B], gate [B], key, Values) -> (ProtocolState, Emission)
@@ -211,11 +212,19 @@ def make(config: Config) -> Protocol:
     episode_cap = config.episode_cap or int(round(4 * t_star_tasks[main]))
     decision_cap = config.decision_cap or 2 * episode_cap
     exec_cap = config.exec_cap or episode_cap
+    # primitive steps an execution of each task may take (SPEC 4, or exec_cap_scale x T* for
+    # every task but the main one, whose execution, as at test time, keeps the SPEC's cap)
+    exec_caps = np.full(T.N_TASKS, exec_cap, np.int32)
+    if config.exec_cap_scale is not None:
+        scaled = np.maximum(1, np.round(config.exec_cap_scale * np.nan_to_num(t_star_tasks, nan=exec_cap)))
+        exec_caps = np.minimum(exec_caps, scaled).astype(np.int32)
+        exec_caps[main] = exec_cap
     bank_size = config.bank_size or 4 * config.n_worlds
     params = config.layout_params
     known0 = np.zeros(T.N_TASKS, bool)
     known0[[T.index(k) for k in config.known_tasks]] = True
     talk_mask, exec_mask = jnp.asarray(algo.talk), jnp.asarray(algo.execute)
+    exec_cap_of = jnp.asarray(exec_caps)
     tstar = jnp.asarray(t_star)
     product = jnp.asarray(T.PRODUCT)
 
@@ -324,7 +333,7 @@ def make(config: Config) -> Protocol:
         steps2 = w2.steps
         prim_cap = steps2 >= episode_cap
         dec_cap = decisions >= decision_cap
-        exec_cap_hit = (steps2 - exec_start) >= exec_cap
+        exec_cap_hit = (steps2 - exec_start) >= exec_cap_of[jnp.clip(do_intention, 0, T.N_TASKS - 1)]
         popped_exec = depth2 < exec_depth
         exec_end = executing & (not algo.silent) & (popped_exec | prim_cap | dec_cap | exec_cap_hit)
         unwind = exec_end & ~popped_exec
@@ -415,7 +424,7 @@ def make(config: Config) -> Protocol:
         return s.replace(bank=W.make_bank(key, main, params, bank_size), cursor=jnp.int32(0))
 
     return Protocol(config=config, algo=algo, t_star=t_star, episode_cap=episode_cap, decision_cap=decision_cap,
-                    exec_cap=exec_cap, init=jax.jit(init), legal=legal, micro_step=micro_step, refresh_bank=refresh_bank,
+                    exec_cap=exec_cap, exec_caps=exec_caps, init=jax.jit(init), legal=legal, micro_step=micro_step, refresh_bank=refresh_bank,
                     new_conversation=new_conversation, legal_one=legal_one, advance=advance)
 
 

@@ -243,8 +243,9 @@ def test_spec_6b_flags_reach_the_config_and_unset_ones_take_the_preset():
     args = EX.parser().parse_args(["--algo", "ahil", "--intention-input", "late", "--norm", "none", "--beta", "0.5",
                                    "--beta-end", "0", "--beta-decay", "0.5", "--td-corrected", "yes",
                                    "--grad-clip", "3", "--batch-shares", "0.6,0.2,0.2", "--update-unit",
-                                   "micro_step", "--margin-over", "all"])
+                                   "micro_step", "--margin-over", "all", "--exec-cap-scale", "2.5"])
     cfg = EX.build(args)[0]
+    assert cfg.exec_cap_scale == 2.5 and EX.build(EX.parser().parse_args([]))[0].exec_cap_scale is None
     assert (cfg.intention_input, cfg.norm, cfg.beta, cfg.beta_end, cfg.beta_decay, cfg.td_corrected) == \
         ("late", "none", 0.5, 0.0, 0.5, True)
     assert (cfg.grad_clip, cfg.batch_shares, cfg.update_unit, cfg.margin_over) == \

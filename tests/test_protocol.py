@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ceil_jax import Config, Values
+from ceil_jax import oracle as O
 from ceil_jax import policies as Pol
 from ceil_jax import protocol as P
 from ceil_jax import rules as R
@@ -241,3 +242,35 @@ def test_beta_mixture_replaces_about_beta_of_the_wrong_decisions():
     s1, em = _one_step(proto, s0, N("get_coal"), key=5)
     assert not np.asarray(s1.conv.pending.corrected).any()
     assert int(np.asarray(em.accepted).sum()) == n
+
+
+@pytest.mark.parametrize("scale", [None, 1.0])
+def test_exec_cap_scale_ends_a_failing_subtask_execution_and_the_episode_goes_on(scale):
+    """exec_cap_scale k: an execution of get_wood that only walks into a wall ends after exactly
+    round(k * T*(get_wood)) primitive steps, unsatisfied (score 0, one evaluative request, 0.2),
+    unwinding to bake_pork and talking again; the episode goes on.  Without it (SPEC 4) the same
+    execution is still running.  The main task's execution keeps the episode cap either way."""
+    proto = proto_for(n_worlds=2, exec_cap_scale=scale)
+    t_star = O.t_star(proto.config.layout_params)
+    cap = int(round(1.0 * t_star[N("get_wood")]))
+    assert proto.exec_caps[N("bake_pork")] == proto.episode_cap
+    assert proto.exec_caps[N("get_wood")] == (cap if scale else proto.episode_cap)
+    s, _ = _one_step(proto, start_on(proto, corridor_world()), N("get_wood"))
+    s, em = _one_step(proto, s, P.DO)
+    assert np.asarray(s.conv.executing).all() and (np.asarray(s.conv.exec_depth) == 2).all()
+    for i in range(cap):
+        s, em = _one_step(proto, s, P.PRIM0 + R.ACTION_ID["LEFT"])  # (1, 0) is rock: nothing happens
+        assert not np.asarray(em.episode.valid).any()
+        ended = np.asarray(em.outcome.valid)
+        assert ended.all() == (scale is not None and i == cap - 1) and (ended.all() or not ended.any())
+    assert (np.asarray(s.conv.world.steps) == cap).all()
+    if scale is None:
+        assert np.asarray(s.conv.executing).all() and (np.asarray(s.conv.depth) == 2).all()
+        return
+    assert (np.asarray(em.outcome.score) == 0).all() and (np.asarray(em.outcome.intention) == N("get_wood")).all()
+    assert np.asarray(em.evaluative).tolist() == [1, 1]
+    np.testing.assert_allclose(np.asarray(em.cost), 0.2)
+    assert not np.asarray(s.conv.executing).any() and (np.asarray(s.conv.depth) == 1).all()
+    # talking again at bake_pork: the next decision is asked
+    s, em = _one_step(proto, s, N("get_coal"))
+    assert np.asarray(em.instructive).tolist() == [1, 1] and (np.asarray(s.conv.depth) == 2).all()
