@@ -25,7 +25,9 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
     """Greedy evaluation of ``params`` (hierarchical learners, no gate) on the first ``n_layouts``
     evaluation layouts.  Returns success rate, the share of decisions the teacher would accept,
     the share of episodes that ran into the primitive cap, the share of moves that undo the
-    previous move, and the most frequent wrong (intention, decision) pairs."""
+    previous move, the share of the decisions taken with the main task on top that are primitives
+    (a flat walk under the main task instead of a push of its subtasks), and the most frequent
+    wrong (intention, decision) pairs."""
     proto = P.make(config)
     net = N.for_config(config)
     n = n_layouts
@@ -47,18 +49,22 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
         correct = jnp.where(sat, u == P.DONE, jnp.any(chain == u[:, None], axis=1) | (u == P.PRIM0 + a_star))
         c2, _, _, _, end, _ = jax.vmap(proto.advance, in_axes=(0, 0, None, 0, None, None, None))(
             c, u, jnp.array(False), jax.random.split(key, n), known, jnp.zeros(T.N_TASKS), values)
-        return c2, end, u, top, correct
+        return c2, end, u, top, correct, c.depth
 
     done = np.zeros(n, bool)
     decisions = correct_n = moves = reversals = 0
     last_move = np.full(n, -1)
     wrong = collections.Counter()
+    at_root = root_primitives = 0
     key = jax.random.PRNGKey(config.eval_seed)
     for _ in range(max_decisions or proto.decision_cap + 1):
         key, k = jax.random.split(key)
-        c2, end, u, top, correct = step(conv, k)
-        u, top, correct, end = map(np.asarray, (u, top, correct, end))
+        c2, end, u, top, correct, depth = step(conv, k)
+        u, top, correct, end, depth = map(np.asarray, (u, top, correct, end, depth))
         live = ~done
+        root = live & (depth == 1)
+        at_root += int(root.sum())
+        root_primitives += int((root & (u >= P.PRIM0) & (u < P.DO)).sum())
         decisions += int(live.sum())
         correct_n += int((correct & live).sum())
         for b in np.flatnonzero(live & ~correct):
@@ -77,4 +83,5 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
     return {"trace_success": float(success.mean()), "decisions_accepted_by_teacher": round(correct_n / max(decisions, 1), 4),
             "episodes_at_primitive_cap": float(np.mean(steps >= proto.episode_cap)),
             "moves_undoing_previous_move": round(reversals / max(moves, 1), 4),
+            "root_decisions": at_root, "root_primitive_share": round(root_primitives / max(at_root, 1), 4),
             "top_wrong": [[i, d, c] for (i, d), c in wrong.most_common(8)]}

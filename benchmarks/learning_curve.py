@@ -76,6 +76,8 @@ def main():
     ap.add_argument("--set", nargs="*", default=None, metavar="FIELD=VALUE", help="Config fields")
     ap.add_argument("--value", nargs="*", default=None, metavar="NAME=VALUE", help="Values fields")
     ap.add_argument("--sweep", default=None, metavar="NAME=V1,V2", help="one lane per value of a Values field")
+    ap.add_argument("--trace", action="store_true",
+                    help="after training, trace each learner's greedy evaluation (eval_trace.py) into the JSONL")
     ap.add_argument("--label", default=None, help="name of this variant in the outputs (default: the algo)")
     ap.add_argument("--out", required=True, help="folder for the CSV, JSONL and PNG")
     ap.add_argument("--merge", nargs="+", default=None, metavar="CSV",
@@ -150,6 +152,10 @@ def main():
                     "updates": run.counters["updates"], "wall_s": wall,
                     "compile_s": round(run.counters["compile_s"], 1),
                     "machine": f"{os.cpu_count()} CPU cores, {jax.devices()[0].platform}"}
+            if args.trace:  # where the final greedy evaluation of each seed goes wrong
+                from eval_trace import trace_greedy
+                line["trace"] = [trace_greedy(jax.tree.map(lambda x: x[lane], run.learner.params), cfg,
+                                              args.eval_layouts) for lane in range(part.start, part.stop)]
             with open(os.path.join(args.out, "learning_curve.jsonl"), "a") as f:
                 f.write(json.dumps(line) + "\n")
             print(json.dumps(line), flush=True)
