@@ -20,12 +20,25 @@ from . import world as W
 
 N_WORLDS = 256  # conversations collected in parallel
 STEPS = 200  # decisions per conversation (a bake_pork expert episode is about 100)
+# The Config fields that the protocol reads (protocol.make, its micro-step and teachers): two
+# configurations equal in these have the same held-out set, whatever their learner fields.
+PROTOCOL_FIELDS = ("algo", "teacher", "preset", "task", "layout", "episode_cap", "decision_cap", "exec_cap",
+                   "exec_cap_scale", "known", "rho_rate", "rho_floor", "beta")
+_SETS: dict = {}  # (protocol fields, n, seed) -> the set, computed once per process
 
 
 def expert_states(proto: P.Protocol, n: int, seed: int = 0):
     """``n`` expert-labelled states of ``proto``'s main task, as device arrays: cells uint8
     [n, 10, 10], agent int32 [n, 2], inventory uint8 [n, 19], intention int32 [n], legal bool
-    [n, 30], correct bool [n, 30], nav bool [n].  Deterministic given ``seed``."""
+    [n, 30], correct bool [n, 30], nav bool [n].  Deterministic given ``seed``; computed once per
+    process for each protocol (``PROTOCOL_FIELDS``), ``n`` and ``seed``."""
+    key = (tuple(getattr(proto.config, f) for f in PROTOCOL_FIELDS), n, seed)
+    if key not in _SETS:
+        _SETS[key] = _collect(proto, n, seed)
+    return _SETS[key]
+
+
+def _collect(proto: P.Protocol, n: int, seed: int):
     cfg = proto.config.replace(n_worlds=N_WORLDS, bank_size=N_WORLDS)
     proto = P.make(cfg)
     algo = proto.algo

@@ -180,6 +180,58 @@ def make_train(config: Config, lanes: int | None = None) -> Trainer:
     return _build(program_config(config), lanes or config.seeds)
 
 
+# The Config fields that test-time evaluation and the held-out accuracy depend on: the protocol's
+# (heldout.PROTOCOL_FIELDS), the network's (network.for_config) and the evaluation sets'.
+EVAL_FIELDS = HO.PROTOCOL_FIELDS + ("kernel_init", "intention_input", "norm", "success_head", "eval_layouts",
+                                    "eval_seed", "heldout_states")
+
+
+def evaluation_config(config: Config) -> Config:
+    """``config`` reduced to EVAL_FIELDS (the others at their defaults): trainers whose
+    configurations agree there share one compiled evaluator."""
+    return Config(**{f: getattr(config, f) for f in EVAL_FIELDS})
+
+
+@functools.lru_cache(maxsize=16)
+def _evaluation(config: Config):
+    """Test-time evaluation and held-out accuracy of one lane's parameters, compiled once per
+    process for each ``evaluation_config``: ``evaluate(params, values, known) -> (success rate,
+    success bool [eval_layouts])`` and ``heldout(params) -> (navigation accuracy, other
+    accuracy)``."""
+    proto = P.make(config)
+    algo = proto.algo
+    net = N.for_config(config)
+
+    def greedy_policy(pv, key, conv, legal):
+        params, values = pv
+        q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
+                             conv.world.inventory, _top(conv))
+        return choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, gated=algo.gated, greedy=True)
+
+    evaluator = P.make_evaluator(proto, greedy_policy, config.eval_layouts)
+    eval_keys = P.eval_keys(config.eval_seed, config.eval_layouts)
+
+    def evaluate(params, values: Values, known):
+        rate, ok, _ = evaluator((params, values), known, eval_keys, jax.random.PRNGKey(config.eval_seed))
+        return rate, ok
+
+    heldout_set = []  # built on first use: (cells, agent, inventory, intention, legal, correct, nav)
+
+    @jax.jit
+    def heldout_accuracy(params, cells, agent, inventory, intention, legal, correct, nav):
+        q, _ = net.apply({"params": params}, jax.vmap(W.planes)(cells, agent), inventory, intention)
+        choice = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=-1)
+        hit = jnp.take_along_axis(correct, choice[:, None], axis=1)[:, 0]
+        return L.masked_mean(hit.astype(jnp.float32), nav), L.masked_mean(hit.astype(jnp.float32), ~nav)
+
+    def heldout(params):
+        if not heldout_set:
+            heldout_set.extend(HO.expert_states(proto, config.heldout_states, config.eval_seed))
+        return tuple(float(x) for x in heldout_accuracy(params, *heldout_set))
+
+    return evaluate, heldout
+
+
 @functools.lru_cache(maxsize=16)
 def _build(config: Config, lanes: int) -> Trainer:
     proto = P.make(config)
@@ -296,34 +348,14 @@ def _build(config: Config, lanes: int) -> Trainer:
     def sync_target(learner: Learner, active):
         return learner.replace(target=lane_select(active, jax.tree.map(jnp.copy, learner.params), learner.target))
 
-    def greedy_policy(pv, key, conv, legal):
-        params, values = pv
-        q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
-                             conv.world.inventory, _top(conv))
-        return choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, gated=algo.gated, greedy=True)
-
-    evaluator = P.make_evaluator(proto, greedy_policy, config.eval_layouts)
-    eval_keys = P.eval_keys(config.eval_seed, config.eval_layouts)
+    evaluate_one, heldout_one = _evaluation(evaluation_config(config))
 
     def evaluate(learner: Learner, values: Values, lane: int):
         pick = lambda x: x[lane]  # noqa: E731
-        pv = (jax.tree.map(pick, learner.params), jax.tree.map(pick, values))
-        rate, ok, _ = evaluator(pv, learner.proto.known[lane], eval_keys, jax.random.PRNGKey(config.eval_seed))
-        return rate, ok
-
-    heldout_set = []  # built on first use: (cells, agent, inventory, intention, legal, correct, nav)
-
-    @jax.jit
-    def heldout_accuracy(params, cells, agent, inventory, intention, legal, correct, nav):
-        q, _ = net.apply({"params": params}, jax.vmap(W.planes)(cells, agent), inventory, intention)
-        choice = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=-1)
-        hit = jnp.take_along_axis(correct, choice[:, None], axis=1)[:, 0]
-        return L.masked_mean(hit.astype(jnp.float32), nav), L.masked_mean(hit.astype(jnp.float32), ~nav)
+        return evaluate_one(jax.tree.map(pick, learner.params), jax.tree.map(pick, values), learner.proto.known[lane])
 
     def heldout(learner: Learner, lane: int):
-        if not heldout_set:
-            heldout_set.extend(HO.expert_states(proto, config.heldout_states, config.eval_seed))
-        return tuple(float(x) for x in heldout_accuracy(jax.tree.map(lambda x: x[lane], learner.params), *heldout_set))
+        return heldout_one(jax.tree.map(lambda x: x[lane], learner.params))
 
     return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, init=init, act=act, update=update,
                    sync_target=sync_target, evaluate=evaluate, heldout=heldout)

@@ -29,4 +29,5 @@ def _free_compiled_programs():
     from ceil_jax import training
 
     training._build.cache_clear()
+    training._evaluation.cache_clear()
     jax.clear_caches()

@@ -26,10 +26,45 @@ def test_expert_states_carry_what_the_teacher_accepts(algo):
         assert correct[i].sum() == 1 and P.PRIM0 <= np.argmax(correct[i]) < P.PRIM0 + 4
         if a is not None:
             assert np.argmax(correct[i]) == P.PRIM0 + a
-    # the set is fixed: the same seed gives the same states, another seed others
-    again = HO.expert_states(proto, 300)
-    np.testing.assert_array_equal(np.asarray(again[0]), cells)
+    # the set is fixed: computed afresh, the same seed gives the same states (once, for hil);
+    # another seed gives others
+    if algo == "hil":
+        for a, b in zip(HO._collect(proto, 300, 0), (cells, agent, inv, intent, legal, correct, nav)):
+            np.testing.assert_array_equal(np.asarray(a), b)
     assert not np.array_equal(np.asarray(HO.expert_states(proto, 300, seed=1)[0]), cells)
+
+
+def test_the_set_is_shared_by_configurations_with_the_same_protocol_only():
+    base = Config(algo="hil", task="make_stick", n_worlds=4)
+    first = HO.expert_states(P.make(base), 300)
+    # learner and driver fields do not change the protocol: the one set computed is reused
+    same = base.replace(n_worlds=8, batch_size=32, budget=500, replay_ratio=3.0, norm="none", eval_layouts=7)
+    assert HO.expert_states(P.make(same), 300) is first
+    # a protocol field does: another set, with other states
+    other = HO.expert_states(P.make(base.replace(algo="fil")), 300)
+    assert other is not first
+    assert not np.array_equal(np.asarray(other[5]), np.asarray(first[5]))
+
+
+def test_every_config_field_the_protocol_reads_keys_the_held_out_sets():
+    """A source scan: a Config field read by the protocol's modules but missing from
+    PROTOCOL_FIELDS would let two different protocols share one held-out set."""
+    import dataclasses
+    import pathlib
+    import re
+
+    import ceil_jax
+    fields = {f.name for f in dataclasses.fields(Config)}
+    derived = {"task_id": "task", "layout_params": "layout", "known_tasks": "known"}
+    overridden = {"n_worlds", "bank_size"}  # the collection sets its own
+    root = pathlib.Path(ceil_jax.__file__).parent
+    read = set()
+    for name in ("protocol.py", "oracle.py", "policies.py", "heldout.py", "world.py", "tasks.py", "rules.py"):
+        read |= set(re.findall(r"\b(?:config|cfg)\.([a-z_]+)", (root / name).read_text()))
+    read = {derived.get(r, r) for r in read}
+    assert "episode_cap" in read and "algo" in read  # the scan finds the reads
+    assert read & fields - overridden <= set(HO.PROTOCOL_FIELDS), read & fields - set(HO.PROTOCOL_FIELDS)
+    assert set(HO.PROTOCOL_FIELDS) <= fields
 
 
 def test_too_many_states_asked_is_refused():

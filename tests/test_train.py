@@ -151,13 +151,18 @@ def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
     assert tr.act._cache_size() == 1 and tr.update._cache_size() == 1
 
 
-def test_sweep_three_costs_two_seeds_in_one_compiled_program(monkeypatch):
-    """Six lanes (3 Values settings x 2 seeds) in one program; each lane's Values reach it: the
-    costs in the protocol's accumulated episode costs, the learning rate in the first update."""
-    # six lanes: batched weights compile once instead of six times; one update per chunk
-    cfg = tiny(lane_map="vmap", update_unit="micro_step", replay_ratio=0.5)
-    costs = [(0.01, 0.05, 0.2), (0.0, 0.05, 0.2), {"cost_wrong": 0.2, "cost_evaluate": 1.0, "lr": 1e-4}]
-    lr = np.repeat([1e-3, 1e-3, 1e-4], 2)  # the default preset's lr, where not swept
+@pytest.mark.parametrize("lane_map,n_costs,seeds", [
+    ("unroll", 2, 1),  # the seeds test's two-lane program, compiled already
+    pytest.param("vmap", 3, 2, marks=pytest.mark.slow),  # six lanes of batched weights
+])
+def test_sweep_costs_and_seeds_in_one_compiled_program(monkeypatch, lane_map, n_costs, seeds):
+    """Several Values settings x seeds in one program; each lane's Values reach it: the costs in
+    the protocol's accumulated episode costs, the learning rate in the first update."""
+    # one update per chunk (driver fields: the program is the same)
+    cfg = tiny(lane_map=lane_map, update_unit="micro_step", replay_ratio=0.5)
+    costs = [(0.01, 0.05, 0.2), {"cost_wrong": 0.2, "cost_evaluate": 1.0, "lr": 1e-4}, (0.0, 0.05, 0.2)][:n_costs]
+    lanes = n_costs * seeds
+    lr = np.repeat([1e-3, 1e-4, 1e-3][:n_costs], seeds)  # the default preset's lr, where not swept
     seen, real_run, real_step = {}, TR.Run.run, TR.Run.step
 
     def recording_run(self, *args, **kw):
@@ -171,42 +176,46 @@ def test_sweep_three_costs_two_seeds_in_one_compiled_program(monkeypatch):
 
     monkeypatch.setattr(TR.Run, "run", recording_run)
     monkeypatch.setattr(TR.Run, "step", recording_step)
-    res = ceil_jax.sweep(cfg, costs=costs, seeds=2, key=jax.random.PRNGKey(2))
-    assert res.run.trainer is TR.make_train(cfg.replace(budget=7, target_every=9), 6)  # shared program
-    assert res.eval_success.shape[:2] == (3, 2) and res.requests.shape == res.eval_success.shape
-    assert res.run.lanes == 6
+    res = ceil_jax.sweep(cfg, costs=costs, seeds=seeds, key=jax.random.PRNGKey(2))
+    assert res.run.trainer is TR.make_train(cfg.replace(budget=7, target_every=9), lanes)  # shared program
+    assert res.eval_success.shape[:2] == (n_costs, seeds) and res.requests.shape == res.eval_success.shape
+    assert res.run.lanes == lanes
     assert res.run.trainer.act._cache_size() == 1 and res.run.trainer.update._cache_size() == 1
     rows = res.table
-    assert {(r["cost_index"], r["seed"]) for r in rows} == {(c, s) for c in range(3) for s in range(2)}
-    assert {r["cost_evaluate"] for r in rows if r["cost_index"] == 2} == {1.0}
-    assert {r["cost_correct"] for r in rows if r["cost_index"] == 1} == {0.0}
-    assert res.final_success.shape == (3, 2)
-    # lane = cost * 2 + seed: seed s starts from the same network under every cost setting
+    assert {(r["cost_index"], r["seed"]) for r in rows} == {(c, s) for c in range(n_costs) for s in range(seeds)}
+    assert {r["cost_evaluate"] for r in rows if r["cost_index"] == 1} == {1.0}
+    first = [r["cost_correct"] for r in rows if r["cost_index"] == 0]
+    assert first and all(c == pytest.approx(0.01) for c in first)
+    assert n_costs < 3 or {r["cost_correct"] for r in rows if r["cost_index"] == 2} == {0.0}
+    assert res.final_success.shape == (n_costs, seeds)
+    # lane = cost * seeds + seed: seed s starts from the same network under every cost setting
     for leaf in jax.tree.leaves(seen["initial"]):
         leaf = np.asarray(leaf)
-        for s in (0, 1):
-            np.testing.assert_array_equal(leaf[s], leaf[2 + s])
-            np.testing.assert_array_equal(leaf[s], leaf[4 + s])
-    kernel = np.asarray(seen["initial"]["Dense_0"]["kernel"])
-    assert not np.array_equal(kernel[0], kernel[1])  # the two seeds differ
+        for s in range(seeds):
+            for c in range(1, n_costs):
+                np.testing.assert_array_equal(leaf[s], leaf[c * seeds + s])
+    if seeds > 1:
+        kernel = np.asarray(seen["initial"]["Dense_0"]["kernel"])
+        assert not np.array_equal(kernel[0], kernel[1])  # the two seeds differ
     # the costs: every request a lane made (ended and running episodes) was priced with its own
-    # Values, and the counts tell the three settings apart in every lane
+    # Values, and the counts tell the settings apart in every lane
     tot, running = res.run.counters["tot_stats"], np.asarray(res.run.learner.proto.conv.cost).sum(1)
     col = {n: tot[:, TR.STAT_NAMES.index(n)] for n in ("episode_cost", "instructive", "accepted", "evaluative")}
     paid = col["episode_cost"] + running
 
     def price(c):  # [lanes] the cost of each lane's requests at setting c
-        cc, cw, ce = (float(getattr(res.run.values, f)[2 * c]) for f in ("cost_correct", "cost_wrong", "cost_evaluate"))
+        cc, cw, ce = (float(getattr(res.run.values, f)[seeds * c])
+                      for f in ("cost_correct", "cost_wrong", "cost_evaluate"))
         return cc * col["accepted"] + cw * (col["instructive"] - col["accepted"]) + ce * col["evaluative"]
 
-    prices = np.stack([price(c) for c in range(3)])  # [setting, lane]
-    np.testing.assert_allclose(paid, prices[np.arange(6) // 2, np.arange(6)], rtol=1e-4)
-    for lane in range(6):
-        assert len(np.unique(np.round(prices[:, lane], 3))) == 3, prices[:, lane]
+    prices = np.stack([price(c) for c in range(n_costs)])  # [setting, lane]
+    np.testing.assert_allclose(paid, prices[np.arange(lanes) // seeds, np.arange(lanes)], rtol=1e-4)
+    for lane in range(lanes):
+        assert len(np.unique(np.round(prices[:, lane], 3))) == n_costs, prices[:, lane]
     # the learning rate: Adam's first step moves every parameter with a non-zero gradient by
     # lr * g / (|g| + eps), that is by lr itself for all but vanishing gradients
     for before, after in zip(jax.tree.leaves(seen["initial"]), jax.tree.leaves(seen["first_update"])):
-        for lane in range(6):
+        for lane in range(lanes):
             step = np.abs(after[lane] - before[lane]).ravel()
             step = step[step > 0]
             if step.size > 10:
@@ -382,6 +391,7 @@ def test_evaluation_uses_the_learners_known_set(monkeypatch):
 
     real = P.make_evaluator
     monkeypatch.setattr(P, "make_evaluator", lambda proto, policy, n, **kw: real(proto, pusher, n, **kw))
+    monkeypatch.setattr(TR, "_evaluation", TR._evaluation.__wrapped__)  # a fresh evaluator, not a shared one
     cfg = tiny(eval_layouts=8)
     tr = TR._build.__wrapped__(TR.program_config(cfg), 2)  # a fresh build, with the replaced policy
     known = np.zeros((2, T.N_TASKS), bool)
