@@ -54,11 +54,19 @@ _GATED_DEFAULT = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 
                       success_head="detached")
 PRESET_ALGO_FIELDS = {"paper": {}, "default": {"ceil": _GATED_DEFAULT, "ahil": _GATED_DEFAULT}}
 PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
-# Values other than the learning rate that a preset sets per algorithm (README "Results": with
-# td_weight 1 ceil's primitive Q-values stay collapsed, all moves equal, and it never learns to walk;
-# at 0.1 and 0.01 it does).
-# The same for self-imitation at weight 1 (its labels are the learner's own moves); at 0.1 ceil walks.
-PRESET_VALUES = {"paper": {}, "default": {"ceil": {"td_weight": 0.1, "si_weight": 0.1}, "ahil": {"si_weight": 0.1}}}
+# Values other than the learning rate that a preset sets per algorithm (README "Results"):
+# - td_weight: at 1 ceil's primitive Q-values stay collapsed, all moves equal, and it never learns
+#   to walk; at 0.1 it walks on the teacher's states, but its greedy test-time walk falls into
+#   two-move loops (78% of moves undo the previous one) and solves no unseen layout by 200K
+#   requests; at 0.03 it solved 0.17 at 140K, as fast as without TD (td_weight 0: 0.13).
+# - si_weight: at 1 (its labels are the learner's own moves) the moves stay collapsed; at 0.1
+#   ceil walks.
+# - eps_do, tau: at eps_do 0.03 an exploratory [do] comes about once per 33 talking decisions and
+#   ends most training episodes (0.04-0.16 succeeded); at 0.003 with tau 0.9 the gate's
+#   executions succeed ~95% of the time and so do 0.6-0.8 of the training episodes.
+_GATE = {"eps_do": 0.003, "tau": 0.9}
+PRESET_VALUES = {"paper": {}, "default": {"ceil": {"td_weight": 0.03, "si_weight": 0.1} | _GATE,
+                                          "ahil": {"si_weight": 0.1} | _GATE}}
 
 # Learn-from-scratch starts with the bake_pork tree plus get_iron, a plausible wrong utterance.
 DEFAULT_KNOWN = tuple(T.NAMES[t] for t in T.subtree("bake_pork")) + ("get_iron",)

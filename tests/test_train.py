@@ -69,7 +69,9 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     cfg = tiny(algo=algo, frl_eps_fraction=0.5)
     calls = []
     tr = trainer(cfg, 1)
-    run = TR.Run(cfg, jax.random.PRNGKey(0), trainer=_spy_act(tr, calls)).run()
+    # the SPEC's eps_do (0.03, not the default preset's 0.003), so that a run this short executes
+    values = cfg.values(eps_do=0.03) if algo in ("ceil", "ahil") else None
+    run = TR.Run(cfg, jax.random.PRNGKey(0), values, trainer=_spy_act(tr, calls)).run()
     assert run.finished() and int(run.requests()[0]) >= cfg.budget
     assert run.counters["updates"] > 0
     rows = run.rows
@@ -423,7 +425,13 @@ def test_presets_resolve_the_spec_6b_fields():
     # an explicit field wins over the preset
     assert Config(preset="paper", norm="layer").norm == "layer"
     # preset values: ceil's TD weight (README Results), 1 under the paper preset and for the others
-    assert float(d.values().td_weight) == pytest.approx(0.1) and float(paper.values().td_weight) == 1.0
+    assert float(d.values().td_weight) == pytest.approx(0.03) and float(paper.values().td_weight) == 1.0
+    # the gate of ceil and ahil (README Results); the SPEC's under the paper preset and for the others
+    for algo in ("ceil", "ahil"):
+        v = Config(algo=algo).values()
+        assert (float(v.eps_do), float(v.tau)) == (pytest.approx(0.003), pytest.approx(0.9)), algo
+    for c in (paper, Config(algo="ahil", preset="paper"), Config(algo="hil")):
+        assert (float(c.values().eps_do), float(c.values().tau)) == (pytest.approx(0.03), 0.5)
     assert float(Config(algo="ahil").values().td_weight) == 1.0
     assert float(d.values().si_weight) == pytest.approx(0.1) and float(paper.values().si_weight) == 1.0
     assert (d.success_head, paper.success_head, Config(algo="hil").success_head) == ("detached", "shared", "shared")
