@@ -140,7 +140,10 @@ def main():
         for vi, (name, values) in enumerate(zip(names, lane_values)):
             part = slice(vi * args.seeds, (vi + 1) * args.seeds)
             req, succ, live = req_all[part], succ_all[part], live_all[part]
-            last = lambda a: [float(row[~np.isnan(row)][-1]) for row in a]  # noqa: E731
+            # the last value measured (None where a column was never measured: frl never talks,
+            # so it has no live accuracy)
+            last = lambda a: [float(row[~np.isnan(row)][-1]) if (~np.isnan(row)).any() else None  # noqa: E731
+                              for row in a]
             reach = lambda rate: [int(r[np.flatnonzero(s >= rate)[0]]) if (s >= rate).any() else None  # noqa: E731
                                   for r, s in zip(req, succ)]
             line = {"benchmark": "learning_curve", "label": name, "algo": algo, "task": args.task,
