@@ -13,7 +13,13 @@ OUTPUTS = ("config.json", "metrics.csv", "summary.json", "curves.png", "levels.p
 
 
 def run_cli(*args):
-    return EX.main(list(args) + TINY)
+    """``experiment.main`` on ``args`` plus TINY (whose ``--seeds 1`` yields to a ``--seeds`` in
+    ``args``)."""
+    tiny = list(TINY)
+    if "--seeds" in args:
+        i = tiny.index("--seeds")
+        del tiny[i:i + 2]
+    return EX.main(list(args) + tiny)
 
 
 def check_outputs(out, budget):

@@ -41,7 +41,8 @@ def test_scratch_run_writes_every_output(pretrained):
                                            pytest.param("task_adapt", "smelt_silver", marks=pytest.mark.slow)])
 def test_adaptation_settings_start_from_the_checkpoint(setting, task, pretrained, tmp_path):
     out = str(tmp_path / setting)
-    extra = ["--task", task] if task else []
+    # env_adapt with 2 seeds: the program test_load_init_loads_parameters_known_set_and_rho reuses
+    extra = ["--task", task] if task else ["--seeds", "2"]
     assert run_cli("--setting", setting, *extra, "--init", pretrained, "--budget", "64", "--out", out) == 0
     rows, cfg = check_outputs(out, 64)
     assert cfg["config"]["teacher"] == "performance"  # the paper's adaptation teacher
@@ -214,8 +215,9 @@ def test_load_init_loads_parameters_known_set_and_rho(pretrained):
     entries = [json.loads(line) for line in open(os.path.join(folder, "index.jsonl"))]
     last = max(entries, key=lambda e: e["requests"])
     data = dict(np.load(os.path.join(folder, last["file"])))
-    cfg = Config(algo="ceil", teacher="performance", n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096,
-                 eval_layouts=4, seeds=2)
+    # the configuration of the env_adapt CLI run above (2 seeds): its compiled program is reused
+    cfg = Config(algo="ceil", teacher="performance", layout="shifted", n_worlds=4, chunk=8, batch_size=16,
+                 replay_capacity=4096, eval_layouts=4, seeds=2)
     run = TR.Run(cfg, jax.random.PRNGKey(42))
     fresh = jax.tree.map(np.array, run.learner.params)
     # make the snapshot's known set and rho differ from a fresh learner's for sure

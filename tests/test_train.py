@@ -331,24 +331,31 @@ def test_choose_explores_with_epsilon_over_the_legal_decisions_without_do():
 
 def test_training_keys_and_layouts_are_disjoint_from_evaluation():
     """Lane keys come from the training stream: no lane key is the eval stream's key, and no
-    layout a learner trains on (its first worlds and its reset bank) equals an evaluation layout."""
-    cfg = tiny(seeds=3, eval_layouts=64, bank_size=64)
+    layout a learner trains on (its first worlds, its reset bank and the banks that replace it
+    between chunks) equals an evaluation layout (this config's, nor the default 100)."""
+    cfg = tiny(seeds=2)  # the seeds test's program
     key = jax.random.PRNGKey(0)
-    keys = np.asarray(TR.Run.lane_keys(key, 3))
+    keys = np.asarray(TR.Run.lane_keys(key, 2))
     eval_stream = np.asarray(W.stream(key, "eval"))
     assert not any(np.array_equal(k, eval_stream) for k in keys)
-    run = TR.Run(cfg, key, trainer=trainer(cfg, 3))
-    ev = jax.vmap(W.reset, in_axes=(0, None, None))(P.eval_keys(cfg.eval_seed, cfg.eval_layouts), cfg.task_id,
-                                                    cfg.layout_params)
-    ev_maps = {(np.asarray(c).tobytes(), tuple(np.asarray(a))) for c, a in zip(ev.cells, ev.agent)}
+    run = TR.Run(cfg, key, trainer=trainer(cfg, 2))
+    ev_maps = set()
+    for n in (cfg.eval_layouts, Config().eval_layouts):
+        ev = jax.vmap(W.reset, in_axes=(0, None, None))(P.eval_keys(cfg.eval_seed, n), cfg.task_id, cfg.layout_params)
+        ev_maps |= {(np.asarray(c).tobytes(), tuple(np.asarray(a))) for c, a in zip(ev.cells, ev.agent)}
     ps = run.learner.proto
-    train = [(ps.conv.world.cells, ps.conv.world.agent), (ps.bank.cells, ps.bank.agent)]
-    n = 0
+    grab = lambda x: np.array(x)  # noqa: E731  (act donates the learner's buffers)
+    train = [(grab(ps.conv.world.cells), grab(ps.conv.world.agent)), (grab(ps.bank.cells), grab(ps.bank.agent))]
+    for _ in range(3):
+        run.step()
+        train.append((grab(run.learner.proto.bank.cells), grab(run.learner.proto.bank.agent)))
+    seen = set()
     for cells, agent in train:
         for c, a in zip(np.asarray(cells).reshape(-1, 10, 10), np.asarray(agent).reshape(-1, 2)):
             assert (c.tobytes(), tuple(a)) not in ev_maps
-            n += 1
-    assert n == 3 * (cfg.n_worlds + 64)
+            seen.add((c.tobytes(), tuple(a)))
+    bank = cfg.bank_size or 4 * cfg.n_worlds
+    assert len(seen) > 0.9 * 2 * (cfg.n_worlds + 4 * bank)  # fresh layouts, not one bank again
 
 
 def test_a_lane_past_its_budget_writes_nothing_updates_nothing_and_adds_no_stats():
