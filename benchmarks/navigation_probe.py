@@ -1,6 +1,6 @@
 """Probe: can the SPEC network learn to walk, from unlimited fresh labelled states?
 
-Navigation is the skill that stays at chance in ``expert_cloning.py`` and ``margin_probe.py``.
+Navigation is the skill that stays at chance in ``probes/expert_cloning.py`` and ``probes/margin_probe.py``.
 This probe isolates it.  Each sample is a fresh ``train`` layout of the main task, with the
 agent on a random free cell, a current intention drawn from ``--intentions`` and the inventory
 empty.  Its label is the oracle's expert move for that intention's own step: the move to the

@@ -13,10 +13,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import conversation as CV
 from . import oracle as O
 from . import policies as PO
 from . import protocol as P
 from . import world as W
+from .decisions import NOT_DO
 
 N_WORLDS = 256  # conversations collected in parallel
 STEPS = 200  # decisions per conversation (a bake_pork expert episode is about 100)
@@ -45,11 +47,11 @@ def _collect(proto: P.Protocol, n: int, seed: int):
     policy = PO.oracle_talker(teacher_tasks=algo.teacher_tasks)
     values = cfg.values()
     key = jax.random.fold_in(W.stream(jax.random.PRNGKey(seed), "eval"), 1)  # not the eval layouts' keys
-    talk_mask = jnp.asarray(algo.execute if algo.silent else algo.talk) & (jnp.arange(P.N_DECISIONS) != P.DO)
+    talk_mask = jnp.asarray(algo.execute if algo.silent else algo.talk) & NOT_DO
 
     def label(c, known):
         d = c.depth
-        top, base = c.stack_task[d - 1], c.stack_base[d - 1]
+        top, base = CV.top(c)
         chain, length, a_star, sat = O.valid_chain(c.world, top, base)
         ids = jnp.arange(P.N_DECISIONS)
         in_chain = jnp.any(ids[None, :] == chain[:, None], axis=0) & (d < P.DEPTH)

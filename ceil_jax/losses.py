@@ -6,7 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .protocol import DO, N_DECISIONS
+from .decisions import DO, N_DECISIONS
 
 NEG = -1e9
 

@@ -18,8 +18,8 @@ from flax import linen as nn
 from . import rules as R
 from . import tasks as T
 from . import world as W
+from .decisions import N_DECISIONS
 
-N_DECISIONS = T.N_TASKS + R.N_ACTIONS + 2  # 30
 
 
 class QNetwork(nn.Module):

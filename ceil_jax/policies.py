@@ -5,17 +5,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from . import conversation as CV
 from . import oracle as O
 from . import protocol as P
-
-
-def _top(c):
-    d = c.depth
-    return c.stack_task[d - 1], c.stack_base[d - 1]
+from .decisions import NOT_DO
 
 
 def _expert(c):
-    top, base = _top(c)
+    top, base = CV.top(c)
     return O.valid_chain(c.world, top, base)
 
 
@@ -56,7 +53,7 @@ def random_policy(gate_prob: float = 0.5):
     def policy(params, key, conv, legal):
         k_gate, k_u = jax.random.split(key)
         gate = jax.random.uniform(k_gate, legal.shape[:1]) < gate_prob
-        mask = legal & (jnp.arange(P.N_DECISIONS) != P.DO)[None, :] | (legal & gate[:, None])
+        mask = legal & NOT_DO | (legal & gate[:, None])
         u = jax.random.categorical(k_u, jnp.where(mask, 0.0, -jnp.inf), axis=-1).astype(jnp.int32)
         return u, gate
 

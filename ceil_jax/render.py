@@ -12,8 +12,6 @@ Characters (``CHARS``, by name; ``CODE_CHARS``, by cell code)::
 """
 from __future__ import annotations
 
-from typing import Sequence
-
 import numpy as np
 
 from . import rules as R

@@ -16,8 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from . import protocol as P
 from . import rules as R
+from .decisions import DO, N_DECISIONS
+from .records import Emission
 
 EMPTY, TRANSITION, EXEC, OUTCOME = 0, 1, 2, 3
 
@@ -77,12 +78,12 @@ def _zeros(n):
     z = lambda shape, dt: jnp.zeros((n,) + shape, dt)  # noqa: E731
     return Records(kind=z((), jnp.uint8), cells=z((R.SIZE, R.SIZE), jnp.uint8), agent=z((2,), jnp.uint8),
                    inventory=z((R.N_ITEMS,), jnp.uint8), intention=z((), jnp.int32),
-                   legal=z((P.N_DECISIONS,), bool), decision=z((), jnp.int32), reward=z((), jnp.float32),
+                   legal=z((N_DECISIONS,), bool), decision=z((), jnp.int32), reward=z((), jnp.float32),
                    label=z((), jnp.int32), has_label=z((), bool), next_cells=z((R.SIZE, R.SIZE), jnp.uint8),
                    next_agent=z((2,), jnp.uint8), next_inventory=z((R.N_ITEMS,), jnp.uint8),
-                   next_intention=z((), jnp.int32), next_legal=z((P.N_DECISIONS,), bool), terminal=z((), bool),
+                   next_intention=z((), jnp.int32), next_legal=z((N_DECISIONS,), bool), terminal=z((), bool),
                    corrected=z((), bool), exec_id=z((), jnp.int32), score=z((), jnp.float32),
-                   accept=z((P.N_DECISIONS,), bool))
+                   accept=z((N_DECISIONS,), bool))
 
 
 def init(capacity: int | tuple[int, int, int], outcomes: int | None = None) -> Replay:
@@ -108,14 +109,14 @@ def nbytes(capacity: int, outcomes: int | None = None) -> int:
     return capacity * bytes_per_record() + 8 * (outcomes or capacity)
 
 
-def from_emission(em: P.Emission) -> Records:
+def from_emission(em: Emission) -> Records:
     """The three record kinds of an Emission batch (any leading shape) as one flat Records."""
     t, x, o = em.transition, em.exec, em.outcome
     flat = lambda a: a.reshape((-1,) + a.shape[em.levels.ndim - 1:])  # noqa: E731
     t, x, o = jax.tree.map(flat, t), jax.tree.map(flat, x), jax.tree.map(flat, o)
     n = t.valid.shape[0]
     i32, f32 = jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.float32)
-    fls, nolegal = jnp.zeros(n, bool), jnp.zeros((n, P.N_DECISIONS), bool)
+    fls, nolegal = jnp.zeros(n, bool), jnp.zeros((n, N_DECISIONS), bool)
     snap = lambda s: (s.cells, s.agent.astype(jnp.uint8), s.inventory)  # noqa: E731
     tc, ta, ti = snap(t.obs)
     nc, na, ni = snap(t.next_obs)
@@ -127,7 +128,7 @@ def from_emission(em: P.Emission) -> Records:
                     t.accept)
     execs = Records(kind(x.valid, EXEC), xc, xa, xi, x.intention, x.legal, x.decision, f32, i32, fls,
                     xc, xa, xi, x.intention, nolegal, fls, fls, x.exec_id, f32, nolegal)
-    outs = Records(kind(o.valid, OUTCOME), oc, oa, oi, o.intention, nolegal, i32 + P.DO, f32, i32, fls,
+    outs = Records(kind(o.valid, OUTCOME), oc, oa, oi, o.intention, nolegal, i32 + DO, f32, i32, fls,
                    oc, oa, oi, o.intention, nolegal, fls, fls, o.exec_id, o.score, nolegal)
     return jax.tree.map(lambda *a: jnp.concatenate(a), trans, execs, outs)
 
@@ -159,7 +160,7 @@ def insert(replay: Replay, recs: Records, outcome_ids=None, outcome_scores=None,
                           outcome_score=out_score)
 
 
-def insert_emission(replay: Replay, em: P.Emission) -> Replay:
+def insert_emission(replay: Replay, em: Emission) -> Replay:
     o = em.outcome
     return insert(replay, from_emission(em), o.exec_id.reshape(-1), o.score.reshape(-1), o.valid.reshape(-1))
 

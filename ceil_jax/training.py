@@ -3,7 +3,7 @@
 ``make_train(config)`` builds pure jitted pieces over a leading *lane* axis L (one lane = one
 independent learner: a seed, or a seed x swept-values pair):
 
-  init(keys [L], values [L]) -> Learner [L]
+  init(keys [L]) -> Learner [L]
   act(learner, values, eps_frl, beta, active) -> (learner, stats) a chunk of micro-steps (scan,
         forward passes only) for every world of every lane, inserted into the replay
   update(learner, values, active) -> (learner, losses)           one fused update per lane
@@ -27,32 +27,21 @@ import numpy as np
 import optax
 from flax import struct
 
-from . import losses as L
+from . import conversation as CV
+from . import evaluation as EV
 from . import heldout as HO
+from . import losses as L
 from . import network as N
 from . import protocol as P
 from . import replay as RB
 from . import tasks as T
+from . import trees
 from . import world as W
+from .algorithms import Terms
 from .config import Config, Values
+from .decisions import DO, N_DECISIONS, NOT_DO
 
 
-class Terms(NamedTuple):
-    """Which loss terms an algorithm trains (SPEC 6 table)."""
-
-    td: bool
-    margin: bool
-    self_imitation: bool
-    success: bool
-
-
-LOSS_TERMS = {
-    "ceil": Terms(True, True, True, True),
-    "ahil": Terms(False, True, True, True),
-    "hil": Terms(False, True, False, False),
-    "fil": Terms(False, True, False, False),
-    "frl": Terms(True, False, False, False),
-}
 LOSS_NAMES = ("td", "margin", "self_imitation", "success", "total")
 # Diagnostics computed with the losses of every update (not trained): the spread of Q over the
 # legal decisions (max - min, mean over labelled transitions) and the share of each record kind in
@@ -75,10 +64,6 @@ class Learner:
     updates: jax.Array  # int32
 
 
-def _top(conv):
-    return jnp.take_along_axis(conv.stack_task, (conv.depth - 1)[..., None], axis=-1)[..., 0]
-
-
 def choose(q, logit, legal, values: Values, eps, key, *, gated: bool, greedy: bool = False):
     """Decisions [B] from Q-values [B, 30] over the legal mask [B, 30] (SPEC 6): for gated
     algorithms [do] is *taken* wherever it is legal and the gate opens (sigmoid(logit) >= tau, or
@@ -92,12 +77,12 @@ def choose(q, logit, legal, values: Values, eps, key, *, gated: bool, greedy: bo
             gate = gate | (jax.random.uniform(k_gate, (b,)) < values.eps_do)
     else:
         gate = jnp.zeros(b, bool)
-    mask = legal & (jnp.arange(P.N_DECISIONS) != P.DO)[None, :]
+    mask = legal & NOT_DO
     u = jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1)
     if not greedy:
         rand = jax.random.categorical(k_rand, jnp.where(mask, 0.0, -jnp.inf), axis=-1)
         u = jnp.where(jax.random.uniform(k_eps, (b,)) < eps, rand, u)
-    u = jnp.where(gate & legal[:, P.DO], P.DO, u)
+    u = jnp.where(gate & legal[:, DO], DO, u)
     return u.astype(jnp.int32), gate
 
 
@@ -139,7 +124,7 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
         else:
             si = zero
         succ = L.masked_mean(L.bce(logit, recs.score), is_o) if terms.success else zero
-        no_do = recs.legal & (jnp.arange(P.N_DECISIONS) != P.DO)
+        no_do = recs.legal & NOT_DO
         spread = jnp.max(jnp.where(no_do, q, L.NEG), 1) - jnp.min(jnp.where(no_do, q, -L.NEG), 1)
         f32 = lambda x: jnp.mean(x.astype(jnp.float32))  # noqa: E731
         total = v.td_weight * td + margin + v.si_weight * si + v.success_weight * succ
@@ -205,11 +190,11 @@ def _evaluation(config: Config):
     def greedy_policy(pv, key, conv, legal):
         params, values = pv
         q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
-                             conv.world.inventory, _top(conv))
+                             conv.world.inventory, CV.intention(conv))
         return choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, gated=algo.gated, greedy=True)
 
-    evaluator = P.make_evaluator(proto, greedy_policy, config.eval_layouts)
-    eval_keys = P.eval_keys(config.eval_seed, config.eval_layouts)
+    evaluator = EV.make_evaluator(proto, greedy_policy, config.eval_layouts)
+    eval_keys = EV.eval_keys(config.eval_seed, config.eval_layouts)
 
     def evaluate(params, values: Values, known):
         rate, ok, _ = evaluator((params, values), known, eval_keys, jax.random.PRNGKey(config.eval_seed))
@@ -220,7 +205,7 @@ def _evaluation(config: Config):
     @jax.jit
     def heldout_accuracy(params, cells, agent, inventory, intention, legal, correct, nav):
         q, _ = net.apply({"params": params}, jax.vmap(W.planes)(cells, agent), inventory, intention)
-        choice = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=-1)
+        choice = jnp.argmax(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
         hit = jnp.take_along_axis(correct, choice[:, None], axis=1)[:, 0]
         return L.masked_mean(hit.astype(jnp.float32), nav), L.masked_mean(hit.astype(jnp.float32), ~nav)
 
@@ -235,7 +220,8 @@ def _evaluation(config: Config):
 @functools.lru_cache(maxsize=16)
 def _build(config: Config, lanes: int) -> Trainer:
     proto = P.make(config)
-    algo, terms = proto.algo, LOSS_TERMS[config.algo]
+    algo = proto.algo
+    terms = algo.terms
     net = N.for_config(config)
     adam = optax.scale_by_adam()
     if config.grad_clip > 0:  # per learner: the update is vmapped over lanes
@@ -254,19 +240,16 @@ def _build(config: Config, lanes: int) -> Trainer:
 
     planes = jax.vmap(jax.vmap(W.planes))  # [L, B, 10, 10] cells, [L, B, 2] agent -> [L, B, 10, 10, 16]
 
-    def init_one(key, values):
+    def init_one(key):
         k_net, k_proto, k_run = jax.random.split(key, 3)
         params = net.init(k_net, *N.dummy_inputs())["params"]
         return Learner(params=params, target=params, opt_state=adam.init(params), proto=proto.init(k_proto),
                        replay=RB.init(config.replay_segments), key=k_run, updates=jnp.int32(0))
 
     @jax.jit
-    def init(keys, values):
-        learner = jax.vmap(init_one)(keys, values)
+    def init(keys):
+        learner = jax.vmap(init_one)(keys)
         return learner.replace(target=jax.tree.map(jnp.copy, learner.params))
-
-    def lane_select(active, new, old):
-        return jax.tree.map(lambda a, b: jnp.where(active.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
 
     @functools.partial(jax.jit, donate_argnums=(0,))
     def act(learner: Learner, values: Values, eps_frl, beta, active):
@@ -280,7 +263,7 @@ def _build(config: Config, lanes: int) -> Trainer:
             conv = ps.conv
             legal = jax.vmap(proto.legal)(ps)
             q, logit = net_lanes(learner.params, planes(conv.world.cells, conv.world.agent), conv.world.inventory,
-                                 _top(conv))
+                                 CV.intention(conv))
             if algo.silent:
                 eps = jnp.broadcast_to(eps_frl, (lanes, n_worlds))
             else:
@@ -299,7 +282,7 @@ def _build(config: Config, lanes: int) -> Trainer:
                         outcome=em.outcome.replace(valid=em.outcome.valid & active[:, None, None]))
         replay = jax.vmap(RB.insert_emission)(learner.replay, em)
         ps = jax.vmap(proto.refresh_bank)(ps, k_bank)
-        ps = lane_select(active, ps, learner.proto)
+        ps = trees.where(active, ps, learner.proto)
         ep = em.episode
         ev = ep.valid & active[:, None, None]
         f32 = lambda x: x.astype(jnp.float32)  # noqa: E731
@@ -328,7 +311,7 @@ def _build(config: Config, lanes: int) -> Trainer:
                                   recs.next_inventory, recs.next_intention)
             q_next = jax.lax.stop_gradient(q_next)
         else:
-            q_next = jnp.zeros((lanes, batch, P.N_DECISIONS))
+            q_next = jnp.zeros((lanes, batch, N_DECISIONS))
 
         def loss_fn(params):
             q, logit = net_lanes(params, grid, recs.inventory, recs.intention)
@@ -339,14 +322,14 @@ def _build(config: Config, lanes: int) -> Trainer:
         step, opt_state = jax.vmap(adam.update)(grads, learner.opt_state)
         params = jax.tree.map(lambda p, s: p - values.lr.reshape((-1,) + (1,) * (p.ndim - 1)) * s,
                               learner.params, step)
-        params = lane_select(active, params, learner.params)
-        opt_state = lane_select(active, opt_state, learner.opt_state)
+        params = trees.where(active, params, learner.params)
+        opt_state = trees.where(active, opt_state, learner.opt_state)
         return learner.replace(params=params, opt_state=opt_state, key=keys[:, 0],
                                updates=learner.updates + active.astype(jnp.int32)), terms_
 
     @functools.partial(jax.jit, donate_argnums=(0,))
     def sync_target(learner: Learner, active):
-        return learner.replace(target=lane_select(active, jax.tree.map(jnp.copy, learner.params), learner.target))
+        return learner.replace(target=trees.where(active, jax.tree.map(jnp.copy, learner.params), learner.target))
 
     evaluate_one, heldout_one = _evaluation(evaluation_config(config))
 
@@ -398,7 +381,7 @@ class Run:
                                                   / config.batch_size)))
         lane_keys = self.lane_keys(key, self.lanes) if keys is None else keys
         t0 = time.perf_counter()
-        self.learner = self.trainer.init(lane_keys, self.values)
+        self.learner = self.trainer.init(lane_keys)
         jax.block_until_ready(self.learner)
         self.counters = {
             "chunks": 0, "updates": 0, "wall_s": 0.0, "compile_s": 0.0, "init_s": time.perf_counter() - t0,
@@ -452,44 +435,60 @@ class Run:
         return self.config.beta_at(self.requests())
 
     def step(self):
-        """One chunk: evaluations that are due, acting, and this chunk's updates."""
-        c, tr = self.config, self.trainer
+        """One chunk: the evaluations that are due, acting, then this chunk's updates."""
         self._evaluate_due()
         if self.finished():
             return
         t0 = time.perf_counter()
-        active = jnp.asarray(self.active())
         first = self.counters["chunks"] == 0
-        self.learner, (stats, levels, execs) = tr.act(self.learner, self.values, self.frl_eps()[:, None],
-                                                      jnp.asarray(self.beta()), active)
-        stats, levels = np.asarray(stats), np.asarray(levels)
-        self.counters["acc_stats"] += stats
-        self.counters["tot_stats"] += stats
-        self.counters["acc_levels"] += levels
-        self.counters["acc_execs"] += np.asarray(execs)
-        if int(np.min(np.asarray(RB.total(self.learner.replay)))) >= max(c.learning_starts, 1):
-            due = self.updates_due(stats)
-            for i in range(int(due.max(initial=0))):
-                mask = due > i  # lanes that still have an update due in this chunk
-                self.learner, lterms = tr.update(self.learner, self.values, jnp.asarray(mask))
-                self.counters["updates"] += 1
-                self.counters["acc_losses"] += np.asarray(lterms) * mask[:, None]
-                self.counters["acc_updates"] += mask
-                sync = mask & (np.asarray(self.learner.updates) % c.target_every == 0)
-                if sync.any():
-                    self.learner = tr.sync_target(self.learner, jnp.asarray(sync))
+        stats = self._act()
+        if self.learning_started():
+            self._learn(self.updates_due(stats))
         jax.block_until_ready(self.learner.params)
-        dt = time.perf_counter() - t0
-        if first:
-            self.counters["compile_s"] += dt
-        else:
-            self.counters["wall_s"] += dt
+        self.counters["compile_s" if first else "wall_s"] += time.perf_counter() - t0
         self.counters["chunks"] += 1
-        req = self.requests()
-        for lane in range(self.lanes):
-            if req[lane] >= c.budget:
+        for lane, spent in enumerate(self.requests() >= self.config.budget):
+            if spent:
                 self.counters["done"][lane] = True
         self._evaluate_due(final=True)
+
+    # -- the work of a chunk ----------------------------------------------------------------------
+    def _act(self) -> np.ndarray:
+        """One chunk of acting in every active lane; adds its statistics to the counters and
+        returns them (float [L, STAT_NAMES])."""
+        self.learner, (stats, levels, execs) = self.trainer.act(
+            self.learner, self.values, self.frl_eps()[:, None], jnp.asarray(self.beta()), jnp.asarray(self.active()))
+        stats = np.asarray(stats)
+        self.counters["acc_stats"] += stats
+        self.counters["tot_stats"] += stats
+        self.counters["acc_levels"] += np.asarray(levels)
+        self.counters["acc_execs"] += np.asarray(execs)
+        return stats
+
+    def learning_started(self) -> bool:
+        """Every lane's replay holds at least ``learning_starts`` records (and one at least)."""
+        return int(np.min(np.asarray(RB.total(self.learner.replay)))) >= max(self.config.learning_starts, 1)
+
+    def _learn(self, due: np.ndarray):
+        """``due`` [L] updates per lane (the lanes with fewer due are masked out of the later
+        ones), each lane's target synced after every ``target_every``-th of its updates.  The
+        schedule is computed on the host from the update counts at the chunk's start, so nothing
+        waits for the device between updates; the loss terms come back once, after the chunk."""
+        tr, every = self.trainer, self.config.target_every
+        before = np.asarray(self.learner.updates)
+        terms, masks = [], []
+        for i in range(int(due.max(initial=0))):
+            mask = due > i  # lanes that still have an update due in this chunk
+            self.learner, lterms = tr.update(self.learner, self.values, jnp.asarray(mask))
+            terms.append(lterms)
+            masks.append(mask)
+            sync = mask & ((before + i + 1) % every == 0)  # a masked lane has made updates 0..i of this chunk
+            if sync.any():
+                self.learner = tr.sync_target(self.learner, jnp.asarray(sync))
+        self.counters["updates"] += len(terms)
+        for lterms, mask in zip(jax.device_get(terms), masks):
+            self.counters["acc_losses"] += np.asarray(lterms) * mask[:, None]
+            self.counters["acc_updates"] += mask
 
     def _evaluate_due(self, final=False):
         c = self.config

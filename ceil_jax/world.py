@@ -16,6 +16,7 @@ from flax import struct
 from . import bits
 from . import rules as R
 from . import tasks as T
+from . import trees
 
 # Device copies of the rule tables.
 _REQUIRE = jnp.asarray(R.INTERACT_REQUIRE)
@@ -282,6 +283,5 @@ def reset_done(states: WorldState, done, bank: WorldState, cursor):
     size = bank.steps.shape[0]
     slot = cursor + jnp.cumsum(done.astype(jnp.int32)) - 1
     fresh = take(bank, slot % size)
-    mask = lambda x: done.reshape(done.shape + (1,) * (x.ndim - 1))  # noqa: E731
-    states = jax.tree.map(lambda f, s: jnp.where(mask(s), f, s), fresh, states)
+    states = trees.where(done, fresh, states)
     return states, cursor + jnp.sum(done.astype(jnp.int32))

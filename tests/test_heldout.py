@@ -1,5 +1,4 @@
 """The fixed held-out set of expert-labelled states behind the live accuracy columns."""
-import jax
 import numpy as np
 import pytest
 
@@ -59,7 +58,8 @@ def test_every_config_field_the_protocol_reads_keys_the_held_out_sets():
     overridden = {"n_worlds", "bank_size"}  # the collection sets its own
     root = pathlib.Path(ceil_jax.__file__).parent
     read = set()
-    for name in ("protocol.py", "oracle.py", "policies.py", "heldout.py", "world.py", "tasks.py", "rules.py"):
+    for name in ("protocol.py", "conversation.py", "teachers.py", "records.py", "decisions.py", "algorithms.py",
+                 "evaluation.py", "oracle.py", "policies.py", "heldout.py", "world.py", "tasks.py", "rules.py"):
         read |= set(re.findall(r"\b(?:config|cfg)\.([a-z_]+)", (root / name).read_text()))
     read = {derived.get(r, r) for r in read}
     assert "episode_cap" in read and "algo" in read  # the scan finds the reads

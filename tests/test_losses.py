@@ -3,6 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ceil_jax import algorithms as A
 from ceil_jax import losses as L
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
@@ -75,7 +76,7 @@ def test_masked_mean_ignores_masked_out_records():
 def test_lane_losses_mask_terms_by_record_kind_and_algorithm(algo):
     """The fused loss of one batch: changing a record that a term does not apply to leaves that
     term unchanged; terms an algorithm does not train are exactly zero."""
-    tr_terms = TR.LOSS_TERMS[algo]
+    tr_terms = A.ALGORITHMS[algo].terms
     n = 4
     rng = np.random.default_rng(0)
     q = jnp.asarray(rng.normal(size=(n, P.N_DECISIONS)), jnp.float32)
@@ -113,7 +114,7 @@ def test_lane_losses_mask_terms_by_record_kind_and_algorithm(algo):
 
 
 def _lane_losses(algo):
-    return TR.lane_losses_for(TR.LOSS_TERMS[algo])
+    return TR.lane_losses_for(A.ALGORITHMS[algo].terms)
 
 
 def test_cross_entropy_by_hand():
@@ -142,14 +143,14 @@ def test_corrected_decisions_stay_out_of_td_but_keep_their_margin():
     q, recs = _two_transitions([False, True])
     values = Config(algo="ceil").values()
     z = jnp.zeros((2, P.N_DECISIONS))
-    both = np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["ceil"], td_corrected=True)(q, jnp.zeros(2), z, recs,
+    both = np.asarray(TR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=True)(q, jnp.zeros(2), z, recs,
                                                                                  jnp.zeros(2), values))
-    kept = np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["ceil"], td_corrected=False)(q, jnp.zeros(2), z, recs,
+    kept = np.asarray(TR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=False)(q, jnp.zeros(2), z, recs,
                                                                                   jnp.zeros(2), values))
     assert both[0] == pytest.approx(((1 + 0.01) ** 2 + (3 + 0.05) ** 2) / 2, rel=1e-5)
     assert kept[0] == pytest.approx((1 + 0.01) ** 2, rel=1e-5)
     assert kept[1] == both[1] > 0  # the margin sees both records
-    half = np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["ceil"], td_corrected=False)(
+    half = np.asarray(TR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=False)(
         q, jnp.zeros(2), z, recs, jnp.zeros(2), values.replace(td_weight=jnp.float32(0.5))))
     assert half[4] == pytest.approx(0.5 * kept[0] + kept[1] + kept[2] + kept[3], rel=1e-6)
 
@@ -158,7 +159,7 @@ def test_hil_with_cross_entropy_uses_it_as_its_imitation_term():
     q, recs = _two_transitions([False, False])
     values = Config(algo="hil").values()
     z = jnp.zeros((2, P.N_DECISIONS))
-    out = np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["hil"], imitation_loss="ce")(q, jnp.zeros(2), z, recs,
+    out = np.asarray(TR.lane_losses_for(A.ALGORITHMS["hil"].terms, imitation_loss="ce")(q, jnp.zeros(2), z, recs,
                                                                                   jnp.zeros(2), values))
     expect = np.mean(np.asarray(L.cross_entropy(q, recs.label, recs.legal)))
     assert out[1] == pytest.approx(expect, rel=1e-6) and out[0] == 0.0
@@ -187,7 +188,7 @@ def test_lane_losses_margin_over_and_its_diagnostic():
     recs = recs.replace(accept=jnp.asarray([mask(3, 1), mask(4, 2)]))  # the high competitors are correct
     values = Config(algo="ahil").values()
     z = jnp.zeros((2, P.N_DECISIONS))
-    run = lambda over: np.asarray(TR.lane_losses_for(TR.LOSS_TERMS["ahil"], margin_over=over)(  # noqa: E731
+    run = lambda over: np.asarray(TR.lane_losses_for(A.ALGORITHMS["ahil"].terms, margin_over=over)(  # noqa: E731
         q, jnp.zeros(2), z, recs, jnp.zeros(2), values))
     full, wrong = run("all"), run("wrong")
     vs_wrong = len(TR.LOSS_NAMES) + TR.DIAG_NAMES.index("margin_vs_wrong")
@@ -207,7 +208,7 @@ def test_si_weight_scales_self_imitation_in_the_total():
     q = jnp.asarray([q_row({2: 0.5}), q_row({})])
     z, w = jnp.zeros((2, P.N_DECISIONS)), jnp.asarray([1.0, 0.0])
     values = Config(algo="ahil").values(si_weight=1.0)
-    f = TR.lane_losses_for(TR.LOSS_TERMS["ahil"])
+    f = TR.lane_losses_for(A.ALGORITHMS["ahil"].terms)
     one = np.asarray(f(q, jnp.zeros(2), z, recs, w, values))
     quarter = np.asarray(f(q, jnp.zeros(2), z, recs, w, values.replace(si_weight=jnp.float32(0.25))))
     assert one[2] == quarter[2] == pytest.approx(1.3, rel=1e-6)
@@ -219,7 +220,7 @@ def test_success_weight_scales_the_success_term_in_the_total():
     recs = RB._zeros(1).replace(kind=jnp.asarray([RB.OUTCOME], jnp.uint8), score=jnp.ones(1))
     q, z, w = jnp.zeros((1, P.N_DECISIONS)), jnp.zeros((1, P.N_DECISIONS)), jnp.zeros(1)
     values = Config(algo="ceil").values(td_weight=1.0)
-    f = TR.lane_losses_for(TR.LOSS_TERMS["ceil"])
+    f = TR.lane_losses_for(A.ALGORITHMS["ceil"].terms)
     one = np.asarray(f(q, jnp.zeros(1), z, recs, w, values))
     half = np.asarray(f(q, jnp.zeros(1), z, recs, w, values.replace(success_weight=jnp.float32(0.5))))
     assert one[3] == half[3] == pytest.approx(np.log(2), rel=1e-6)

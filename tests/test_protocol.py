@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ceil_jax import Config, Values
+from ceil_jax import evaluation as EV
 from ceil_jax import oracle as O
 from ceil_jax import policies as Pol
 from ceil_jax import protocol as P
@@ -211,12 +212,12 @@ def test_full_stack_refuses_pushes():
 
 def test_evaluation_is_deterministic_and_separates_policies():
     proto = proto_for(n_worlds=8)
-    keys = P.eval_keys(0, 64)
-    ev = P.make_evaluator(proto, Pol.oracle_executor(), 64)
+    keys = EV.eval_keys(0, 64)
+    ev = EV.make_evaluator(proto, Pol.oracle_executor(), 64)
     known = jnp.asarray(np.ones(T.N_TASKS, bool))
     rate, ok, steps = ev(None, known, keys, jax.random.PRNGKey(0))
     assert rate == 1.0 and ok.all() and (steps > 0).all()
-    rnd = P.make_evaluator(proto, Pol.random_policy(), 64)
+    rnd = EV.make_evaluator(proto, Pol.random_policy(), 64)
     r1 = rnd(None, known, keys, jax.random.PRNGKey(1))
     r2 = rnd(None, known, keys, jax.random.PRNGKey(1))
     assert r1[0] == r2[0] and np.array_equal(r1[2], r2[2])

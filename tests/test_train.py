@@ -2,7 +2,6 @@
 algorithm trains for a tiny budget (its loss terms and batches as SPEC 6 says), seeds differ, keys
 reproduce, a sweep's per-lane Values reach its one compiled program, nothing retraces, evaluation
 uses the learner's known set.  Bad configurations: tests/test_config.py."""
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +9,9 @@ import numpy as np
 import pytest
 
 import ceil_jax
+from ceil_jax import algorithms as A
 from ceil_jax import Config, Values
+from ceil_jax import evaluation as EV
 from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
@@ -120,7 +121,7 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     _, terms = tr.update(run.learner.replace(replay=rep), run.values, jnp.ones(1, bool))
     terms = np.asarray(terms)[0]
     assert tr.act._cache_size() == 1 and tr.update._cache_size() == 1  # these checks compiled nothing new
-    for i, (name, on) in enumerate(zip(TR.LOSS_NAMES, TR.LOSS_TERMS[algo])):
+    for i, (name, on) in enumerate(zip(TR.LOSS_NAMES, A.ALGORITHMS[algo].terms)):
         if on:
             assert np.isfinite(terms[i]) and terms[i] > 0, (name, terms[i])
         else:
@@ -276,7 +277,7 @@ def test_kernel_init_reaches_the_network():
     for name, std in (("lecun_normal", 1 / 32), ("he_normal", 2 ** 0.5 / 32)):
         cfg = tiny(algo="hil", kernel_init=name)
         tr = TR.make_train(cfg)
-        learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(0), cfg.seeds), TR.stack_values([cfg.values()] * cfg.seeds))
+        learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(0), cfg.seeds))
         kernel = np.asarray(learner.params["Dense_0"]["kernel"])
         assert kernel.shape[-2:] == (1024, 256)
         assert abs(kernel.std() / std - 1) < 0.02, (name, kernel.std())
@@ -341,7 +342,7 @@ def test_training_keys_and_layouts_are_disjoint_from_evaluation():
     run = TR.Run(cfg, key, trainer=trainer(cfg, 2))
     ev_maps = set()
     for n in (cfg.eval_layouts, Config().eval_layouts):
-        ev = jax.vmap(W.reset, in_axes=(0, None, None))(P.eval_keys(cfg.eval_seed, n), cfg.task_id, cfg.layout_params)
+        ev = jax.vmap(W.reset, in_axes=(0, None, None))(EV.eval_keys(cfg.eval_seed, n), cfg.task_id, cfg.layout_params)
         ev_maps |= {(np.asarray(c).tobytes(), tuple(np.asarray(a))) for c, a in zip(ev.cells, ev.agent)}
     ps = run.learner.proto
     grab = lambda x: np.array(x)  # noqa: E731  (act donates the learner's buffers)
@@ -398,8 +399,8 @@ def test_evaluation_uses_the_learners_known_set(monkeypatch):
         u, gate = expert(None, key, conv, legal)
         return jnp.where(legal[:, get_iron], get_iron, u).astype(jnp.int32), gate
 
-    real = P.make_evaluator
-    monkeypatch.setattr(P, "make_evaluator", lambda proto, policy, n, **kw: real(proto, pusher, n, **kw))
+    real = EV.make_evaluator
+    monkeypatch.setattr(EV, "make_evaluator", lambda proto, policy, n, **kw: real(proto, pusher, n, **kw))
     monkeypatch.setattr(TR, "_evaluation", TR._evaluation.__wrapped__)  # a fresh evaluator, not a shared one
     cfg = tiny(eval_layouts=8)
     tr = TR._build.__wrapped__(TR.program_config(cfg), 2)  # a fresh build, with the replaced policy

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 
 import jax
@@ -20,13 +22,15 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ceil_jax import Config
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
+
+from ceil_jax import Config  # noqa: E402
 from ceil_jax import losses as L
 from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import world as W
-from expert_cloning import expert_replay
+from benchmarks.probes.expert_cloning import expert_replay  # noqa: E402
 
 
 def main():
@@ -118,7 +122,7 @@ def main():
             params, opt_state, value = update(params, opt_state, kk)
             losses.append(float(value))
     if a.trace and a.input == "planes":
-        from eval_trace import trace_greedy
+        from benchmarks.probes.eval_trace import trace_greedy
         summary = trace_greedy(params, cfg.replace(eval_layouts=100), 100)
         print(json.dumps({"benchmark": "margin_probe_trace", "updates": a.updates, **summary}), flush=True)
 

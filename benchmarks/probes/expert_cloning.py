@@ -13,12 +13,16 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 
-from ceil_jax import Config
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
+
+from ceil_jax import Config  # noqa: E402
 from ceil_jax import network as N
 from ceil_jax import policies as Pol
 from ceil_jax import protocol as P
@@ -68,7 +72,7 @@ def main():
                  eval_layouts=100)
     tr = TR.make_train(cfg, 1)
     values = TR.stack_values([cfg.values(lr=args.lr)])
-    learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(args.seed), 1), values)
+    learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(args.seed), 1))
     proto = tr.proto
     ps = jax.tree.map(lambda x: x[0], learner.proto)
     rep, ps, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(1), args.records)
@@ -93,7 +97,7 @@ def main():
             if (i + 1) % cfg.target_every == 0:
                 learner = tr.sync_target(learner, active)
     if args.trace:
-        from eval_trace import trace_greedy
+        from benchmarks.probes.eval_trace import trace_greedy
         summary = trace_greedy(jax.tree.map(lambda x: x[0], learner.params), cfg, cfg.eval_layouts)
         print(json.dumps({"benchmark": "expert_cloning_trace", "updates": args.updates, **summary}), flush=True)
 

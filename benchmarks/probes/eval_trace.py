@@ -1,7 +1,7 @@
 """Where test-time evaluation fails: runs the greedy test-time evaluation (SPEC 4: [do] at the
 root, the learner's own decisions, no exploration) of a Q-network on unseen layouts, asks the
 oracle at every decision what the top-down teacher would have accepted, and summarises how the
-episodes went.  Imported by ``expert_cloning.py --trace``; returns one dict (a JSON line)."""
+episodes went.  Imported by ``--trace`` of ``learning_curve.py``, ``expert_cloning.py`` and ``margin_probe.py``; returns one dict (a JSON line)."""
 from __future__ import annotations
 
 import collections
@@ -11,10 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ceil_jax import Config
+from ceil_jax import conversation as CV
+from ceil_jax import evaluation as EV
 from ceil_jax import network as N
-from ceil_jax import oracle as O
 from ceil_jax import protocol as P
 from ceil_jax import tasks as T
+from ceil_jax import teachers as TE
+from ceil_jax import trees
 from ceil_jax import world as W
 from ceil_jax.config import Values
 
@@ -31,25 +34,23 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
     proto = P.make(config)
     net = N.for_config(config)
     n = n_layouts
-    keys = P.eval_keys(config.eval_seed, n)
+    keys = EV.eval_keys(config.eval_seed, n)
     worlds = jax.vmap(W.reset, in_axes=(0, None, None))(keys, config.task_id, config.layout_params)
     conv = jax.vmap(proto.new_conversation)(worlds)
     conv = conv.replace(executing=jnp.ones(n, bool), exec_depth=jnp.ones(n, jnp.int32))
     known = proto.init(jax.random.PRNGKey(0)).known
     values = Values.make()
-    rows = jnp.arange(n)
 
     @jax.jit
     def step(c, key):
         legal = jax.vmap(proto.legal_one, in_axes=(0, None))(c, known)
-        top, base = c.stack_task[rows, c.depth - 1], c.stack_base[rows, c.depth - 1]
+        top, base = jax.vmap(CV.top)(c)
         q, _ = N.apply(params, jax.vmap(W.planes)(c.world.cells, c.world.agent), c.world.inventory, top, net)
         u = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=1).astype(jnp.int32)
-        chain, _, a_star, sat = jax.vmap(O.valid_chain)(c.world, top, base)
-        correct = jnp.where(sat, u == P.DONE, jnp.any(chain == u[:, None], axis=1) | (u == P.PRIM0 + a_star))
-        c2, _, _, _, end, _ = jax.vmap(proto.advance, in_axes=(0, 0, None, 0, None, None, None))(
+        correct = jax.vmap(TE.judge)(c.world, top, base, u).correct
+        a = jax.vmap(proto.advance, in_axes=(0, 0, None, 0, None, None, None))(
             c, u, jnp.array(False), jax.random.split(key, n), known, jnp.zeros(T.N_TASKS), values)
-        return c2, end, u, top, correct, c.depth
+        return a.conv, a.episode_end, u, top, correct, c.depth
 
     done = np.zeros(n, bool)
     decisions = correct_n = moves = reversals = 0
@@ -73,8 +74,7 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
         moves += int(is_move.sum())
         reversals += int(sum(_REVERSE[int(u[b])] == last_move[b] for b in np.flatnonzero(is_move)))
         last_move = np.where(is_move, u, np.where(live & (u >= P.PRIM0) & (u < P.DO), -1, last_move))
-        live_mask = jnp.asarray(done).reshape((n,))
-        conv = jax.tree.map(lambda a, b: jnp.where(live_mask.reshape((n,) + (1,) * (a.ndim - 1)), b, a), c2, conv)
+        conv = trees.where(jnp.asarray(done), conv, c2)  # finished episodes stay as they ended
         done |= end
         if done.all():
             break

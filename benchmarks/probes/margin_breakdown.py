@@ -9,8 +9,8 @@ legal competitor and against wrong ones only, the share whose greedy choice the 
 the kind of the best wrong competitor, and Q(label), Q(best wrong) means.  Prints one JSON line
 per group and writes them to --out (JSONL).
 
-    python benchmarks/margin_breakdown.py --algo ceil --budget 60000 --out benchmarks/results/x.jsonl
-    python benchmarks/margin_breakdown.py --algo ceil --value eps_do=0 --set batch_shares=1,0,0 ...
+    python benchmarks/probes/margin_breakdown.py --algo ceil --budget 60000 --out benchmarks/results/probes/x.jsonl
+    python benchmarks/probes/margin_breakdown.py --algo ceil --value eps_do=0 --set batch_shares=1,0,0 ...
 """
 from __future__ import annotations
 
@@ -25,8 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
 
 from ceil_jax import losses as L  # noqa: E402
 from ceil_jax import network as N  # noqa: E402
@@ -36,7 +35,7 @@ from ceil_jax import tasks as T  # noqa: E402
 from ceil_jax import training as TR  # noqa: E402
 from ceil_jax import world as W  # noqa: E402
 from ceil_jax.config import Config, Values  # noqa: E402
-from learning_curve import _pairs as parse_pairs  # noqa: E402  (the same NAME=VALUE parsing)
+from benchmarks.learning_curve import _pairs as parse_pairs  # noqa: E402  (the same NAME=VALUE parsing)
 
 
 def kind_of(u):

@@ -12,19 +12,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ceil_jax import Config
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
+
+from ceil_jax import Config  # noqa: E402
 from ceil_jax import config as C
 from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import tasks as T
 from ceil_jax import training as TR
-from navigation_probe import samples, shortest_moves
+from benchmarks.navigation_probe import samples, shortest_moves  # noqa: E402
 
 
 def main():
