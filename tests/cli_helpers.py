@@ -1,5 +1,5 @@
 """Helpers for tests that drive experiments/run.py's main (``experiment.main``) with a tiny
-configuration, shared by test_experiment.py and test_train.py (where the CLI run of each
+configuration, shared by test_train_cli.py and test_train.py (where the CLI run of each
 algorithm reuses the trainer that the tiny-budget test compiled: the same program)."""
 import csv
 import json

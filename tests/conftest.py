@@ -18,12 +18,16 @@ import pytest  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="module")
-def _free_compiled_programs():
+def _free_compiled_programs(request):
     """Drop every compiled program after each test module.  A full suite compiles thousands of
     XLA executables in one process; two fresh-clone suites segfaulted inside XLA's compiler at
     the same test, 40% of the way through, which fits the process running out of memory maps
-    (vm.max_map_count is 65,530 here).  Clearing between modules only costs recompiles."""
+    (vm.max_map_count is 65,530 here).  Clearing between modules only costs recompiles.  A module
+    that sets ``KEEP_PROGRAMS_FOR_NEXT_MODULE = True`` hands its programs to the next module in
+    collection order (test_train.py to test_train_cli.py, whose CLI runs are the same programs)."""
     yield
+    if getattr(request.module, "KEEP_PROGRAMS_FOR_NEXT_MODULE", False):
+        return
     import jax
 
     from ceil_jax import training

@@ -20,6 +20,10 @@ from ceil_jax import training as TR
 from ceil_jax import world as W
 from cli_helpers import check_outputs, run_cli
 
+# test_train_cli.py, next in collection order, runs experiments/run.py on the same tiny programs
+# (ceil with 1 and 2 lanes): conftest keeps them compiled for it.
+KEEP_PROGRAMS_FOR_NEXT_MODULE = True
+
 TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=96, eval_every=48, eval_layouts=4, replay_ratio=1.0,
             learning_starts=16)
 
@@ -131,7 +135,7 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
 
 @pytest.mark.parametrize("algo", ["ahil", "hil", "fil", "frl"])
 def test_cli_smoke_every_algorithm(algo, tmp_path):
-    """experiments/run.py writes every output for each algorithm (ceil: test_experiment's
+    """experiments/run.py writes every output for each algorithm (ceil: test_train_cli's
     pre-trained run).  It sits here, after the tiny-budget test, because its configuration is
     the same program: the CLI run reuses that compiled trainer instead of compiling it again."""
     out = str(tmp_path / algo)
