@@ -9,6 +9,8 @@ walks): navigation is measured apart from the rest (pushes, PICKUP/USE, [done]).
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,6 +20,7 @@ from . import oracle as O
 from . import policies as PO
 from . import protocol as P
 from . import world as W
+from .config import Config
 from .decisions import NOT_DO
 
 N_WORLDS = 256  # conversations collected in parallel
@@ -40,13 +43,14 @@ def expert_states(proto: P.Protocol, n: int, seed: int = 0):
     return _SETS[key]
 
 
-def _collect(proto: P.Protocol, n: int, seed: int):
-    cfg = proto.config.replace(n_worlds=N_WORLDS, bank_size=N_WORLDS)
+@functools.lru_cache(maxsize=8)
+def _collector(cfg: Config):
+    """(protocol, jitted ``collect(state, key)``) of the collection configuration ``cfg``: built
+    and compiled once per process for each configuration, whatever the seed."""
     proto = P.make(cfg)
     algo = proto.algo
     policy = PO.oracle_talker(teacher_tasks=algo.teacher_tasks)
     values = cfg.values()
-    key = jax.random.fold_in(W.stream(jax.random.PRNGKey(seed), "eval"), 1)  # not the eval layouts' keys
     talk_mask = jnp.asarray(algo.execute if algo.silent else algo.talk) & NOT_DO
 
     def label(c, known):
@@ -72,6 +76,12 @@ def _collect(proto: P.Protocol, n: int, seed: int):
 
         return jax.lax.scan(body, state, jax.random.split(key, min(STEPS, proto.decision_cap)))[1]
 
+    return proto, collect
+
+
+def _collect(proto: P.Protocol, n: int, seed: int):
+    proto, collect = _collector(proto.config.replace(n_worlds=N_WORLDS, bank_size=N_WORLDS))
+    key = jax.random.fold_in(W.stream(jax.random.PRNGKey(seed), "eval"), 1)  # not the eval layouts' keys
     k_init, k_run = jax.random.split(key)
     state = proto.init(k_init)
     (cells, agent, inv, intent), legal, correct, nav, keep = jax.tree.map(np.asarray, collect(state, k_run))

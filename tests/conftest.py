@@ -30,8 +30,9 @@ def _free_compiled_programs(request):
         return
     import jax
 
-    from ceil_jax import training
+    from ceil_jax import heldout, training
 
     training._build.cache_clear()
+    heldout._collector.cache_clear()
     training._evaluation.cache_clear()
     jax.clear_caches()

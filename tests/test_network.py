@@ -104,7 +104,7 @@ def test_a_detached_success_head_trains_itself_only():
     params = N.init_params(jax.random.PRNGKey(0), N.QNetwork(norm="layer"))
     for head, reaches_encoder in (("shared", True), ("detached", False)):
         net = N.QNetwork(norm="layer", success_head=head)
-        g = jax.grad(lambda p: net.apply({"params": p}, grid, inv, it)[1].sum())(params)
+        g = jax.jit(jax.grad(lambda p: net.apply({"params": p}, grid, inv, it)[1].sum()))(params)  # one compile
         norms = {k: float(sum(jnp.abs(x).sum() for x in jax.tree.leaves(v))) for k, v in g.items()}
         head_layer = max(k for k in norms if k.startswith("Dense_"))  # the last Dense: the success head
         assert norms[head_layer] > 0

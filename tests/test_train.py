@@ -344,10 +344,9 @@ def test_training_keys_and_layouts_are_disjoint_from_evaluation():
     eval_stream = np.asarray(W.stream(key, "eval"))
     assert not any(np.array_equal(k, eval_stream) for k in keys)
     run = TR.Run(cfg, key, trainer=trainer(cfg, 2))
-    ev_maps = set()
-    for n in (cfg.eval_layouts, Config().eval_layouts):
-        ev = jax.vmap(W.reset, in_axes=(0, None, None))(EV.eval_keys(cfg.eval_seed, n), cfg.task_id, cfg.layout_params)
-        ev_maps |= {(np.asarray(c).tobytes(), tuple(np.asarray(a))) for c, a in zip(ev.cells, ev.agent)}
+    ev_keys = jnp.concatenate([EV.eval_keys(cfg.eval_seed, n) for n in (cfg.eval_layouts, Config().eval_layouts)])
+    ev = jax.jit(jax.vmap(W.reset, in_axes=(0, None, None)), static_argnums=1)(ev_keys, cfg.task_id, cfg.layout_params)
+    ev_maps = {(np.asarray(c).tobytes(), tuple(np.asarray(a))) for c, a in zip(ev.cells, ev.agent)}
     ps = run.learner.proto
     grab = lambda x: np.array(x)  # noqa: E731  (act donates the learner's buffers)
     train = [(grab(ps.conv.world.cells), grab(ps.conv.world.agent)), (grab(ps.bank.cells), grab(ps.bank.agent))]
