@@ -13,6 +13,12 @@ _session_cache = tempfile.mkdtemp(prefix="ceil_jax_test_cache_")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
 os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)
+# The suite's time is mostly XLA compiling small programs that then run for milliseconds, so the
+# tests compile without LLVM's optimisation passes (XLA_FLAGS, read when JAX's CPU backend
+# starts).  It changes code generation only, not the programs' semantics; the runs and benchmarks
+# outside the tests keep XLA's default level.  Set CEIL_JAX_TEST_XLA_OPT to keep the default.
+if not os.environ.get("CEIL_JAX_TEST_XLA_OPT"):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
 import pytest  # noqa: E402
 
