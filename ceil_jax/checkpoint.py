@@ -6,6 +6,13 @@ A checkpoint step (named by the total requests of all lanes) holds two items:
          counters and PRNG keys of every lane;
   meta   JSON: the driver's counters (chunks, updates, evaluation schedule, accumulators), the
          metric rows so far and the configuration they belong to.
+
+Two checks guard a resume (orbax keeps no checksum of its own):
+  - ``<step>/files.sha256.json``, written after the step is saved: the sha256 of every file of the
+    state item. ``restore`` compares it before orbax reads anything, so a truncated or edited file
+    is refused before orbax starts reading (orbax's reads of a damaged file fail part-way and
+    leave its pending reads behind). A step without it (older checkpoints) skips this check;
+  - the meta item's ``digest``: the sha256 of every restored array and of the meta item itself.
 """
 from __future__ import annotations
 
@@ -59,6 +66,23 @@ def _digest(state, meta: dict) -> str:
     return h.hexdigest()
 
 
+FILE_DIGESTS = "files.sha256.json"
+
+
+def _file_digests(step_dir: str) -> dict:
+    """{path relative to ``step_dir``: sha256} of every file of the step's state item."""
+    out = {}
+    for root, _, files in os.walk(os.path.join(step_dir, "state")):
+        for f in files:
+            path = os.path.join(root, f)
+            h = hashlib.sha256()
+            with open(path, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(block)
+            out[os.path.relpath(path, step_dir)] = h.hexdigest()
+    return dict(sorted(out.items()))
+
+
 def config_dict(config: Config) -> dict:
     return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
 
@@ -75,6 +99,9 @@ def save(directory: str, run, max_to_keep: int | None = 2) -> int:
         mngr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(run.learner),
                                                 meta=ocp.args.JsonSave(meta)), force=True)
         mngr.wait_until_finished()
+    step_dir = os.path.join(os.path.abspath(directory), str(step))
+    with open(os.path.join(step_dir, FILE_DIGESTS), "w") as fh:
+        json.dump(_file_digests(step_dir), fh, indent=0)
     return step
 
 
@@ -101,6 +128,16 @@ def restore(directory: str, run, step: int | None = None):
         step = mngr.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {directory}")
+        step_dir = os.path.join(os.path.abspath(directory), str(step))
+        if os.path.exists(os.path.join(step_dir, FILE_DIGESTS)):
+            try:
+                with open(os.path.join(step_dir, FILE_DIGESTS)) as fh:
+                    saved = json.load(fh)
+            except (OSError, ValueError):
+                saved = None
+            if saved != _file_digests(step_dir):
+                raise ValueError(f"checkpoint {step} in {directory} does not match the file digests saved with it "
+                                 f"({FILE_DIGESTS}: truncated, edited or missing files)")
         abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), run.learner)
         try:
             out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),

@@ -158,27 +158,61 @@ _DAMAGE = {
     "garbage": lambda files: _write_garbage(files),  # every data file overwritten
     "truncated": lambda files: _halve(files),  # every data file cut to half its length
     # cut or edited in one array's data only: before the issue #11 fix, refused with a multi-line
-    # TensorStore dump, or restored silently (orbax keeps no checksum; checkpoint.py now saves a
-    # sha256 digest with each step)
+    # TensorStore dump, or restored silently (orbax keeps no checksum)
     "largest_truncated": lambda files: _halve(files[:1]),
     "edited": _flip_bytes,
 }
 
 
-@pytest.mark.parametrize("damage", list(_DAMAGE.values()), ids=list(_DAMAGE))
-def test_resume_with_a_damaged_checkpoint_fails_cleanly(damage, pretrained, tmp_path, capsys):
-    import shutil
-    copy = str(tmp_path / "copy")
-    shutil.copytree(pretrained, copy)
-    files = _state_files(copy)
-    assert len(files) > 3
-    damage(files)
+def _resume_error(copy, capsys):
+    """--resume of the run folder ``copy``: its one-line error (asserting exit 2, one line, and
+    the folder untouched)."""
     before = _snapshot(copy)
     capsys.readouterr()
     rc = run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume", "--out", copy)
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and err[0].startswith("error: --resume: checkpoint"), err
     assert _snapshot(copy) == before
+    return err[0]
+
+
+@pytest.mark.parametrize("damage", list(_DAMAGE.values()), ids=list(_DAMAGE))
+def test_resume_with_a_damaged_checkpoint_fails_cleanly(damage, pretrained, tmp_path, capsys):
+    """Every damage is caught by the file digests saved beside each step, before orbax reads."""
+    import shutil
+    copy = str(tmp_path / "copy")
+    shutil.copytree(pretrained, copy)
+    files = _state_files(copy)
+    assert len(files) > 3
+    damage(files)
+    assert "does not match the file digests" in _resume_error(copy, capsys)
+
+
+def test_resume_checks_the_array_digest_and_orbax_errors_without_file_digests(pretrained, tmp_path, capsys):
+    """The two later guards, on their own: a meta item whose array digest was edited (state files
+    intact) is refused by the digest of the restored arrays, and a step without its file digests
+    (an older checkpoint) whose files are garbage is refused by orbax's own error."""
+    import glob
+    import shutil
+    copy = str(tmp_path / "digest")
+    shutil.copytree(pretrained, copy)
+    metas = glob.glob(os.path.join(copy, "checkpoints", "state", "*", "meta", "metadata"))
+    assert metas
+    for path in metas:
+        with open(path) as fh:
+            meta = json.load(fh)
+        meta["digest"] = "0" * 64
+        with open(path, "w") as fh:
+            json.dump(meta, fh)
+    assert "does not match the digest saved with it" in _resume_error(copy, capsys)
+    copy = str(tmp_path / "old")
+    shutil.copytree(pretrained, copy)
+    sidecars = glob.glob(os.path.join(copy, "checkpoints", "state", "*", "files.sha256.json"))
+    assert sidecars
+    for path in sidecars:
+        os.remove(path)
+    _write_garbage(_state_files(copy))
+    assert "cannot be restored into this run" in _resume_error(copy, capsys)
 
 
 def test_resume_of_a_complete_run_is_refused(pretrained, tmp_path, capsys):
