@@ -251,7 +251,8 @@ def write_metrics(out: str, rows: list[dict]):
         w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
         w.writeheader()
         for r in rows:
-            w.writerow({"seed": r["lane"]} | {k: r[k] for k in METRIC_COLUMNS if k != "seed"})
+            # .get: rows of a run resumed from before a column existed leave it empty
+            w.writerow({"seed": r["lane"]} | {k: r.get(k, "") for k in METRIC_COLUMNS if k != "seed"})
     os.replace(tmp, path)
 
 

@@ -180,9 +180,9 @@ def evaluation_config(config: Config) -> Config:
 @functools.lru_cache(maxsize=16)
 def _evaluation(config: Config):
     """Test-time evaluation and held-out accuracy of one lane's parameters, compiled once per
-    process for each ``evaluation_config``: ``evaluate(params, values, known) -> (success rate,
-    success bool [eval_layouts])`` and ``heldout(params) -> (navigation accuracy, other
-    accuracy)``."""
+    process for each ``evaluation_config``: ``evaluate(params, values, known) ->
+    evaluation.Evaluation`` over the eval layouts and ``heldout(params) -> (navigation accuracy,
+    other accuracy)``."""
     proto = P.make(config)
     algo = proto.algo
     net = N.for_config(config)
@@ -196,9 +196,8 @@ def _evaluation(config: Config):
     evaluator = EV.make_evaluator(proto, greedy_policy, config.eval_layouts)
     eval_keys = EV.eval_keys(config.eval_seed, config.eval_layouts)
 
-    def evaluate(params, values: Values, known):
-        rate, ok, _ = evaluator((params, values), known, eval_keys, jax.random.PRNGKey(config.eval_seed))
-        return rate, ok
+    def evaluate(params, values: Values, known) -> EV.Evaluation:
+        return evaluator((params, values), known, eval_keys, jax.random.PRNGKey(config.eval_seed))
 
     heldout_set = []  # built on first use: (cells, agent, inventory, intention, legal, correct, nav)
 
@@ -350,8 +349,8 @@ def stack_values(values: list[Values]) -> Values:
 
 def metric_columns() -> tuple[str, ...]:
     return (("lane", "requests", "episodes", "primitive_steps", "micro_steps", "updates", "eval_success",
-             "train_success", "requests_per_episode", "cost_per_episode", "live_accuracy", "heldout_nav_accuracy",
-             "heldout_other_accuracy", "beta")
+             "eval_root_primitive_share", "train_success", "requests_per_episode", "cost_per_episode",
+             "live_accuracy", "heldout_nav_accuracy", "heldout_other_accuracy", "beta")
             + tuple(f"level_{x}" for x in ("I", "II", "III", "IV"))
             + tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES
             + tuple(f"rho_{n}" for n in T.NAMES) + ("executions", "exec_success")
@@ -504,14 +503,16 @@ class Run:
                     self.counters["next_eval"][lane] = (int(req[lane]) // c.eval_every + 1) * c.eval_every
 
     def _record(self, lane):
-        rate, _ = self.trainer.evaluate(self.learner, self.values, lane)
+        ev = self.trainer.evaluate(self.learner, self.values, lane)
+        rate = ev.rate
         acc, tot = self.counters["acc_stats"][lane], self.counters["tot_stats"][lane]
         ep = max(acc[0], 1.0)
         nupd = self.counters["acc_updates"][lane]
         row = {"lane": lane, "requests": int(self.requests()[lane]), "episodes": int(tot[0]),
                "primitive_steps": int(np.asarray(self.learner.proto.conv.world.steps[lane]).sum() + tot[4]),
                "micro_steps": int(tot[8]), "updates": int(np.asarray(self.learner.updates)[lane]),
-               "eval_success": rate, "train_success": acc[1] / ep if acc[0] else float("nan"),
+               "eval_success": rate, "eval_root_primitive_share": ev.root_primitive_share,
+               "train_success": acc[1] / ep if acc[0] else float("nan"),
                "requests_per_episode": acc[2] / ep if acc[0] else float("nan"),
                "cost_per_episode": acc[3] / ep if acc[0] else float("nan"),
                "live_accuracy": acc[9] / acc[6] if acc[6] else float("nan"), "beta": float(self.beta()[lane])}

@@ -215,14 +215,36 @@ def test_evaluation_is_deterministic_and_separates_policies():
     keys = EV.eval_keys(0, 64)
     ev = EV.make_evaluator(proto, Pol.oracle_executor(), 64)
     known = jnp.asarray(np.ones(T.N_TASKS, bool))
-    rate, ok, steps = ev(None, known, keys, jax.random.PRNGKey(0))
+    rate, ok, steps, roots, root_prims = ev(None, known, keys, jax.random.PRNGKey(0))
     assert rate == 1.0 and ok.all() and (steps > 0).all()
+    # the executor walks flat: every primitive step is a root decision, and the root's other
+    # decisions are at most one [done] per layout
+    assert root_prims == steps.sum() and root_prims <= roots <= root_prims + 64
     rnd = EV.make_evaluator(proto, Pol.random_policy(), 64)
     r1 = rnd(None, known, keys, jax.random.PRNGKey(1))
     r2 = rnd(None, known, keys, jax.random.PRNGKey(1))
     assert r1[0] == r2[0] and np.array_equal(r1[2], r2[2])
     assert r1[0] < 0.2
     assert (r1[2] <= proto.episode_cap).all()
+    assert r1.root_decisions == r2.root_decisions and r1.root_primitives == r2.root_primitives
+    assert 0 < r1.root_primitive_share < 1  # the random policy both walks and pushes at the root
+
+
+def test_evaluation_counts_a_policy_that_pushes_at_every_root_decision():
+    """A policy that pushes a subtask at every root decision (the first legal one; task 0, an
+    illegal no-op, when none is) and executes it with the expert: no root decision is a
+    primitive, so the share the metrics report is 0."""
+    proto = proto_for(n_worlds=8)
+    executor = Pol.oracle_executor()
+
+    def pusher(params, key, conv, legal):
+        u, gate = executor(params, key, conv, legal)
+        push = jnp.argmax(legal[:, :T.N_TASKS], axis=1).astype(jnp.int32)
+        return jnp.where(conv.depth == 1, push, u), gate
+
+    ev = EV.make_evaluator(proto, pusher, 16)(None, jnp.asarray(np.ones(T.N_TASKS, bool)), EV.eval_keys(0, 16),
+                                               jax.random.PRNGKey(0))
+    assert ev.root_decisions >= 16 and ev.root_primitives == 0 and ev.root_primitive_share == 0.0
 
 
 def test_beta_mixture_replaces_about_beta_of_the_wrong_decisions():

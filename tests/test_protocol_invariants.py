@@ -820,6 +820,6 @@ def test_evaluator_treats_an_illegal_decision_as_a_no_op():
         return jnp.where(conv.decisions == 0, DO, u).astype(jnp.int32), gate
 
     # (the expert alone solves 100% of layouts: test_oracle.py and the oracle-executor test above)
-    rate, success, steps = EV.make_evaluator(proto, illegal_first, 8)(None, _known_mask(Config().known_tasks),
+    rate, success, steps, _, _ = EV.make_evaluator(proto, illegal_first, 8)(None, _known_mask(Config().known_tasks),
                                                                      EV.eval_keys(0, 8), jax.random.PRNGKey(0))
     assert rate == 1.0, f"one illegal decision derailed the evaluation: success {success}, steps {steps}"

@@ -85,7 +85,7 @@ def main():
     t0 = time.perf_counter()
     for i in range(args.updates + 1):
         if i % args.eval_every == 0:
-            rate, _ = tr.evaluate(learner, values, 0)
+            rate = tr.evaluate(learner, values, 0).rate
             move_acc, other_acc = accuracy(jax.tree.map(lambda x: x[0], learner.params), held)
             print(json.dumps({"benchmark": "expert_cloning", "lr": args.lr, "batch": args.batch, "seed": args.seed, "updates": i,
                               "gradient_samples": i * cfg.batch_size, "expert_records": int(RB.total(rep)),
