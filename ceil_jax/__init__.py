@@ -2,9 +2,13 @@
 
 Top-level API: ``Config``, ``Values``, ``train(config, key)``, ``sweep(config, costs, seeds)``,
 ``make_train(config)``; the modules hold the pieces (see README)."""
-from . import rules, tasks, world, oracle, config, protocol, policies  # noqa: F401
-from .config import Config, Values  # noqa: F401
-from . import network, replay, losses, training  # noqa: F401
-from .training import make_train, sweep, train  # noqa: F401
+from . import devices  # first: one CPU device per core, before JAX's backend starts (devices.py)
+
+devices.configure_host_devices()
+
+from . import rules, tasks, world, oracle, config, protocol, policies  # noqa: F401,E402
+from .config import Config, Values  # noqa: F401,E402
+from . import network, replay, losses, training  # noqa: F401,E402
+from .training import make_train, sweep, train  # noqa: F401,E402
 
 __version__ = "0.1.0"

@@ -138,7 +138,7 @@ def restore(directory: str, run, step: int | None = None):
             if saved != _file_digests(step_dir):
                 raise ValueError(f"checkpoint {step} in {directory} does not match the file digests saved with it "
                                  f"({FILE_DIGESTS}: truncated, edited or missing files)")
-        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), run.learner)
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), run.learner)
         try:
             out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
                                                              meta=ocp.args.JsonRestore()))
@@ -152,7 +152,7 @@ def restore(directory: str, run, step: int | None = None):
                          "(edited or corrupt files)")
     if meta["config"] != json.loads(json.dumps(config_dict(run.config))):
         raise ValueError(f"checkpoint {step} in {directory} was written by another configuration")
-    run.learner = out["state"]
+    run.learner = run.trainer.place(out["state"])
     run.counters = run.counters | _unjson(meta["counters"])  # counters added since keep their fresh start
     run.rows = _unjson(meta["rows"])
     return run

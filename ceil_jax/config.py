@@ -19,6 +19,12 @@ ALGOS = ("ceil", "ahil", "hil", "fil", "frl")
 # frl is not given one and uses 1e-4 as well.
 PAPER_LR = {"ceil": 5e-5, "ahil": 5e-5, "hil": 1e-4, "fil": 1e-4, "frl": 1e-4}
 LANE_MAPS = ("unroll", "vmap")
+# How the network's layers are computed (the same parameters and function either way, to float32
+# rounding; network.py): 'fast' computes each convolution as one matrix product over its patches
+# and LayerNorm with its gradient written out; 'flax' uses flax.linen.Conv and LayerNorm (XLA's
+# convolution; the formulation before issue 21).  Measured on the 2-core machine (README
+# "Performance"), the update ran ~1.3x faster with 'fast'.
+KERNELS = ("fast", "flax")
 # Kernel initialisers of the Q-network (the SPEC leaves initialisation open; flax's default first).
 KERNEL_INITS = ("lecun_normal", "lecun_uniform", "he_normal", "he_uniform", "glorot_normal", "glorot_uniform")
 TEACHERS = ("top_down", "language", "performance")
@@ -182,6 +188,15 @@ class Config:
     frl_eps_end: float = 0.05
     frl_eps_fraction: float = 0.1
     kernel_init: str = "lecun_normal"
+    # Performance fields (they change how, never what, a program computes; see README
+    # "Performance"):
+    #   kernels: KERNELS, how the network's layers are computed.
+    #   devices: how many of the local devices the lanes spread over (None: all of them; on CPU
+    #     the host device count is set before JAX starts, see ``ceil_jax.devices``).  Lanes are
+    #     split over a (lane, batch) device mesh: gcd(lanes, devices) groups of lanes, and the
+    #     rest of the devices split each update's batch, their gradients summed.
+    kernels: str = "fast"
+    devices: int | None = None
     # SPEC 6b options (None: the preset's value):
     #   intention_input: INTENTION_INPUTS; norm: NORMS; imitation_loss: IMITATION_LOSSES (hil and
     #   fil only may use 'ce'; ceil and ahil keep the margin); beta / beta_end / beta_decay: see
@@ -264,6 +279,8 @@ class Config:
             raise ValueError(f"replay_ratio must be a positive finite number, got {self.replay_ratio}")
         _choice("lane_map", self.lane_map, LANE_MAPS)
         _choice("kernel_init", self.kernel_init, KERNEL_INITS)
+        _choice("kernels", self.kernels, KERNELS)
+        _positive_int("devices", self.devices, allow_none=True)
         if not (0 <= self.frl_eps_end <= self.frl_eps_start <= 1 and 0 < self.frl_eps_fraction <= 1):
             raise ValueError("frl epsilon schedule needs 0 <= end <= start <= 1 and 0 < fraction <= 1")
 

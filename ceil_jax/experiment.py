@@ -22,9 +22,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import checkpoint as CK
+from . import devices as DV
 from . import tasks as T
 from . import training as TR
-from .config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS,
+from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS,
                      UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, PRESET_FIELDS, PRESET_LR,
                      PRESET_VALUES, PRESET_ALGO_FIELDS)
 
@@ -70,6 +71,13 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--replay-capacity", type=int, default=1_000_000, help="records per learner")
     ap.add_argument("--kernel-init", choices=KERNEL_INITS, default="lecun_normal",
                     help="the Q-network's kernel initialiser (the SPEC leaves it open)")
+    ap.add_argument("--devices", type=int, default=None,
+                    help="local devices the seeds spread over (default: all; README 'Performance')")
+    ap.add_argument("--host-devices", type=int, default=None,
+                    help="CPU devices JAX starts with (default: one per core; applied by experiments/run.py "
+                    "before JAX starts, or set CEIL_JAX_HOST_DEVICES)")
+    ap.add_argument("--kernels", choices=KERNELS, default="fast",
+                    help="how the network's layers are computed (the same function either way)")
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
     p = ap.add_argument_group(
         "SPEC 6b options (default: the --preset's value; " + "; ".join(
@@ -159,10 +167,18 @@ def build(args) -> tuple[Config, Values, dict]:
                         td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
                         target_every=args.target_every, update_unit=args.update_unit,
                         margin_over=args.margin_over, success_head=args.success_head,
-                        exec_cap_scale=args.exec_cap_scale)
+                        exec_cap_scale=args.exec_cap_scale, kernels=args.kernels, devices=args.devices)
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None
+    cpus = len(jax.devices("cpu"))
+    if args.host_devices is not None and args.host_devices != cpus:
+        raise RunError(f"--host-devices {args.host_devices}: this process already has {cpus} CPU device(s); the "
+                       "count is fixed when JAX starts (experiments/run.py applies it first; in Python set "
+                       f"{DV.ENV} before importing ceil_jax)")
+    if args.devices is not None and args.devices > len(jax.local_devices()):
+        raise RunError(f"--devices {args.devices}: this process has {len(jax.local_devices())} local device(s); "
+                       f"allowed: 1-{len(jax.local_devices())} (on CPU pass --host-devices {args.devices})")
     if not -2 ** 63 <= args.key < 2 ** 63:
         raise RunError(f"--key must be a 64-bit integer, got {args.key}")
     ckpt_every = args.checkpoint_every or 5 * eval_every
@@ -238,8 +254,8 @@ def load_init(run: TR.Run, path: str):
     known = jnp.broadcast_to(jnp.asarray(data["known"]), run.learner.proto.known.shape)
     rho = jnp.broadcast_to(jnp.asarray(data["rho"], jnp.float32), run.learner.proto.rho.shape)
     lr = run.learner
-    run.learner = lr.replace(params=params, target=jax.tree.map(jnp.copy, params),
-                             proto=lr.proto.replace(known=known, rho=rho))
+    run.learner = run.trainer.place(lr.replace(params=params, target=jax.tree.map(jnp.copy, params),
+                                               proto=lr.proto.replace(known=known, rho=rho)))
 
 
 # --- outputs ------------------------------------------------------------------------------------

@@ -6,7 +6,16 @@ SPEC 6b options: ``intention_input='early'`` also tiles the one-hot intention as
 planes of the first convolution (16 + 19 = 35 input channels); ``norm='layer'`` puts a LayerNorm
 before every ReLU (the six convolutions and the 256 layer after the concatenation);
 ``success_head='detached'`` stops the success loss's gradient at the head's input.  Layers,
-widths and strides stay the paper's."""
+widths and strides stay the paper's.
+
+``kernels='fast'`` computes every convolution as one matrix product over its patches (the
+shifted views of the input concatenated along channels; a 1x1 convolution a plain product) and
+LayerNorm with its backward pass written out (``layer_norm``); ``kernels='flax'`` uses
+``flax.linen.Conv`` (XLA's convolution) and ``flax.linen.LayerNorm``.  Both have the same
+parameters under the same names (``Conv_k/kernel`` [kh, kw, in, out], ``Conv_k/bias``,
+``LayerNorm_k/scale``, ``LayerNorm_k/bias``), so a checkpoint of one loads into the other, and
+compute the same function to float32 rounding (tests/test_network.py).  On XLA:CPU the update
+ran ~1.3x faster with 'fast' (``benchmarks/learning_throughput.py``, README "Performance")."""
 from __future__ import annotations
 
 import functools
@@ -22,6 +31,69 @@ from .decisions import N_DECISIONS
 
 
 
+LN_EPS = 1e-6  # flax.linen.LayerNorm's default
+
+
+@jax.custom_vjp
+def layer_norm(x):
+    """(x - mean) / sqrt(var + eps) over the last axis, with the closed-form backward pass
+    dx = (g - mean(g) - y * mean(g * y)) / sqrt(var + eps), where y is the output: one pass
+    over the activations instead of autodiff's several."""
+    return _layer_norm_fwd(x)[0]
+
+
+def _layer_norm_fwd(x):
+    xc = x - jnp.mean(x, axis=-1, keepdims=True)
+    r = jax.lax.rsqrt(jnp.mean(xc * xc, axis=-1, keepdims=True) + LN_EPS)
+    y = xc * r
+    return y, (y, r)
+
+
+def _layer_norm_bwd(res, g):
+    y, r = res
+    return (r * (g - jnp.mean(g, axis=-1, keepdims=True) - y * jnp.mean(g * y, axis=-1, keepdims=True)),)
+
+
+layer_norm.defvjp(_layer_norm_fwd, _layer_norm_bwd)
+
+
+class FastLayerNorm(nn.Module):
+    """LayerNorm over the last axis with ``flax.linen.LayerNorm``'s parameters (scale, bias)."""
+
+    @nn.compact
+    def __call__(self, x):
+        scale = self.param("scale", nn.initializers.ones_init(), (x.shape[-1],))
+        bias = self.param("bias", nn.initializers.zeros_init(), (x.shape[-1],))
+        return layer_norm(x) * scale + bias
+
+
+class PatchConv(nn.Module):
+    """A convolution as a matrix product over its patches (NHWC; square kernel; 'SAME' or 'VALID'
+    padding): the same parameters as ``flax.linen.Conv`` (kernel [k, k, in, out], bias [out])."""
+
+    features: int
+    kernel_size: tuple[int, int]
+    strides: tuple[int, int] = (1, 1)
+    padding: str = "SAME"
+    kernel_init: object = nn.initializers.lecun_normal()
+
+    @nn.compact
+    def __call__(self, x):
+        k, s = self.kernel_size[0], self.strides[0]
+        cin = x.shape[-1]
+        kernel = self.param("kernel", self.kernel_init, (k, k, cin, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        if k == 1 and s == 1:
+            return x @ kernel.reshape(cin, self.features) + bias
+        if self.padding == "SAME":
+            lo = (k - 1) // 2
+            x = jnp.pad(x, ((0, 0),) * (x.ndim - 3) + ((lo, k - 1 - lo), (lo, k - 1 - lo), (0, 0)))
+        h = (x.shape[-3] - k) // s + 1
+        w = (x.shape[-2] - k) // s + 1
+        views = [x[..., i:i + s * (h - 1) + 1:s, j:j + s * (w - 1) + 1:s, :] for i in range(k) for j in range(k)]
+        return jnp.concatenate(views, axis=-1) @ kernel.reshape(k * k * cin, self.features) + bias
+
+
 class QNetwork(nn.Module):
     """(grid uint8 [B, 10, 10, 16], inventory uint8 [B, 19], intention int32 [B]) ->
     (q float32 [B, 30], success logit float32 [B])."""
@@ -31,15 +103,21 @@ class QNetwork(nn.Module):
     intention_input: str = "late"  # config.INTENTION_INPUTS: 'late' (paper) or 'early' (SPEC 6b)
     norm: str = "none"  # config.NORMS: 'none' (paper) or 'layer' (SPEC 6b)
     success_head: str = "shared"  # config.SUCCESS_HEADS: 'shared' (paper) or 'detached'
+    kernels: str = "flax"  # config.KERNELS: 'flax' (flax.linen's layers) or 'fast' (PatchConv, FastLayerNorm)
 
     @nn.compact
     def __call__(self, grid, inventory, intention):
         ki = getattr(jax.nn.initializers, self.kernel_init)()
-        conv = functools.partial(nn.Conv, kernel_init=ki)
+        fast = self.kernels == "fast"
+        conv_names, norm_names = iter(f"Conv_{i}" for i in range(6)), iter(f"LayerNorm_{i}" for i in range(7))
+        conv = lambda *a, **kw: (PatchConv if fast else nn.Conv)(  # noqa: E731 (one parameter tree for both)
+            *a, kernel_init=ki, name=next(conv_names), **kw)
         dense = functools.partial(nn.Dense, kernel_init=ki)
 
         def act(h):
-            return nn.relu(nn.LayerNorm()(h) if self.norm == "layer" else h)
+            if self.norm == "layer":
+                h = (FastLayerNorm if fast else nn.LayerNorm)(name=next(norm_names))(h)
+            return nn.relu(h)
 
         onehot = jax.nn.one_hot(intention, T.N_TASKS)
         x = grid.astype(jnp.float32)
@@ -63,9 +141,9 @@ class QNetwork(nn.Module):
 
 
 def for_config(config) -> QNetwork:
-    """The network a ``Config`` asks for (its kernel_init, intention_input, norm, success_head)."""
+    """The network a ``Config`` asks for (its kernel_init, intention_input, norm, success_head, kernels)."""
     return QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm,
-                    success_head=config.success_head)
+                    success_head=config.success_head, kernels=config.kernels)
 
 
 def dummy_inputs(batch: int = 1):

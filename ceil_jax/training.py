@@ -28,6 +28,7 @@ import optax
 from flax import struct
 
 from . import conversation as CV
+from . import devices as DV
 from . import evaluation as EV
 from . import heldout as HO
 from . import losses as L
@@ -89,9 +90,9 @@ def choose(q, logit, legal, values: Values, eps, key, *, gated: bool, greedy: bo
 def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: bool = True,
                     margin_over: str = "all"):
     """The fused loss of one lane's batch for an algorithm's ``terms``:
-    ``(q [B,30], logit [B], q_next_target [B,30], records, self-imitation weight [B], values) ->
-    [td, margin, self_imitation, success, total, *DIAG_NAMES]``; every term is a mean over the
-    records it applies to (TRANSITION for TD, without corrected decisions unless
+    ``(q [B,30], logit [B], q_next_target [B,30], records, self-imitation weight [B], values,
+    full=None) -> [td, margin, self_imitation, success, total, *DIAG_NAMES]``; every term is a mean
+    over the records it applies to (TRANSITION for TD, without corrected decisions unless
     ``td_corrected``; labelled TRANSITION for the imitation term, the margin or with
     ``imitation_loss='ce'`` softmax cross-entropy, against every other legal decision or with
     ``margin_over='wrong'`` only against those the teacher would not accept; EXEC, weighted by its
@@ -99,38 +100,52 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
     total = td_weight * td + margin + si_weight * self_imitation + success_weight * success.
     Diagnostics: the spread of Q over the legal decisions, the margin against wrong decisions only
     (whichever margin is trained; its gap to the full margin is the part owed to other correct
-    decisions), and the batch share of each record kind."""
+    decisions), and the batch share of each record kind.
 
-    def lane_losses(q, logit, q_next, recs, weight, v: Values):
-        """Loss terms [5] and diagnostics [5] of one lane's batch."""
-        kind = recs.kind
-        is_t, is_x, is_o = kind == RB.TRANSITION, kind == RB.EXEC, kind == RB.OUTCOME
-        labelled = is_t & recs.has_label
+    ``full``: the whole batch when ``records`` is one device's slice of it (``devices.Layout``'s
+    batch splits): every mean then divides this slice's sum by the whole batch's count, so the
+    slices' terms (and gradients) add up to the whole batch's."""
+
+    def lane_losses(q, logit, q_next, recs, weight, v: Values, full=None):
+        """Loss terms [5] and diagnostics [5] of one lane's batch (or of its slice)."""
+
+        def masks(r):
+            kind = r.kind
+            is_t, is_x, is_o = kind == RB.TRANSITION, kind == RB.EXEC, kind == RB.OUTCOME
+            labelled = is_t & r.has_label
+            return dict(t=is_t, x=is_x, o=is_o, labelled=labelled,
+                        td=is_t if td_corrected else is_t & ~r.corrected,
+                        spread=labelled & jnp.any(r.legal & NOT_DO, 1))
+
+        m = masks(recs)
+        mf = m if full is None else masks(full)
+        n_full = mf["t"].shape[0]
+
+        def mean(x, k):  # this slice's sum over mask k / the whole batch's count of k
+            return jnp.sum(jnp.where(m[k], x, 0.0)) / jnp.maximum(jnp.sum(mf[k].astype(jnp.float32)), 1.0)
+
         zero = jnp.float32(0)
-        td_on = is_t if td_corrected else is_t & ~recs.corrected
-        td = L.masked_mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
-                           td_on) if terms.td else zero
+        td = mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
+                  "td") if terms.td else zero
         accept = recs.accept if margin_over == "wrong" else None
         if not terms.margin:
             margin = zero
         elif imitation_loss == "ce":
-            margin = L.masked_mean(L.cross_entropy(q, recs.label, recs.legal, accept), labelled)
+            margin = mean(L.cross_entropy(q, recs.label, recs.legal, accept), "labelled")
         else:
-            margin = L.masked_mean(L.margins(q, recs.label, recs.legal, v.margin, accept), labelled)
-        vs_wrong = L.masked_mean(L.margins(q, recs.label, recs.legal, v.margin, recs.accept), labelled)
+            margin = mean(L.margins(q, recs.label, recs.legal, v.margin, accept), "labelled")
+        vs_wrong = mean(L.margins(q, recs.label, recs.legal, v.margin, recs.accept), "labelled")
         if terms.self_imitation:
-            si = jnp.sum(jnp.where(is_x, weight * L.margins(q, recs.decision, recs.legal, v.margin), 0.0)) \
-                / jnp.maximum(jnp.sum(is_x.astype(jnp.float32)), 1.0)
+            si = mean(weight * L.margins(q, recs.decision, recs.legal, v.margin), "x")
         else:
             si = zero
-        succ = L.masked_mean(L.bce(logit, recs.score), is_o) if terms.success else zero
+        succ = mean(L.bce(logit, recs.score), "o") if terms.success else zero
         no_do = recs.legal & NOT_DO
         spread = jnp.max(jnp.where(no_do, q, L.NEG), 1) - jnp.min(jnp.where(no_do, q, -L.NEG), 1)
-        f32 = lambda x: jnp.mean(x.astype(jnp.float32))  # noqa: E731
+        share = lambda k: jnp.sum(m[k].astype(jnp.float32)) / n_full  # noqa: E731
         total = v.td_weight * td + margin + v.si_weight * si + v.success_weight * succ
-        return jnp.stack([td, margin, si, succ, total,
-                          L.masked_mean(spread, labelled & jnp.any(no_do, 1)), vs_wrong, f32(is_t), f32(is_x),
-                          f32(is_o)])
+        return jnp.stack([td, margin, si, succ, total, mean(spread, "spread"), vs_wrong, share("t"), share("x"),
+                          share("o")])
 
     return lane_losses
 
@@ -146,6 +161,8 @@ class Trainer(NamedTuple):
     sync_target: Callable
     evaluate: Callable  # (learner, values, lane) -> (success rate, success [n])
     heldout: Callable  # (learner, lane) -> (navigation accuracy, other accuracy) on expert-labelled states
+    layout: DV.Layout  # the devices the lanes live on
+    place: Callable  # a learner (e.g. restored from a checkpoint) laid out on them
 
 
 # Fields that only steer the Python driver; they never change a compiled program.
@@ -167,7 +184,7 @@ def make_train(config: Config, lanes: int | None = None) -> Trainer:
 
 # The Config fields that test-time evaluation and the held-out accuracy depend on: the protocol's
 # (heldout.PROTOCOL_FIELDS), the network's (network.for_config) and the evaluation sets'.
-EVAL_FIELDS = HO.PROTOCOL_FIELDS + ("kernel_init", "intention_input", "norm", "success_head", "eval_layouts",
+EVAL_FIELDS = HO.PROTOCOL_FIELDS + ("kernel_init", "intention_input", "norm", "success_head", "kernels", "eval_layouts",
                                     "eval_seed", "heldout_states")
 
 
@@ -228,13 +245,17 @@ def _build(config: Config, lanes: int) -> Trainer:
     shares = None if config.batch_shares == "uniform" else config.batch_shares
     n_worlds, chunk, batch = config.n_worlds, config.chunk, config.batch_size
     vmap_lanes = config.lane_map == "vmap"
+    layout = DV.Layout(lanes, batch, config.devices)
+    nl = layout.lanes_per_group  # lanes inside one device's program
+    splits = layout.batch_splits
+    local_batch = batch // splits
 
     def net_lanes(params, grid, inventory, intention):
         """The network for every lane: params [L, ...], inputs [L, B, ...]."""
         if vmap_lanes:
             return jax.vmap(lambda p, g, i, t: net.apply({"params": p}, g, i, t))(params, grid, inventory, intention)
         outs = [net.apply({"params": jax.tree.map(lambda x: x[l], params)}, grid[l], inventory[l], intention[l])
-                for l in range(lanes)]
+                for l in range(grid.shape[0])]
         return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
 
     planes = jax.vmap(jax.vmap(W.planes))  # [L, B, 10, 10] cells, [L, B, 2] agent -> [L, B, 10, 10, 16]
@@ -245,12 +266,19 @@ def _build(config: Config, lanes: int) -> Trainer:
         return Learner(params=params, target=params, opt_state=adam.init(params), proto=proto.init(k_proto),
                        replay=RB.init(config.replay_segments), key=k_run, updates=jnp.int32(0))
 
-    @jax.jit
+    @functools.partial(jax.jit, out_shardings=layout.lane_sharding)
     def init(keys):
         learner = jax.vmap(init_one)(keys)
         return learner.replace(target=jax.tree.map(jnp.copy, learner.params))
 
-    @functools.partial(jax.jit, donate_argnums=(0,))
+    def on_mesh(fn, n_args):
+        """``fn`` over [L, ...] arguments as one program per device: each device group runs its
+        lanes (and, with batch splits, its slice of every update's batch)."""
+        if layout.devices == 1:
+            return fn
+        spec = jax.sharding.PartitionSpec(DV.LANE)
+        return jax.shard_map(fn, mesh=layout.mesh, in_specs=(spec,) * n_args, out_specs=spec, check_vma=False)
+
     def act(learner: Learner, values: Values, eps_frl, beta, active):
         """``eps_frl`` [L, 1]: frl's exploration rate; ``beta`` [L]: the follow-the-teacher
         probability for this chunk."""
@@ -264,7 +292,7 @@ def _build(config: Config, lanes: int) -> Trainer:
             q, logit = net_lanes(learner.params, planes(conv.world.cells, conv.world.agent), conv.world.inventory,
                                  CV.intention(conv))
             if algo.silent:
-                eps = jnp.broadcast_to(eps_frl, (lanes, n_worlds))
+                eps = jnp.broadcast_to(eps_frl, (nl, n_worlds))
             else:
                 eps = jnp.where(conv.executing, values.eps_exec[:, None], values.eps_talk[:, None])
             ks = jax.vmap(jax.random.split)(k)
@@ -289,7 +317,7 @@ def _build(config: Config, lanes: int) -> Trainer:
             f32(ev).sum((1, 2)), f32(ev & ep.success).sum((1, 2)), jnp.where(ev, f32(ep.requests), 0).sum((1, 2)),
             jnp.where(ev, ep.cost, 0).sum((1, 2)), jnp.where(ev, f32(ep.steps), 0).sum((1, 2)),
             f32(em.instructive + em.evaluative + em.rewards).sum((1, 2)), f32(em.instructive).sum((1, 2)),
-            f32(em.evaluative).sum((1, 2)), jnp.full(lanes, chunk * n_worlds, jnp.float32),
+            f32(em.evaluative).sum((1, 2)), jnp.full(nl, chunk * n_worlds, jnp.float32),
             f32(em.accepted).sum((1, 2))], axis=1)
         stats = jnp.where(active[:, None], stats, 0.0)  # a lane past its budget adds nothing
         levels = jnp.where(active[:, None], em.levels.sum((1, 2)), 0)
@@ -298,26 +326,35 @@ def _build(config: Config, lanes: int) -> Trainer:
         execs = jnp.stack([ended.sum((1, 2)), (ended * oc.score[..., None]).sum((1, 2))], axis=1)  # [L, 2, tasks]
         return learner.replace(proto=ps, replay=replay, key=next_key), (stats, levels, execs)
 
+    act = jax.jit(on_mesh(act, 5), donate_argnums=(0,))
     lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over)
 
-    @functools.partial(jax.jit, donate_argnums=(0,))
     def update(learner: Learner, values: Values, active):
         keys = jax.vmap(jax.random.split)(learner.key)
-        recs, weight = jax.vmap(functools.partial(RB.sample, batch=batch, shares=shares))(learner.replay, keys[:, 1])
+        full, full_weight = jax.vmap(functools.partial(RB.sample, batch=batch, shares=shares))(learner.replay,
+                                                                                                keys[:, 1])
+        if splits > 1:  # every device of a group draws the whole batch (same key) and takes its slice
+            start = jax.lax.axis_index(DV.BATCH) * local_batch
+            recs, weight = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, local_batch, axis=1),
+                                        (full, full_weight))
+        else:
+            recs, weight = full, full_weight
         grid = planes(recs.cells, recs.agent.astype(jnp.int32))
         if terms.td:
             q_next, _ = net_lanes(learner.target, planes(recs.next_cells, recs.next_agent.astype(jnp.int32)),
                                   recs.next_inventory, recs.next_intention)
             q_next = jax.lax.stop_gradient(q_next)
         else:
-            q_next = jnp.zeros((lanes, batch, N_DECISIONS))
+            q_next = jnp.zeros((nl, local_batch, N_DECISIONS))
 
         def loss_fn(params):
             q, logit = net_lanes(params, grid, recs.inventory, recs.intention)
-            terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values)  # [L, 10]
-            return terms_[:, len(LOSS_NAMES) - 1].sum(), terms_
+            terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values, full if splits > 1 else None)
+            return terms_[:, len(LOSS_NAMES) - 1].sum(), terms_  # [L, 10]
 
         grads, terms_ = jax.grad(loss_fn, has_aux=True)(learner.params)
+        if splits > 1:  # the slices' gradients (and terms) add up to the whole batch's
+            grads, terms_ = jax.lax.psum((grads, terms_), DV.BATCH)
         step, opt_state = jax.vmap(adam.update)(grads, learner.opt_state)
         params = jax.tree.map(lambda p, s: p - values.lr.reshape((-1,) + (1,) * (p.ndim - 1)) * s,
                               learner.params, step)
@@ -326,21 +363,26 @@ def _build(config: Config, lanes: int) -> Trainer:
         return learner.replace(params=params, opt_state=opt_state, key=keys[:, 0],
                                updates=learner.updates + active.astype(jnp.int32)), terms_
 
+    update = jax.jit(on_mesh(update, 3), donate_argnums=(0,))
+
     @functools.partial(jax.jit, donate_argnums=(0,))
     def sync_target(learner: Learner, active):
         return learner.replace(target=trees.where(active, jax.tree.map(jnp.copy, learner.params), learner.target))
 
     evaluate_one, heldout_one = _evaluation(evaluation_config(config))
 
+    def lane_of(tree, lane):
+        """One lane's slice of ``tree``, on the first device (evaluation runs on one device)."""
+        return jax.device_put(jax.tree.map(lambda x: x[lane], tree), layout.mesh.devices.flat[0])
+
     def evaluate(learner: Learner, values: Values, lane: int):
-        pick = lambda x: x[lane]  # noqa: E731
-        return evaluate_one(jax.tree.map(pick, learner.params), jax.tree.map(pick, values), learner.proto.known[lane])
+        return evaluate_one(lane_of(learner.params, lane), lane_of(values, lane), lane_of(learner.proto.known, lane))
 
     def heldout(learner: Learner, lane: int):
-        return heldout_one(jax.tree.map(lambda x: x[lane], learner.params))
+        return heldout_one(lane_of(learner.params, lane))
 
     return Trainer(config=config, proto=proto, terms=terms, lanes=lanes, init=init, act=act, update=update,
-                   sync_target=sync_target, evaluate=evaluate, heldout=heldout)
+                   sync_target=sync_target, evaluate=evaluate, heldout=heldout, layout=layout, place=layout.place)
 
 
 def stack_values(values: list[Values]) -> Values:

@@ -112,3 +112,55 @@ def test_a_detached_success_head_trains_itself_only():
     q_shared = N.QNetwork(norm="layer").apply({"params": params}, grid, inv, it)[0]
     q_det = N.QNetwork(norm="layer", success_head="detached").apply({"params": params}, grid, inv, it)[0]
     np.testing.assert_array_equal(np.asarray(q_shared), np.asarray(q_det))
+
+
+def test_fast_kernels_compute_flax_layers_function_with_the_same_parameters():
+    """kernels='fast' (patch matrix products, LayerNorm with its written-out gradient) and 'flax'
+    (flax.linen.Conv / LayerNorm): one parameter tree, and the same outputs and gradients to
+    float32 rounding, for every network variant that changes the layers they touch."""
+    grid, inv, intent = _inputs(8)
+    for norm, early in (("layer", "early"), ("none", "late")):  # the default preset's and the paper's
+        if True:
+            fast = N.QNetwork(norm=norm, intention_input=early, kernels="fast")
+            flax_ = N.QNetwork(norm=norm, intention_input=early, kernels="flax")
+            params = flax_.init(jax.random.PRNGKey(1), grid[:1], inv[:1], intent[:1])["params"]
+            params_fast = jax.eval_shape(lambda: fast.init(jax.random.PRNGKey(1), grid[:1], inv[:1], intent[:1]))["params"]
+            assert jax.tree.structure(params) == jax.tree.structure(params_fast)
+            assert all(a.shape == b.shape for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(params_fast)))
+            # random biases and LayerNorm scales too, so that every parameter matters
+            leaves, tree = jax.tree.flatten(params)
+            keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
+            params = jax.tree.unflatten(tree, [x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+            apply = jax.jit(lambda p, net: net.apply({"params": p}, grid, inv, intent), static_argnums=1)
+            out_fast, out_flax = apply(params, fast), apply(params, flax_)
+            for a, b in zip(out_fast, out_flax):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-4)
+
+            def loss(p, net):
+                q, s = net.apply({"params": p}, grid, inv, intent)
+                return jnp.sum(jnp.tanh(q) * jnp.arange(q.shape[-1])) + jnp.sum(s ** 2)
+
+            grad = jax.jit(jax.grad(loss), static_argnums=1)
+            g_fast, g_flax = grad(params, fast), grad(params, flax_)
+            for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(g_fast)[0], jax.tree.leaves(g_flax)):
+                scale = float(jnp.max(jnp.abs(b))) + 1e-6
+                np.testing.assert_allclose(np.asarray(a) / scale, np.asarray(b) / scale, atol=1e-4,
+                                           err_msg=f"{norm}/{early}: {jax.tree_util.keystr(path)}")
+
+
+def test_patch_convolution_by_hand():
+    """PatchConv on a hand-computable case: a 3x3 'SAME' kernel that sums each cell's neighbours
+    (itself excluded) of a one-channel 4x4 image, and the stride-2 'VALID' 3x3 sum of a 10x10."""
+    x = jnp.arange(16, dtype=jnp.float32).reshape(1, 4, 4, 1)
+    kernel = jnp.ones((3, 3, 1, 1)).at[1, 1].set(0.0)
+    conv = N.PatchConv(1, (3, 3))
+    y = conv.apply({"params": {"kernel": kernel, "bias": jnp.zeros(1)}}, x)[0, :, :, 0]
+    img = np.pad(np.arange(16.0).reshape(4, 4), 1)
+    expect = np.array([[img[i:i + 3, j:j + 3].sum() - img[i + 1, j + 1] for j in range(4)] for i in range(4)])
+    np.testing.assert_array_equal(np.asarray(y), expect)
+    x = jnp.arange(100, dtype=jnp.float32).reshape(1, 10, 10, 1)
+    conv = N.PatchConv(1, (3, 3), strides=(2, 2), padding="VALID")
+    y = conv.apply({"params": {"kernel": jnp.ones((3, 3, 1, 1)), "bias": jnp.ones(1)}}, x)[0, :, :, 0]
+    img = np.arange(100.0).reshape(10, 10)
+    expect = np.array([[img[2 * i:2 * i + 3, 2 * j:2 * j + 3].sum() + 1 for j in range(4)] for i in range(4)])
+    np.testing.assert_array_equal(np.asarray(y), expect)
