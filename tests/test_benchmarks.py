@@ -8,7 +8,8 @@ import sys
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BENCHMARKS = ["world_throughput", "protocol_throughput", "train_throughput", "learning_curve", "navigation_probe"]
+BENCHMARKS = ["world_throughput", "protocol_throughput", "train_throughput", "learning_curve", "navigation_probe",
+              "learning_throughput", "update_throughput"]
 PROBES = ["expert_cloning", "margin_probe", "live_navigation", "margin_breakdown"]
 
 
@@ -32,8 +33,8 @@ def test_one_results_file_per_benchmark_and_every_line_names_its_run():
     """``results/``: learning_curve/<experiment>/, run/<run>/, and one JSONL file per benchmark
     or probe whose lines carry the ``run`` that produced them."""
     res = os.path.join(ROOT, "benchmarks", "results")
-    assert sorted(os.listdir(res)) == ["learning_curve", "navigation_probe.jsonl", "probes", "run",
-                                       "train_throughput.jsonl"]
+    assert sorted(os.listdir(res)) == ["learning_curve", "learning_throughput.jsonl", "navigation_probe.jsonl", "probes",
+                                       "run", "train_throughput.jsonl", "update_throughput.jsonl"]
     assert sorted(os.listdir(os.path.join(res, "probes"))) == sorted(f"{p}.jsonl" for p in PROBES)
     for path in [os.path.join(res, "navigation_probe.jsonl")] + [os.path.join(res, "probes", f"{p}.jsonl")
                                                                  for p in PROBES]:
