@@ -2,7 +2,7 @@
 
 Top-level API: ``Config``, ``Values``, ``train(config, key)``, ``sweep(config, costs, seeds)``,
 ``make_train(config)``; the modules hold the pieces (see README)."""
-from . import devices  # first: one CPU device per core, before JAX's backend starts (devices.py)
+from . import devices  # first: CEIL_JAX_HOST_DEVICES CPU devices, before JAX's backend starts (devices.py)
 
 devices.configure_host_devices()
 

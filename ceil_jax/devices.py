@@ -1,12 +1,12 @@
 """Devices: the host device count on CPU and the mesh that lanes spread over.
 
-On CPU, JAX starts with one device whatever the core count, and XLA:CPU's own threading gains
-little from a second core on this network's small convolutions (README "Performance"), so
-``import ceil_jax`` asks JAX for one CPU device per core before its backend starts:
-``CEIL_JAX_HOST_DEVICES=N`` chooses N instead, and nothing is changed if JAX had started already
-or the user set the count (``jax_num_cpu_devices`` or XLA's
-``--xla_force_host_platform_device_count``).  ``experiments/run.py --host-devices N`` sets the
-variable before the import.  On GPUs each GPU is one device.
+On CPU, JAX starts with one device whatever the core count.  ``CEIL_JAX_HOST_DEVICES=N`` (set
+before ``import ceil_jax``; ``experiments/run.py --host-devices N`` sets it) asks JAX for N CPU
+devices before its backend starts, unless JAX had started already or the user set the count
+(``jax_num_cpu_devices`` or XLA's ``--xla_force_host_platform_device_count``).  The default
+stays JAX's one device: measured on the 2-core machine, XLA:CPU already keeps both cores busy
+on one device (4 seeds: 0.419 s per update on 2 devices against 0.426 on 1; 1 seed: 0.122
+against 0.110, its batch split in two; docs/performance.md).  On GPUs each GPU is one device.
 
 A trainer of L lanes over D devices (``Config.devices``, default all local devices) lays them
 on a (lane, batch) mesh: ``gcd(L, D)`` device groups each hold ``L / gcd`` lanes (unrolled
@@ -27,16 +27,8 @@ ENV = "CEIL_JAX_HOST_DEVICES"
 LANE, BATCH = "lane", "batch"
 
 
-def cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 def host_devices_wanted() -> int | None:
-    """The CPU device count asked for by ``CEIL_JAX_HOST_DEVICES`` (None: one per core)."""
+    """The CPU device count asked for by ``CEIL_JAX_HOST_DEVICES`` (None: not set)."""
     text = os.environ.get(ENV, "").strip()
     if not text:
         return None
@@ -50,13 +42,13 @@ def host_devices_wanted() -> int | None:
 
 
 def configure_host_devices() -> int | None:
-    """Ask JAX for ``CEIL_JAX_HOST_DEVICES`` CPU devices (default one per core) if its backend has
-    not started and the user has not chosen a count; returns the count set, or None."""
+    """Ask JAX for ``CEIL_JAX_HOST_DEVICES`` CPU devices if set, its backend has not started and
+    the user has not chosen a count otherwise; returns the count set, or None."""
     wanted = host_devices_wanted()
-    if wanted is None and ("xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
-                           or jax.config.jax_num_cpu_devices not in (-1, None)):
+    if wanted is None or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "") \
+            or jax.config.jax_num_cpu_devices not in (-1, None):
         return None
-    n = wanted or cores()
+    n = wanted
     try:
         jax.config.update("jax_num_cpu_devices", n)
     except RuntimeError:  # the backend has started: keep what it has
@@ -102,7 +94,10 @@ class Layout:
         return self.mesh.devices[lane // self.lanes_per_group, 0]
 
     def place(self, tree):
-        """``tree`` (leading lane axis on every leaf) laid out over the mesh's lane groups."""
+        """``tree`` (leading lane axis on every leaf) laid out over the mesh's lane groups (on one
+        device: on that device, as the plain programs' outputs are, so nothing retraces)."""
+        if self.devices == 1:
+            return jax.device_put(tree, self.mesh.devices.flat[0])
         return jax.device_put(tree, self.lane_sharding)
 
     def __repr__(self):

@@ -74,7 +74,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--devices", type=int, default=None,
                     help="local devices the seeds spread over (default: all; README 'Performance')")
     ap.add_argument("--host-devices", type=int, default=None,
-                    help="CPU devices JAX starts with (default: one per core; applied by experiments/run.py "
+                    help="CPU devices JAX starts with (default: JAX's one; applied by experiments/run.py "
                     "before JAX starts, or set CEIL_JAX_HOST_DEVICES)")
     ap.add_argument("--kernels", choices=KERNELS, default="fast",
                     help="how the network's layers are computed (the same function either way)")

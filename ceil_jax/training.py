@@ -266,7 +266,7 @@ def _build(config: Config, lanes: int) -> Trainer:
         return Learner(params=params, target=params, opt_state=adam.init(params), proto=proto.init(k_proto),
                        replay=RB.init(config.replay_segments), key=k_run, updates=jnp.int32(0))
 
-    @functools.partial(jax.jit, out_shardings=layout.lane_sharding)
+    @functools.partial(jax.jit, out_shardings=layout.lane_sharding if layout.devices > 1 else None)
     def init(keys):
         learner = jax.vmap(init_one)(keys)
         return learner.replace(target=jax.tree.map(jnp.copy, learner.params))
@@ -328,6 +328,14 @@ def _build(config: Config, lanes: int) -> Trainer:
 
     act = jax.jit(on_mesh(act, 5), donate_argnums=(0,))
     lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over)
+    # kernels='fast' also leaves out arithmetic whose result no loss term reads, where a batch's
+    # kinds sit at known places (fixed batch_shares: transitions, then executions, then outcomes,
+    # and no batch split): the target network's forward pass on non-TRANSITION records, and the
+    # backward pass of OUTCOME records through the shared layers when the success head is detached.
+    known_parts = config.kernels == "fast" and shares is not None and splits == 1
+    counts = RB.share_counts(batch, shares) if known_parts else (0, 0, 0)
+    n_transition = counts[0]
+    n_outcome = counts[2] if config.success_head == "detached" and counts[2] < batch else 0
 
     def update(learner: Learner, values: Values, active):
         keys = jax.vmap(jax.random.split)(learner.key)
@@ -341,14 +349,28 @@ def _build(config: Config, lanes: int) -> Trainer:
             recs, weight = full, full_weight
         grid = planes(recs.cells, recs.agent.astype(jnp.int32))
         if terms.td:
-            q_next, _ = net_lanes(learner.target, planes(recs.next_cells, recs.next_agent.astype(jnp.int32)),
-                                  recs.next_inventory, recs.next_intention)
-            q_next = jax.lax.stop_gradient(q_next)
+            nt = n_transition or local_batch  # only TRANSITION records have a TD target
+            head = lambda x: x[:, :nt]  # noqa: E731
+            q_next, _ = net_lanes(learner.target, planes(head(recs.next_cells), head(recs.next_agent).astype(jnp.int32)),
+                                  head(recs.next_inventory), head(recs.next_intention))
+            q_next = jnp.pad(jax.lax.stop_gradient(q_next), ((0, 0), (0, local_batch - nt), (0, 0)))
         else:
             q_next = jnp.zeros((nl, local_batch, N_DECISIONS))
 
+        def network(params):
+            """Q-values and success logits of the batch; with ``n_outcome`` the OUTCOME records'
+            Q-values (which no loss term reads) are cut from the gradient, so that nothing is
+            back-propagated through the shared layers for them (their detached success head
+            reads the features without training them)."""
+            if not n_outcome:
+                return net_lanes(params, grid, recs.inventory, recs.intention)
+            k = local_batch - n_outcome
+            q_a, logit_a = net_lanes(params, grid[:, :k], recs.inventory[:, :k], recs.intention[:, :k])
+            q_b, logit_b = net_lanes(params, grid[:, k:], recs.inventory[:, k:], recs.intention[:, k:])
+            return jnp.concatenate([q_a, jax.lax.stop_gradient(q_b)], 1), jnp.concatenate([logit_a, logit_b], 1)
+
         def loss_fn(params):
-            q, logit = net_lanes(params, grid, recs.inventory, recs.intention)
+            q, logit = network(params)
             terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values, full if splits > 1 else None)
             return terms_[:, len(LOSS_NAMES) - 1].sum(), terms_  # [L, 10]
 

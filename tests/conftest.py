@@ -13,9 +13,6 @@ _session_cache = tempfile.mkdtemp(prefix="ceil_jax_test_cache_")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
 os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)
-# One CPU device: the suite's tiny programs are compiled, not run, for most of its time, and the
-# multi-device path is tested on its own (test_devices.py, in a subprocess with 4 host devices).
-os.environ.setdefault("CEIL_JAX_HOST_DEVICES", "1")
 # The suite's time is mostly XLA compiling small programs that then run for milliseconds, so the
 # tests compile without LLVM's optimisation passes (XLA_FLAGS, read when JAX's CPU backend
 # starts).  It changes code generation only, not the programs' semantics; the runs and benchmarks

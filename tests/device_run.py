@@ -1,7 +1,7 @@
 """Run by tests/test_devices.py in a subprocess started with CEIL_JAX_HOST_DEVICES=4:
 ``device_run.py OUT.npz SPEC ...`` trains the same tiny ceil run (same key) once per SPEC
-``LxD`` (L lanes over D devices) and, for ``resume-LxD``, checkpoints that run one chunk early
-and restores and finishes it; writes every run's parameters and counters to OUT.npz under
+``LxD`` (L lanes over D devices; ``LxD-flax`` with Config.kernels='flax') and, for
+``resume-LxD``, checkpoints that run one chunk early and restores and finishes it; writes every run's parameters and counters to OUT.npz under
 ``SPEC/``."""
 import os
 import sys
@@ -41,8 +41,9 @@ def main(out, specs):
     arrays = {}
     for spec in specs:
         resume = spec.startswith("resume-")
-        lanes, devices = (int(x) for x in spec.removeprefix("resume-").split("x"))
-        cfg = Config(**TINY, seeds=lanes, devices=devices)
+        shape, _, kernels = spec.removeprefix("resume-").partition("-")
+        lanes, devices = (int(x) for x in shape.split("x"))
+        cfg = Config(**TINY, seeds=lanes, devices=devices, kernels=kernels or "fast")
         if not resume:
             run = chunks(TR.Run(cfg, jax.random.PRNGKey(7)), CHUNKS)
         else:

@@ -43,7 +43,7 @@ def test_host_device_variable_is_checked(monkeypatch):
     assert DV.host_devices_wanted() == 3
 
 
-def device_runs(tmp_path, specs):
+def device_runs(tmp_path, specs):  # noqa: D401
     """The runs of ``specs`` (tests/device_run.py) in one process with 4 host devices."""
     out = tmp_path / "runs.npz"
     env = dict(os.environ, **{DV.ENV: "4"})
@@ -63,21 +63,38 @@ def device_runs(tmp_path, specs):
 ATOL = 2e-5
 
 
-def _same_training(a, b, what):
+def _same_training(a, b, what, strict=True):
+    """The same decisions and counters; parameters within ATOL (``strict``), or, for two
+    formulations of the network (kernels), within ATOL but for at most 1e-5 of them, none
+    further than 1e-3 apart: where a weight's gradient is ~0, Adam's step m / sqrt(v) takes the
+    sign of the rounding noise, so such a weight can move by up to lr (1e-3) per step either way
+    (measured: 2 of 524,288 weights of one layer, 1e-4 apart)."""
     assert a["updates"].min() > 0, "no update was made: the comparison would be moot"
     for k in ("requests", "episodes", "replay_size", "updates"):
         np.testing.assert_array_equal(b[k], a[k], err_msg=f"{what}: {k}")
     params = [k for k in a if k.startswith("params/")]
     assert len(params) == 34  # 6 convolutions, 7 LayerNorms, 4 dense layers: a kernel (scale) and a bias each
+    far, total = 0, 0
     for k in params:
-        np.testing.assert_allclose(b[k], a[k], rtol=0, atol=ATOL, err_msg=f"{what}: {k}")
+        if strict:
+            np.testing.assert_allclose(b[k], a[k], rtol=0, atol=ATOL, err_msg=f"{what}: {k}")
+        else:
+            diff = np.abs(b[k] - a[k])
+            assert diff.max() <= 1e-3, (what, k, diff.max())
+            far, total = far + int((diff > ATOL).sum()), total + diff.size
+    assert far <= 1e-5 * total, (what, far, total)
 
 
 def test_two_lanes_over_four_devices_train_as_on_one(tmp_path):
     """2 lanes over 4 devices: 2 lane groups, each splitting its update batch over 2 devices (the
-    gradients summed); and a checkpoint written and restored on that mesh continues exactly."""
-    runs = device_runs(tmp_path, ["2x1", "2x4", "resume-2x4"])
+    gradients summed); a checkpoint written and restored on that mesh continues exactly; and
+    kernels='flax' (XLA's convolution and flax's LayerNorm, every record through the whole
+    network) trains as 'fast' does (patch products, the written-out LayerNorm gradient, the
+    target pass on transitions only, no backward pass of outcome records through the shared
+    layers)."""
+    runs = device_runs(tmp_path, ["2x1", "2x4", "resume-2x4", "2x1-flax"])
     _same_training(runs["2x1"], runs["2x4"], "2 lanes on 4 devices")
+    _same_training(runs["2x1-flax"], runs["2x1"], "kernels fast against flax", strict=False)
     for k, v in runs["2x4"].items():
         np.testing.assert_array_equal(runs["resume-2x4"][k], v, err_msg=f"resumed: {k}")
 
