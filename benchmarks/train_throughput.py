@@ -86,10 +86,11 @@ def measure(algo, args):
     run = TR.Run(cfg, jax.random.PRNGKey(0))
     tr, lanes = run.trainer, run.lanes
     active = jnp.ones(lanes, bool)
+    limit = jnp.full(lanes, 2 ** 31 - 1, jnp.int32)  # no request budget: the chunks are timed whole
     eps = run.frl_eps()[:, None]
     beta = jnp.asarray(run.beta())
     t0 = time.perf_counter()
-    run.learner, _ = tr.act(run.learner, run.values, eps, beta, active)
+    run.learner, _ = tr.act(run.learner, run.values, eps, beta, active, limit)
     jax.block_until_ready(run.learner.proto.requests)
     compile_act = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -101,7 +102,7 @@ def measure(algo, args):
     n_upd = 0
     for _ in range(args.chunks):
         t0 = time.perf_counter()
-        run.learner, _ = tr.act(run.learner, run.values, eps, beta, active)
+        run.learner, _ = tr.act(run.learner, run.values, eps, beta, active, limit)
         jax.block_until_ready(run.learner.proto.requests)
         act_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()

@@ -87,6 +87,19 @@ def config_dict(config: Config) -> dict:
     return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
 
 
+# Config fields added after runs were written, with the value that reproduces what those runs
+# did: a saved configuration without the field ran with that value.
+ADDED_FIELDS = {"rho_rule": "pops", "level_rule": "depth"}
+
+
+def config_differences(saved: dict, config: Config) -> dict:
+    """{field: (saved value, given value)} where a saved configuration (a run's config.json or a
+    checkpoint's meta) and ``config`` differ; fields the saved one predates take ADDED_FIELDS."""
+    given = json.loads(json.dumps(config_dict(config)))
+    saved = ADDED_FIELDS | saved
+    return {k: (saved.get(k), given.get(k)) for k in sorted(set(saved) | set(given)) if saved.get(k) != given.get(k)}
+
+
 def save(directory: str, run, max_to_keep: int | None = 2) -> int:
     """Save ``run`` as a step named by its total requests; returns the step."""
     step = int(np.asarray(run.learner.proto.requests).sum())
@@ -150,7 +163,7 @@ def restore(directory: str, run, step: int | None = None):
     if "digest" in meta and meta["digest"] != _digest(out["state"], meta):
         raise ValueError(f"checkpoint {step} in {directory} does not match the digest saved with it "
                          "(edited or corrupt files)")
-    if meta["config"] != json.loads(json.dumps(config_dict(run.config))):
+    if config_differences(meta["config"], run.config):
         raise ValueError(f"checkpoint {step} in {directory} was written by another configuration")
     run.learner = run.trainer.place(out["state"])
     run.counters = run.counters | _unjson(meta["counters"])  # counters added since keep their fresh start

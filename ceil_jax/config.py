@@ -35,6 +35,8 @@ HAS_EXECUTIONS = ("ceil", "ahil")  # algorithms that write EXEC and OUTCOME reco
 UPDATE_UNITS = ("micro_step", "request")  # what replay_ratio counts gradient samples per
 SUCCESS_HEADS = ("shared", "detached")  # whether the success loss's gradient reaches the shared layers
 MARGIN_OVER = ("all", "wrong")  # the imitation term's competitors: every other legal decision, or the wrong ones
+RHO_RULES = ("executions", "pops")  # SPEC 7b: rho from the learner's executions / from every popped instance (SPEC 5)
+LEVEL_RULES = ("tree", "depth")  # SPEC 7b: an utterance's level by tree distance / by the stack depth it lands on
 
 # Presets (SPEC 6b): the values of the preset-controlled fields (those left None at construction)
 # and the learning rate.  "paper" is SPEC 6 read literally (Algorithm 1 follows the learner, the
@@ -129,6 +131,15 @@ class Config:
       bank_size: fresh layouts held for auto-reset, regenerated between chunks (None: 4 * n_worlds).
       known: task names the learner knows at the start (None: the bake_pork tree + get_iron).
       rho_rate: the performance teacher's moving-average rate; rho_floor: added to rho when sampling.
+      rho_rule: RHO_RULES (SPEC 7b).  'executions': rho_u moves when an execution of u ends, toward
+        its score (a cap that cuts it counts as a failure); talking pops do not count, so a
+        learner that never executes keeps rho = 0.  'pops' (SPEC 5 before 7b): every popped
+        instance of u, talking or executing, counts whether it was satisfied.
+      level_rule: LEVEL_RULES (SPEC 7b), how the utterance-level histogram counts a talking
+        decision.  'tree': by the uttered task's distance to the root of the main task's tree
+        (0 IV, 1 III, 2 II; 3 or more, tasks outside the tree and primitives I); a push counts
+        the pushed task, [do] the task it executes, [done] is not an utterance.  'depth' (before
+        7b): a push by the stack index it lands on, [do] by its intention's index.
       beta, beta_end, beta_decay (SPEC 6b, DAgger's mixture): a wrong talking decision is replaced
         by the teacher's answer before it is applied with probability beta, which goes linearly
         from ``beta`` to ``beta_end`` over the first ``beta_decay`` fraction of the budget
@@ -157,6 +168,8 @@ class Config:
     known: tuple[str, ...] | None = None
     rho_rate: float = 0.01
     rho_floor: float = 0.01
+    rho_rule: str = "executions"
+    level_rule: str = "tree"
     # Learner and trainer fields (SPEC 6):
     #   budget: feedback requests per learner; seeds: independent learners in one program;
     #   batch_size: records per update; replay_capacity: records per learner;
@@ -267,6 +280,8 @@ class Config:
         for name in ("budget", "seeds", "batch_size", "replay_capacity", "chunk", "target_every",
                      "eval_every", "eval_layouts", "heldout_states"):
             _positive_int(name, getattr(self, name))
+        if self.budget > 2 ** 31 - 1:
+            raise ValueError(f"budget must be at most 2**31 - 1 requests (counted in int32), got {self.budget}")
         ls = self.learning_starts
         if isinstance(ls, bool) or not isinstance(ls, numbers.Integral) or ls < 0:
             raise ValueError(f"learning_starts must be an integer >= 0, got {ls!r}")
@@ -277,6 +292,8 @@ class Config:
             raise ValueError(f"batch_size {self.batch_size} is larger than the replay ({self.replay_capacity} records)")
         if not (self.replay_ratio > 0 and math.isfinite(self.replay_ratio)):
             raise ValueError(f"replay_ratio must be a positive finite number, got {self.replay_ratio}")
+        _choice("rho_rule", self.rho_rule, RHO_RULES)
+        _choice("level_rule", self.level_rule, LEVEL_RULES)
         _choice("lane_map", self.lane_map, LANE_MAPS)
         _choice("kernel_init", self.kernel_init, KERNEL_INITS)
         _choice("kernels", self.kernels, KERNELS)

@@ -23,16 +23,20 @@ import numpy as np
 
 from . import checkpoint as CK
 from . import devices as DV
+from . import snapshots as SN
 from . import tasks as T
 from . import training as TR
-from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, NORMS, PRESETS, TEACHERS,
-                     UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, PRESET_FIELDS, PRESET_LR,
+from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LEVEL_RULES, NORMS, PRESETS,
+                     RHO_RULES, TEACHERS, UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, PRESET_FIELDS, PRESET_LR,
                      PRESET_VALUES, PRESET_ALGO_FIELDS)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
 DEFAULT_BUDGET = {"scratch": 150_000, "env_adapt": 10_000, "task_adapt": 10_000}
 DEFAULT_EVAL_EVERY = {"scratch": 15_000, "env_adapt": 1_000, "task_adapt": 1_000}
+# 10K requests of adaptation are ~625 updates of ceil's default recipe: a copy every 1,000 would
+# never happen, so adaptation copies every 50 (12 copies)
+DEFAULT_TARGET_EVERY = {"scratch": 1_000, "env_adapt": 50, "task_adapt": 50}
 VALUE_FLAGS = {f.name: f.name.replace("_", "-") for f in dataclasses.fields(Values)}
 METRIC_COLUMNS = ("seed",) + tuple(c for c in TR.metric_columns() if c != "lane")
 
@@ -53,9 +57,16 @@ def parser() -> argparse.ArgumentParser:
                     help=f"feedback requests per seed (default: {DEFAULT_BUDGET})")
     ap.add_argument("--setting", choices=SETTINGS, default="scratch")
     ap.add_argument("--task", choices=ADAPT_TASKS, default=None, help="main task for task_adapt")
-    ap.add_argument("--init", default=None, help="a bake_pork run folder to adapt from (adaptation settings)")
-    ap.add_argument("--init-success", type=float, default=0.0,
-                    help="start from the first evaluated policy of --init whose success reached this rate")
+    ap.add_argument("--init", default=None,
+                    help="what an adaptation starts from: a policy file (.npz, e.g. policies/*.npz) or a "
+                         "bake_pork run folder (then its snapshot is chosen by --init-success and --init-lane)")
+    ap.add_argument("--init-success", type=float, default=None,
+                    help="with a run folder: start from the snapshot whose unseen success is closest to this")
+    ap.add_argument("--init-lane", type=int, default=None,
+                    help="with a run folder of several seeds: the seed (lane) whose snapshot to start from")
+    ap.add_argument("--init-unchecked", action="store_true",
+                    help="start from the --init policy even if its algorithm or teacher differ from this "
+                         "run's or its success is 0 (SPEC 7b refuses both otherwise)")
     ap.add_argument("--eval-every", type=int, default=None, help="requests between evaluations")
     ap.add_argument("--eval-layouts", type=int, default=100, help="fixed unseen layouts per evaluation")
     ap.add_argument("--checkpoint-every", type=int, default=None,
@@ -111,7 +122,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--margin-over", choices=MARGIN_OVER, default=None,
                    help="competitors of a label in the imitation term: all other legal decisions, or the "
                         "ones the teacher would reject")
-    p.add_argument("--target-every", type=int, default=1000, help="updates between target-network copies")
+    p.add_argument("--rho-rule", choices=RHO_RULES, default="executions",
+                   help="what moves the performance teacher's rho: the learner's executions (SPEC 7b) or every "
+                        "popped instance (before 7b)")
+    p.add_argument("--level-rule", choices=LEVEL_RULES, default="tree",
+                   help="an utterance's level: the uttered task's distance to the root (SPEC 7b) or the stack "
+                        "depth (before 7b)")
+    p.add_argument("--target-every", type=int, default=None,
+                   help=f"updates between target-network copies (default: {DEFAULT_TARGET_EVERY})")
     g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr and PRESET_VALUES: the preset's, see above)")
     for name, flag in VALUE_FLAGS.items():
         g.add_argument(f"--{flag}", dest=name, type=float, default=None)
@@ -149,8 +167,10 @@ def build(args) -> tuple[Config, Values, dict]:
         raise RunError(f"--setting {setting} needs --init, a bake_pork run folder to adapt from")
     if setting == "scratch" and args.init:
         raise RunError("--init is only for the adaptation settings (env_adapt, task_adapt)")
-    if not 0.0 <= args.init_success <= 1.0:
-        raise RunError("--init-success must lie in [0, 1]")
+    if args.init_success is not None and not 0.0 < args.init_success <= 1.0:
+        raise RunError(f"--init-success must lie in (0, 1] (the unseen success to match), got {args.init_success}")
+    if not args.init and (args.init_success is not None or args.init_lane is not None or args.init_unchecked):
+        raise RunError("--init-success, --init-lane and --init-unchecked choose the --init policy; pass --init")
     teacher = args.teacher or ("top_down" if setting == "scratch" else "performance")
     budget = DEFAULT_BUDGET[setting] if args.budget is None else args.budget
     eval_every = args.eval_every or min(DEFAULT_EVAL_EVERY[setting], max(budget // 10, 1))
@@ -165,9 +185,10 @@ def build(args) -> tuple[Config, Values, dict]:
                         imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
                         beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
                         td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
-                        target_every=args.target_every, update_unit=args.update_unit,
+                        target_every=args.target_every or DEFAULT_TARGET_EVERY[setting], update_unit=args.update_unit,
                         margin_over=args.margin_over, success_head=args.success_head,
-                        exec_cap_scale=args.exec_cap_scale, kernels=args.kernels, devices=args.devices)
+                        exec_cap_scale=args.exec_cap_scale, kernels=args.kernels, devices=args.devices,
+                        rho_rule=args.rho_rule, level_rule=args.level_rule)
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None
@@ -186,7 +207,8 @@ def build(args) -> tuple[Config, Values, dict]:
         raise RunError("--checkpoint-every must be positive")
     out = args.out or os.path.join("runs", f"{setting}-{args.algo}-{teacher}")
     return config, values, {"setting": setting, "out": out, "checkpoint_every": ckpt_every, "key": args.key,
-                            "init": args.init, "init_success": args.init_success}
+                            "init": args.init, "init_success": args.init_success, "init_lane": args.init_lane,
+                            "init_unchecked": args.init_unchecked}
 
 
 def versions() -> dict:
@@ -198,64 +220,6 @@ def versions() -> dict:
         except metadata.PackageNotFoundError:
             out[pkg] = None
     return out
-
-
-# --- adaptation: the pre-trained policy ----------------------------------------------------------
-
-def save_policy_snapshot(out: str, run: TR.Run, lane: int, requests: int, success: float):
-    """Parameters, target, known set and rho of one lane at an evaluation point."""
-    folder = os.path.join(out, "checkpoints", "evals")
-    os.makedirs(folder, exist_ok=True)
-    pick = lambda x: np.asarray(x[lane])  # noqa: E731
-    flat, _ = jax.tree_util.tree_flatten_with_path(run.learner.params)
-    arrays = {"known": pick(run.learner.proto.known), "rho": pick(run.learner.proto.rho)}
-    for path, leaf in flat:
-        arrays["params/" + jax.tree_util.keystr(path)] = np.asarray(leaf[lane])
-    name = f"r{requests:012d}_lane{lane}.npz"
-    np.savez(os.path.join(folder, name), **arrays)
-    index = os.path.join(folder, "index.jsonl")
-    with open(index, "a") as f:
-        f.write(json.dumps({"file": name, "lane": lane, "requests": requests, "eval_success": success}) + "\n")
-
-
-def pick_init(folder: str, min_success: float) -> tuple[str, dict]:
-    """The first evaluated policy (fewest requests) of a run folder whose success >= min_success."""
-    index = os.path.join(folder, "checkpoints", "evals", "index.jsonl")
-    if not os.path.exists(index):
-        raise RunError(f"--init {folder!r} has no evaluated policies (expected {index})")
-    try:
-        with open(index) as f:
-            entries = [json.loads(line) for line in f if line.strip()]
-        ok = sorted((e for e in entries if e["eval_success"] >= min_success), key=lambda e: (e["requests"], e["lane"]))
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise RunError(f"--init {folder!r}: unreadable {index} ({type(e).__name__}: {e})") from None
-    if not ok:
-        best = max((e["eval_success"] for e in entries), default=float("nan"))
-        raise RunError(f"no evaluated policy of {folder!r} reached success {min_success} (best {best})")
-    return os.path.join(folder, "checkpoints", "evals", ok[0]["file"]), ok[0]
-
-
-def load_init(run: TR.Run, path: str):
-    """Start every lane of ``run`` from the policy snapshot at ``path`` (params, target, known
-    set and the performance teacher's rho)."""
-    try:
-        with np.load(path) as f:
-            data = dict(f)
-    except (OSError, ValueError) as e:
-        raise RunError(f"cannot read the --init policy {path!r}: {e}") from None
-    flat, treedef = jax.tree_util.tree_flatten_with_path(run.learner.params)
-    leaves = []
-    for p, leaf in flat:
-        k = "params/" + jax.tree_util.keystr(p)
-        if k not in data or data[k].shape != leaf.shape[1:]:
-            raise RunError(f"the --init policy {path!r} does not fit this network ({k})")
-        leaves.append(jnp.broadcast_to(jnp.asarray(data[k]), leaf.shape))
-    params = jax.tree_util.tree_unflatten(treedef, leaves)
-    known = jnp.broadcast_to(jnp.asarray(data["known"]), run.learner.proto.known.shape)
-    rho = jnp.broadcast_to(jnp.asarray(data["rho"], jnp.float32), run.learner.proto.rho.shape)
-    lr = run.learner
-    run.learner = run.trainer.place(lr.replace(params=params, target=jax.tree.map(jnp.copy, params),
-                                               proto=lr.proto.replace(known=known, rho=rho)))
 
 
 # --- outputs ------------------------------------------------------------------------------------
@@ -289,11 +253,17 @@ def summary(run: TR.Run, compile_s: float) -> dict:
     total_req = float(np.asarray(run.learner.proto.requests).sum())
     stat = lambda xs: {"mean": float(np.mean(xs)), "std": float(np.std(xs)), "min": float(np.min(xs)),  # noqa: E731
                        "max": float(np.max(xs)), "per_seed": [float(x) for x in xs]} if xs else None
-    return {"final_success": stat(final), "best_success": stat(best), "requests_to_50": reach(0.5),
+    updates = np.asarray(run.learner.updates).astype(int)
+    return {"final_success": stat(final), "best_success": stat(best),
+            # success at request 0: for an adaptation run, how well its start transfers
+            "start_success": stat([p[0]["eval_success"] for p in per if p and p[0]["requests"] == 0]),
+            "requests_to_50": reach(0.5),
             "requests_to_70": reach(0.7), "compile_s": compile_s, "run_s": wall,
             "requests_per_s": total_req / wall if wall > 0 else None,
             "micro_steps_per_s": float(run.counters["tot_stats"][:, 8].sum()) / wall if wall > 0 else None,
-            "updates": run.counters["updates"], "requests": np.asarray(run.learner.proto.requests).tolist()}
+            "updates": run.counters["updates"], "updates_per_seed": updates.tolist(),
+            "target_copies_per_seed": (updates // run.config.target_every).tolist(),
+            "requests": np.asarray(run.learner.proto.requests).tolist()}
 
 
 def plot(out: str, rows: list[dict], title: str):
@@ -371,8 +341,10 @@ def _main(args) -> int:
         if not exists:
             raise RunError(f"--resume: {out!r} holds no run (no config.json)")
         saved = json.load(open(os.path.join(out, "config.json")))
-        if saved["config"] != json.loads(json.dumps(CK.config_dict(config))):
-            raise RunError(f"--resume: the arguments differ from the run in {out!r}; "
+        diff = CK.config_differences(saved["config"], config)
+        if diff:
+            said = "; ".join(f"{k} {a!r} there, {b!r} here" for k, (a, b) in list(diff.items())[:4])
+            raise RunError(f"--resume: the arguments differ from the run in {out!r} ({said}); "
                            "resume with the same arguments (see its config.json)")
         if not CK.steps(ckdir):
             raise RunError(f"--resume: no checkpoint in {ckdir!r}")
@@ -385,7 +357,11 @@ def _main(args) -> int:
         raise RunError(f"--out {out!r}: {first!r} is a file, not a folder")
     init_path = init_info = None
     if opts["init"] and not args.resume:  # before building (compiling) anything
-        init_path, init_info = pick_init(opts["init"], opts["init_success"])
+        try:
+            init_path, init_info = SN.choose(opts["init"], config, opts["init_success"], opts["init_lane"],
+                                             opts["init_unchecked"])
+        except SN.SnapshotError as e:
+            raise RunError(str(e)) from None
     key = jax.random.PRNGKey(opts["key"])
     run = TR.Run(config, key, values)
     if args.resume:
@@ -399,13 +375,17 @@ def _main(args) -> int:
         print(f"resumed {out} at requests {run.requests().tolist()}", file=sys.stderr)
     else:
         if init_path:
-            load_init(run, init_path)
+            try:
+                run.learner = SN.load(run.learner, init_path, run.trainer.place)
+            except SN.SnapshotError as e:
+                raise RunError(str(e)) from None
         os.makedirs(out, exist_ok=True)
         with open(os.path.join(out, "config.json"), "w") as f:
             json.dump({"config": CK.config_dict(config),
                        "values": {k: float(getattr(values, k)) for k in VALUE_FLAGS},
                        "setting": opts["setting"], "key": opts["key"], "checkpoint_every": opts["checkpoint_every"],
-                       "init": opts["init"], "init_success": opts["init_success"], "init_policy": init_info,
+                       "init": opts["init"], "init_success": opts["init_success"], "init_lane": opts["init_lane"],
+                       "init_unchecked": opts["init_unchecked"], "init_policy": init_info,
                        "versions": versions(), "argv": sys.argv}, f, indent=2)
     t0 = time.perf_counter()
     n_rows = len(run.rows)
@@ -414,7 +394,7 @@ def _main(args) -> int:
     while not run.finished():
         run.step()
         for r in run.rows[n_rows:]:
-            save_policy_snapshot(out, run, r["lane"], r["requests"], r["eval_success"])
+            SN.save(out, run.learner, r["lane"], r["requests"], r["eval_success"])
         if len(run.rows) != n_rows:
             write_metrics(out, run.rows)
             n_rows = len(run.rows)

@@ -61,6 +61,7 @@ class Setup(NamedTuple):
     decision_cap: int
     exec_caps: np.ndarray  # int32 [19] primitive steps an execution of each task may take
     rho_floor: float
+    task_levels: np.ndarray | None  # int32 [19] level of each task (level_rule 'tree'), None: 'depth'
 
 
 class Pops(NamedTuple):
@@ -78,6 +79,7 @@ class Advance(NamedTuple):
     emission: Emission  # without the exec ids of executions started here (micro_step assigns them)
     pops: Pops
     started: jax.Array  # bool: the decision was [do], an execution began
+    cut: jax.Array  # bool: an execution ended here by a cap (its outcome's intention was unwound)
     episode_end: jax.Array  # bool
     taught: jax.Array  # int32 the task the teacher uttered (it enters the known set), or -1
 
@@ -94,7 +96,7 @@ class Protocol(NamedTuple):
     exec_caps: np.ndarray  # int [19] primitive steps an execution of each task may take
     init: Callable  # (key) -> ProtocolState
     legal: Callable  # (ProtocolState) -> bool [B, 30] before the gate
-    micro_step: Callable  # (ProtocolState, u [B], gate [B], key, Values) -> (ProtocolState, Emission)
+    micro_step: Callable  # (ProtocolState, u [B], gate [B], key, Values, limit=None) -> (ProtocolState, Emission)
     refresh_bank: Callable  # (ProtocolState, key) -> ProtocolState
     new_conversation: Callable  # (WorldState) -> Conversation
     legal_one: Callable  # (Conversation, known) -> bool [30] for one conversation, before the gate
@@ -187,9 +189,15 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     requests = c.requests + instructive + evaluative + rewards
     ep_cost = c.cost + cost
 
-    # utterance levels (talking only): [do] at its depth, a push where it lands, a primitive = I
-    level_of = lambda depth_index: 3 - jnp.minimum(depth_index, 3)  # noqa: E731  (0 = I .. 3 = IV)
-    lvl = jnp.where(u == DO, level_of(d - 1), jnp.where(u < T.N_TASKS, level_of(d), 0))
+    # utterance levels of the learner's own talking decisions (0 = I .. 3 = IV): level_rule
+    # 'tree', the uttered task's distance to the root ([do]: the task it executes); 'depth', [do]
+    # at its intention's stack index, a push at the index it lands on; a primitive is I
+    if setup.task_levels is not None:
+        of_task = jnp.asarray(setup.task_levels)
+        lvl = jnp.where(u == DO, of_task[top], jnp.where(u < T.N_TASKS, of_task[jnp.clip(u, 0, T.N_TASKS - 1)], 0))
+    else:
+        level_of = lambda depth_index: 3 - jnp.minimum(depth_index, 3)  # noqa: E731
+        lvl = jnp.where(u == DO, level_of(d - 1), jnp.where(u < T.N_TASKS, level_of(d), 0))
     uttered = talking & ok & (not algo.silent) & (u != DONE)
     levels = (jnp.arange(4) == lvl) & uttered
 
@@ -206,10 +214,10 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     emission = Emission(transition=out_t, exec=exec_rec, outcome=outcome, episode=episode,
                         levels=levels.astype(jnp.int32), instructive=instructive,
                         accepted=(ask & correct).astype(jnp.int32), evaluative=evaluative,
-                        rewards=rewards, cost=jnp.float32(cost))
+                        rewards=rewards, cost=jnp.float32(cost), stepped=jnp.int32(1))
     taught = jnp.where(ask & (u_star < T.N_TASKS), u_star, -1)
     return Advance(conv=c2, emission=emission, pops=Pops(stack_task, pop_mask, sat_all), started=is_do,
-                   episode_end=ep_end, taught=taught)
+                   cut=exec_end & unwind, episode_end=ep_end, taught=taught)
 
 
 def execution_end(setup: Setup, executing, exec_depth, exec_start, do_intention, depth, steps, episode_cap_hit):
@@ -246,7 +254,8 @@ def make(config: Config) -> Protocol:
     known0 = np.zeros(T.N_TASKS, bool)
     known0[[T.index(k) for k in config.known_tasks]] = True
     setup = Setup(algo=algo, teacher=config.teacher, main=main, t_star=t_star, episode_cap=episode_cap,
-                  decision_cap=decision_cap, exec_caps=exec_caps, rho_floor=config.rho_floor)
+                  decision_cap=decision_cap, exec_caps=exec_caps, rho_floor=config.rho_floor,
+                  task_levels=T.tree_levels(main) if config.level_rule == "tree" else None)
 
     def new_conversation(w: W.WorldState) -> Conversation:
         return CV.new(w, main, algo.silent)
@@ -269,10 +278,16 @@ def make(config: Config) -> Protocol:
     def legal(s: ProtocolState):
         return jax.vmap(legal_one, in_axes=(0, None))(s.conv, s.known)
 
-    def micro_step(s: ProtocolState, u, gate, key, values: Values):
+    def micro_step(s: ProtocolState, u, gate, key, values: Values, limit=None):
+        """One decision per conversation.  ``limit`` (int32, optional): the learner's request
+        budget; a conversation whose requests would take the total past it, and every
+        conversation once the total has reached it, stands still (its state kept, its emission
+        empty), so the total stops at the limit exactly."""
         keys = jax.random.split(key, config.n_worlds)
         a = jax.vmap(advance_one, in_axes=(0, 0, 0, 0, None, None, None, None))(s.conv, u, gate, keys, s.known, s.rho,
                                                                               values, s.beta)
+        if limit is not None:
+            a = _within(a, s, limit)
         conv, em, started, ep_end = a.conv, a.emission, a.started, a.episode_end
         # execution ids, unique per learner
         new_ids = s.next_exec_id + jnp.cumsum(started.astype(jnp.int32)) - 1
@@ -280,11 +295,20 @@ def make(config: Config) -> Protocol:
         em = em.replace(outcome=em.outcome.replace(exec_id=jnp.where(started, new_ids, em.outcome.exec_id)))
         # the teacher's utterances enter the known set
         known = s.known | jnp.any(a.taught[:, None] == jnp.arange(T.N_TASKS)[None, :], axis=0)
-        # rho: exponential average over every popped instance (simultaneous pops of one task are
-        # folded in as one step of weight 1 - (1 - rate)^n toward their mean)
-        hit = (a.pops.task[..., None] == jnp.arange(T.N_TASKS)) & a.pops.popped[..., None]  # [B, 8, 19]
-        n = hit.sum((0, 1)).astype(jnp.float32)
-        sat = (hit & a.pops.satisfied[..., None]).sum((0, 1)).astype(jnp.float32)
+        # rho: exponential average over the ended executions of each task (rho_rule
+        # 'executions': score 1 when the executed intention was satisfied and no cap cut it) or
+        # over every popped instance ('pops'); simultaneous ones of one task are folded in as one
+        # step of weight 1 - (1 - rate)^n toward their mean
+        if config.rho_rule == "executions":
+            out = em.outcome
+            hit = (out.intention[:, None] == jnp.arange(T.N_TASKS)) & out.valid[:, None]  # [B, 19]
+            won = (out.score > 0) & ~a.cut
+            n = hit.sum(0).astype(jnp.float32)
+            sat = (hit & won[:, None]).sum(0).astype(jnp.float32)
+        else:
+            hit = (a.pops.task[..., None] == jnp.arange(T.N_TASKS)) & a.pops.popped[..., None]  # [B, 8, 19]
+            n = hit.sum((0, 1)).astype(jnp.float32)
+            sat = (hit & a.pops.satisfied[..., None]).sum((0, 1)).astype(jnp.float32)
         keep = (1.0 - config.rho_rate) ** n
         rho = jnp.where(n > 0, keep * s.rho + (1 - keep) * sat / jnp.maximum(n, 1), s.rho)
         # finished episodes restart on fresh layouts
@@ -306,6 +330,25 @@ def make(config: Config) -> Protocol:
                     exec_cap=exec_cap, exec_caps=exec_caps, init=jax.jit(init), legal=legal, micro_step=micro_step,
                     refresh_bank=refresh_bank, new_conversation=new_conversation, legal_one=legal_one,
                     advance=advance_one)
+
+
+def _within(a: Advance, s: ProtocolState, limit) -> Advance:
+    """``a`` with the conversations that would take the learner past ``limit`` requests held
+    still: in world order, a conversation goes ahead while the requests of those before it and
+    its own keep the total within the limit, and none goes once the total has reached it."""
+    em = a.emission
+    mine = em.instructive + em.evaluative + em.rewards  # [B]
+    go = (s.requests < limit) & (s.requests + jnp.cumsum(mine) <= limit)
+    nothing = jnp.zeros_like(go)
+    em = em.replace(
+        transition=em.transition.replace(valid=em.transition.valid & go),
+        exec=em.exec.replace(valid=em.exec.valid & go), outcome=em.outcome.replace(valid=em.outcome.valid & go),
+        episode=em.episode.replace(valid=em.episode.valid & go), levels=em.levels * go[:, None],
+        instructive=em.instructive * go, accepted=em.accepted * go, evaluative=em.evaluative * go,
+        rewards=em.rewards * go, cost=jnp.where(go, em.cost, 0.0), stepped=em.stepped * go)
+    return a._replace(conv=trees.where(go, a.conv, s.conv), emission=em,
+                      pops=a.pops._replace(popped=a.pops.popped & go[:, None]), started=a.started & go,
+                      cut=a.cut & go, episode_end=a.episode_end & go, taught=jnp.where(go, a.taught, -1))
 
 
 # --- Driving the protocol with a policy ---------------------------------------------------------

@@ -94,6 +94,7 @@ class Emission:
     evaluative: jax.Array  # int32 evaluative requests this step
     rewards: jax.Array  # int32 frl reward requests this step
     cost: jax.Array  # float32 cost incurred this step
+    stepped: jax.Array  # int32 1 where the conversation took its decision (0: held at the request limit)
 
 
 def empty_transition() -> Transition:

@@ -79,6 +79,28 @@ def subtree(task) -> tuple[int, ...]:
     return tuple(out)
 
 
+def tree_distance(main) -> np.ndarray:
+    """int32 [19]: each task's distance to the root of ``main``'s task tree (0 for ``main``, the
+    shortest path where a task appears more than once), -1 for tasks outside the tree."""
+    dist = np.full(N_TASKS, -1, np.int32)
+    frontier, d = [resolve(main)], 0
+    while frontier:
+        nxt = []
+        for t in frontier:
+            if dist[t] < 0:
+                dist[t] = d
+                nxt += [int(c) for c in CHILDREN[t] if c >= 0]
+        frontier, d = nxt, d + 1
+    return dist
+
+
+def tree_levels(main) -> np.ndarray:
+    """int32 [19]: the utterance level of each task under ``main`` (SPEC 7b), 0 = I .. 3 = IV:
+    distance 0 is IV, 1 III, 2 II; 3 or more and tasks outside the tree I."""
+    dist = tree_distance(main)
+    return np.where(dist >= 0, 3 - np.minimum(dist, 3), 0).astype(np.int32)
+
+
 def chain_walk(inventory, task: int) -> tuple[list[int], int]:
     """NumPy version of the valid-chain walk (SPEC 3): (chain of task ids, deepest task).
 

@@ -279,9 +279,10 @@ def _build(config: Config, lanes: int) -> Trainer:
         spec = jax.sharding.PartitionSpec(DV.LANE)
         return jax.shard_map(fn, mesh=layout.mesh, in_specs=(spec,) * n_args, out_specs=spec, check_vma=False)
 
-    def act(learner: Learner, values: Values, eps_frl, beta, active):
+    def act(learner: Learner, values: Values, eps_frl, beta, active, limit):
         """``eps_frl`` [L, 1]: frl's exploration rate; ``beta`` [L]: the follow-the-teacher
-        probability for this chunk."""
+        probability for this chunk; ``limit`` int32 [L]: each lane's request budget (its
+        conversations stand still once it is reached, so a lane ends at its budget exactly)."""
         keys = jax.vmap(lambda k: jax.random.split(k, 3))(learner.key)  # [L, 3, 2]
         next_key, k_roll, k_bank = keys[:, 0], keys[:, 1], keys[:, 2]
 
@@ -297,7 +298,7 @@ def _build(config: Config, lanes: int) -> Trainer:
                 eps = jnp.where(conv.executing, values.eps_exec[:, None], values.eps_talk[:, None])
             ks = jax.vmap(jax.random.split)(k)
             u, gate = jax.vmap(functools.partial(choose, gated=algo.gated))(q, logit, legal, values, eps, ks[:, 0])
-            ps, em = jax.vmap(proto.micro_step)(ps, u, gate, ks[:, 1], values)
+            ps, em = jax.vmap(proto.micro_step)(ps, u, gate, ks[:, 1], values, limit)
             return ps, em
 
         step_keys = jax.vmap(lambda k: jax.random.split(k, chunk))(k_roll).transpose(1, 0, 2)  # [chunk, L, 2]
@@ -317,7 +318,7 @@ def _build(config: Config, lanes: int) -> Trainer:
             f32(ev).sum((1, 2)), f32(ev & ep.success).sum((1, 2)), jnp.where(ev, f32(ep.requests), 0).sum((1, 2)),
             jnp.where(ev, ep.cost, 0).sum((1, 2)), jnp.where(ev, f32(ep.steps), 0).sum((1, 2)),
             f32(em.instructive + em.evaluative + em.rewards).sum((1, 2)), f32(em.instructive).sum((1, 2)),
-            f32(em.evaluative).sum((1, 2)), jnp.full(nl, chunk * n_worlds, jnp.float32),
+            f32(em.evaluative).sum((1, 2)), f32(em.stepped).sum((1, 2)),
             f32(em.accepted).sum((1, 2))], axis=1)
         stats = jnp.where(active[:, None], stats, 0.0)  # a lane past its budget adds nothing
         levels = jnp.where(active[:, None], em.levels.sum((1, 2)), 0)
@@ -326,7 +327,7 @@ def _build(config: Config, lanes: int) -> Trainer:
         execs = jnp.stack([ended.sum((1, 2)), (ended * oc.score[..., None]).sum((1, 2))], axis=1)  # [L, 2, tasks]
         return learner.replace(proto=ps, replay=replay, key=next_key), (stats, levels, execs)
 
-    act = jax.jit(on_mesh(act, 5), donate_argnums=(0,))
+    act = jax.jit(on_mesh(act, 6), donate_argnums=(0,))
     lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over)
     # kernels='fast' also leaves out arithmetic whose result no loss term reads, where a batch's
     # kinds sit at known places (fixed batch_shares: transitions, then executions, then outcomes,
@@ -520,7 +521,8 @@ class Run:
         """One chunk of acting in every active lane; adds its statistics to the counters and
         returns them (float [L, STAT_NAMES])."""
         self.learner, (stats, levels, execs) = self.trainer.act(
-            self.learner, self.values, self.frl_eps()[:, None], jnp.asarray(self.beta()), jnp.asarray(self.active()))
+            self.learner, self.values, self.frl_eps()[:, None], jnp.asarray(self.beta()), jnp.asarray(self.active()),
+            jnp.full(self.lanes, self.config.budget, jnp.int32))
         stats = np.asarray(stats)
         self.counters["acc_stats"] += stats
         self.counters["tot_stats"] += stats

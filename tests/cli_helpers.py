@@ -31,7 +31,7 @@ def check_outputs(out, budget):
         reader = csv.DictReader(f)
         assert tuple(reader.fieldnames) == EX.METRIC_COLUMNS
         rows = list(reader)
-    assert rows and float(rows[0]["requests"]) == 0 and float(rows[-1]["requests"]) >= budget
+    assert rows and float(rows[0]["requests"]) == 0 and float(rows[-1]["requests"]) == budget  # exactly: SPEC 7b
     summ = json.load(open(os.path.join(out, "summary.json")))
     assert 0.0 <= summ["final_success"]["mean"] <= 1.0 and summ["compile_s"] > 0
     cfg = json.load(open(os.path.join(out, "config.json")))

@@ -45,86 +45,10 @@ B_FREQ = 4000  # conversations per frequency test
 Z = 4.5  # tolerance of a frequency, in standard errors
 
 
-# --- hand-built worlds and states ----------------------------------------------------------------
-
-def _world(objects, agent, inventory=None, task="bake_pork") -> W.WorldState:
-    """A 10x10 world: wall ring, empty interior, ``objects`` {(row, col): name}, the agent at
-    ``agent``, ``inventory`` {item: count}."""
-    cells = np.full((R.SIZE, R.SIZE), R.BLOCK, np.uint8)
-    cells[1:-1, 1:-1] = R.EMPTY
-    for (r, c), name in objects.items():
-        cells[r, c] = R.OBJECT_ID[name]
-    inv = np.zeros(R.N_ITEMS, np.uint8)
-    for item, k in (inventory or {}).items():
-        inv[R.ITEM_ID[item]] = k
-    return W.WorldState(cells=jnp.asarray(cells), agent=jnp.asarray(agent, jnp.int32), inventory=jnp.asarray(inv),
-                        task=jnp.int32(N(task)), steps=jnp.int32(0))
-
-
-# One stone, reached from the agent at (5, 3) by going UP twice (every other first move is longer).
-PORK_OBJECTS = {(1, 1): "tree", (3, 3): "stone", (2, 6): "grass", (6, 7): "pig", (7, 2): "coal",
-                (8, 1): "lumbershop", (8, 8): "workspace", (1, 8): "furnace"}
-
-
-def _pork_world(**kw):
-    return _world(PORK_OBJECTS, (5, 3), **kw)
-
-
-def _tree_world():
-    """The agent stands on a tree."""
-    return _world(PORK_OBJECTS, (1, 1))
-
-
-def _stack(worlds):
-    return jax.tree.map(lambda *x: jnp.stack(x), *worlds)
-
-
-def _broadcast(w, n):
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), w)
-
-
-def _known_mask(names):
-    m = np.zeros(T.N_TASKS, bool)
-    m[[N(k) for k in names]] = True
-    return jnp.asarray(m)
-
-
-def _state(proto, worlds, rho=None, known=None, stack=None) -> P.ProtocolState:
-    """A fresh ProtocolState over batched ``worlds`` [n_worlds]; ``stack``: optional list of
-    (task id, product count at push) replacing the initial stack [main task]."""
-    conv = jax.vmap(proto.new_conversation)(worlds)
-    if stack is not None:
-        tasks = np.full(P.DEPTH, -1, np.int32)
-        bases = np.zeros(P.DEPTH, np.int32)
-        for i, (t, b) in enumerate(stack):
-            tasks[i], bases[i] = t, b
-        n = proto.config.n_worlds
-        conv = conv.replace(stack_task=jnp.asarray(np.tile(tasks, (n, 1))),
-                            stack_base=jnp.asarray(np.tile(bases, (n, 1))),
-                            depth=jnp.full(n, len(stack), jnp.int32))
-    return P.ProtocolState(
-        conv=conv,
-        known=_known_mask(proto.config.known_tasks) if known is None else known,
-        rho=jnp.zeros(T.N_TASKS, jnp.float32) if rho is None else jnp.asarray(rho, jnp.float32),
-        bank=_broadcast(jax.tree.map(lambda x: x[0], worlds), 2),
-        cursor=jnp.int32(0), next_exec_id=jnp.int32(0), requests=jnp.int32(0), episodes=jnp.int32(0),
-        beta=jnp.float32(proto.config.beta))
-
-
-_make_bank = jax.jit(W.make_bank, static_argnums=(3,))
-
-
-def _fresh_state(proto, key) -> P.ProtocolState:
-    """What ``proto.init(key)`` builds, from one shared jitted ``make_bank`` (calling ``init``
-    eagerly re-compiles the layout generator op by op for every new batch size: ~5-12 s)."""
-    cfg = proto.config
-    k_bank, k_start = jax.random.split(key)
-    start = _make_bank(k_start, cfg.task_id, cfg.layout_params, cfg.n_worlds)
-    bank = _make_bank(k_bank, cfg.task_id, cfg.layout_params, cfg.bank_size or 4 * cfg.n_worlds)
-    return P.ProtocolState(conv=jax.vmap(proto.new_conversation)(start), known=_known_mask(cfg.known_tasks),
-                           rho=jnp.zeros(T.N_TASKS, jnp.float32), bank=bank, cursor=jnp.int32(0),
-                           next_exec_id=jnp.int32(0), requests=jnp.int32(0), episodes=jnp.int32(0),
-                           beta=jnp.float32(cfg.beta))
+from hand_built import PORK_OBJECTS  # noqa: E402,F401
+from hand_built import broadcast as _broadcast, fresh_state as _fresh_state, known_mask as _known_mask  # noqa: E402
+from hand_built import pork_world as _pork_world, stack as _stack, state as _state, tree_world as _tree_world  # noqa: E402
+from hand_built import world as _world  # noqa: E402,F401
 
 
 @functools.lru_cache(maxsize=None)
@@ -136,7 +60,10 @@ def _stepper(cfg: Config):
 def _freq_proto(teacher, algo="ceil"):
     # exec_cap=2 only matters inside executions (the rho tests share the performance one); beta=0:
     # the scripted decisions are applied as they are (Algorithm 1), wrong ones included
-    return _stepper(Config(algo=algo, teacher=teacher, n_worlds=B_FREQ, bank_size=2, exec_cap=2, beta=0.0))
+    # rho_rule='pops': section 2 checks the rule of SPEC 5 before 7b (tests/test_protocol_signals.py
+    # checks the executions rule); the answers of section 1 do not depend on it
+    return _stepper(Config(algo=algo, teacher=teacher, n_worlds=B_FREQ, bank_size=2, exec_cap=2, beta=0.0,
+                           rho_rule="pops"))
 
 
 def _full(x, n=B_FREQ, dtype=jnp.int32):
@@ -457,7 +384,7 @@ def _driver(proto, policy):
         base = jnp.take_along_axis(c.stack_base, (c.depth - 1)[:, None], 1)[:, 0]
         chain, length, a_star, sat = jax.vmap(O.valid_chain)(c.world, top, base)  # the oracle's view
         seen = dict(u=u, gate=gate, legal=pre & ((jnp.arange(ND) != DO)[None, :] | gate[:, None]), top=top,
-                    executing=c.executing, agent=c.world.agent, inventory=c.world.inventory,
+                    executing=c.executing, depth=c.depth, exec_depth=c.exec_depth, agent=c.world.agent, inventory=c.world.inventory,
                     chain=chain, length=length, a_star=a_star, sat=sat)
         s2, em = proto.micro_step(s, u, gate, k_step, values)
         c2 = s2.conv
@@ -475,7 +402,10 @@ def _driver(proto, policy):
 # bank_size = n_worlds: one compiled layout bank for every case (the bank wraps; layouts repeat)
 _W = dict(n_worlds=128, bank_size=128)
 RANDOM_CASES = {  # (config, policy, whether some episodes must succeed)
-    "ceil": (Config(algo="ceil", teacher="language", beta=0.0, episode_cap=60, exec_cap=15, **_W), POL.random_policy(), False),
+    # ceil keeps the rules of before SPEC 7b (rho from every pop, levels by stack depth); the
+    # others the default ones (rho from executions, levels by tree distance)
+    "ceil": (Config(algo="ceil", teacher="language", beta=0.0, episode_cap=60, exec_cap=15, rho_rule="pops",
+                    level_rule="depth", **_W), POL.random_policy(), False),
     "ahil": (Config(algo="ahil", teacher="performance", beta=1.0, episode_cap=60, **_W),
              _mixed(POL.oracle_talker(), 0.5), False),
     "hil": (Config(algo="hil", teacher="top_down", beta=0.0, **_W), POL.random_policy(), False),  # default caps
@@ -712,19 +642,46 @@ def test_random_legal_policy_keeps_every_invariant(name):
     if silent:
         assert not lv.any()
     else:
-        # SPEC 2: [do] acts at its depth index d-1, a push lands on index d, a primitive is level I
-        depth_before = np.concatenate([np.ones((1, B), int), after["depth"][:-1]], 0)
-        at = np.where(u == DO, depth_before - 1, np.where(u < T.N_TASKS, depth_before, 3))
+        if cfg.level_rule == "depth":  # [do] acts at its depth index d-1, a push lands on index d
+            at = np.where(u == DO, seen["depth"] - 1, np.where(u < T.N_TASKS, seen["depth"], 3))
+            level = 3 - np.minimum(at, 3)
+        else:  # SPEC 7b: the uttered task's level in the bake_pork tree, written out by hand
+            by_hand = np.zeros(T.N_TASKS, int)
+            by_hand[[BAKE_PORK, GET_COAL, N("hit_pig"), MAKE_STONE_PICKAXE, N("make_arrow"), N("make_bow")]] = \
+                [3, 2, 2, 1, 1, 1]
+            level = np.where(u == DO, by_hand[seen["top"]], np.where(u < T.N_TASKS, by_hand[np.minimum(u, 18)], 0))
         expect = np.zeros((L, B, 4), bool)
-        expect[np.arange(L)[:, None], np.arange(B)[None, :], 3 - np.minimum(at, 3)] = True
+        expect[np.arange(L)[:, None], np.arange(B)[None, :], level] = True
         expect &= (talking & (u != DONE))[..., None]
         np.testing.assert_array_equal(lv.astype(bool), expect)
-        if not algo.gated:
+        if not algo.gated and cfg.level_rule == "depth":
             assert not lv[..., 3].any()  # never level IV without [do]
+        if not algo.gated and cfg.level_rule == "tree":  # IV without [do]: a push of the main task
+            np.testing.assert_array_equal(lv[..., 3].astype(bool), talking & (u == BAKE_PORK))
     assert np.all(np.diff(after["known"].astype(int), axis=0) >= 0)
     assert np.all(np.isfinite(after["rho"])) and after["rho"].min() >= 0 and after["rho"].max() <= 1
-    if hier:
+    if hier and cfg.rho_rule == "pops":
         assert after["rho"][-1].max() > 0  # something was popped
+    elif cfg.rho_rule == "executions":
+        # rho replayed from the outcomes: each ended execution of task k moves rho_k toward its
+        # score, a cap that cut it (it did not end with the [done] of its own instance) a failure
+        out = em.outcome
+        own_done = (u == DONE) & (seen["depth"] == seen["exec_depth"])
+        won = (out.score > 0) & own_done
+        ref = np.zeros(T.N_TASKS)
+        for t in range(L):
+            for k in range(T.N_TASKS):
+                ended = out.valid[t] & (out.intention[t] == k)
+                n = ended.sum()
+                if n:
+                    keep = 0.99 ** n
+                    ref[k] = keep * ref[k] + (1 - keep) * (won[t] & ended).sum() / n
+            np.testing.assert_allclose(after["rho"][t], ref, atol=1e-5)
+        if algo.gated:
+            assert out.valid.any() and (won & out.valid).any(), "no execution ended, or none won (weak test)"
+        else:  # a learner that never executes keeps rho = 0 (its performance teacher is uniform)
+            assert not out.valid.any()
+            np.testing.assert_array_equal(after["rho"], 0.0)
 
 
 

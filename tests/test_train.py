@@ -45,9 +45,9 @@ def _finite_rows(rows):
 
 def _spy_act(tr, calls):
     """The trainer with its act recording (requests before the chunk, eps_frl) at each call."""
-    def act(learner, values, eps_frl, beta, active):
+    def act(learner, values, eps_frl, beta, active, limit):
         calls.append((np.asarray(learner.proto.requests).copy(), np.asarray(eps_frl).copy()))
-        return tr.act(learner, values, eps_frl, beta, active)
+        return tr.act(learner, values, eps_frl, beta, active, limit)
     return tr._replace(act=act)
 
 
@@ -56,7 +56,8 @@ def _greedy_share(cfg, tr, run, eps):
     decisions that are the greedy legal decision of the network at the recorded state."""
     learner = jax.tree.map(jnp.copy, run.learner)  # act donates its learner
     start = int(learner.replay.size[0, 0])
-    learner, _ = tr.act(learner, run.values, jnp.full((1, 1), eps, jnp.float32), jnp.zeros(1), jnp.ones(1, bool))
+    learner, _ = tr.act(learner, run.values, jnp.full((1, 1), eps, jnp.float32), jnp.zeros(1), jnp.ones(1, bool),
+                         jnp.full(1, 2 ** 31 - 1, jnp.int32))
     # a transition is written one micro-step late: the chunk's first records (one per world) are
     # the previous chunk's last decisions
     start += cfg.n_worlds
@@ -77,11 +78,11 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     # the SPEC's eps_do (0.03, not the default preset's 0.003), so that a run this short executes
     values = cfg.values(eps_do=0.03) if algo in ("ceil", "ahil") else None
     run = TR.Run(cfg, jax.random.PRNGKey(0), values, trainer=_spy_act(tr, calls)).run()
-    assert run.finished() and int(run.requests()[0]) >= cfg.budget
+    assert run.finished() and int(run.requests()[0]) == cfg.budget  # exactly (SPEC 7b)
     assert run.counters["updates"] > 0
     rows = run.rows
     assert [r["lane"] for r in rows] == [0] * len(rows) and len(rows) >= 2
-    assert rows[0]["requests"] == 0 and rows[-1]["requests"] >= cfg.budget
+    assert rows[0]["requests"] == 0 and rows[-1]["requests"] == cfg.budget
     _finite_rows(rows)
     for leaf in jax.tree.leaves(run.learner.params):
         assert np.isfinite(np.asarray(leaf)).all()

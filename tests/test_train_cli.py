@@ -43,19 +43,47 @@ def test_adaptation_settings_start_from_the_checkpoint(setting, task, pretrained
     out = str(tmp_path / setting)
     # env_adapt with 2 seeds: the program test_load_init_loads_parameters_known_set_and_rho reuses
     extra = ["--task", task] if task else ["--seeds", "2"]
-    assert run_cli("--setting", setting, *extra, "--init", pretrained, "--budget", "64", "--out", out) == 0
+    # the tiny pre-training is top_down and never succeeds: --init-unchecked, in so many words
+    assert run_cli("--setting", setting, *extra, "--init", pretrained, "--init-success", "0.5", "--init-unchecked",
+                   "--budget", "64", "--out", out) == 0
     rows, cfg = check_outputs(out, 64)
     assert cfg["config"]["teacher"] == "performance"  # the paper's adaptation teacher
     assert cfg["config"]["layout"] == ("shifted" if setting == "env_adapt" else "train")
     assert cfg["config"]["task"] == (task or "bake_pork")
-    assert cfg["init_policy"]["requests"] == 0  # --init-success 0: the first evaluated policy
+    assert cfg["config"]["target_every"] == EX.DEFAULT_TARGET_EVERY[setting] == 50
+    # every success is 0: the closest to 0.5 is a tie, broken by the fewest requests
+    assert cfg["init_policy"]["requests"] == 0 and cfg["init_policy"]["lane"] == 0
+    assert cfg["init_policy"]["algo"] == "ceil" and cfg["init_policy"]["teacher"] == "top_down"
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    assert summary["requests"] == [64] * len(summary["requests"])  # each lane stops at its budget exactly
+    assert summary["start_success"]["per_seed"] == [float(r["eval_success"]) for r in rows if r["requests"] == "0"]
+    assert len(summary["start_success"]["per_seed"]) == len(summary["requests"])
 
 
-def test_init_success_picks_the_first_policy_reaching_the_rate(pretrained, tmp_path):
-    with pytest.raises(EX.RunError, match="reached success 0.99"):
-        EX.pick_init(pretrained, 0.99)
-    path, info = EX.pick_init(pretrained, 0.0)
-    assert info["requests"] == 0 and os.path.exists(path)
+def _index(folder, entries):
+    evals = os.path.join(folder, "checkpoints", "evals")
+    os.makedirs(evals)
+    with open(os.path.join(evals, "index.jsonl"), "w") as f:
+        for lane, requests, success in entries:
+            f.write(json.dumps({"file": f"r{requests}_lane{lane}.npz", "lane": lane, "requests": requests,
+                                "eval_success": success}) + "\n")
+    return str(folder)
+
+
+def test_the_start_is_the_snapshot_closest_to_the_target_success(tmp_path):
+    from ceil_jax import snapshots as SN
+    one = _index(tmp_path / "one", [(0, 0, 0.0), (0, 100, 0.35), (0, 200, 0.62), (0, 300, 0.48), (0, 400, 0.8)])
+    # closest to 0.5 is 0.48 (at 300), not the first one above 0.5 (0.62 at 200)
+    assert SN.closest(one, 0.5)["requests"] == 300
+    assert SN.closest(one, 0.9)["requests"] == 400 and SN.closest(one, 0.6)["requests"] == 200
+    tie = _index(tmp_path / "tie", [(0, 0, 0.0), (0, 100, 0.4), (0, 200, 0.6), (0, 300, 0.4)])
+    assert SN.closest(tie, 0.5)["requests"] == 100  # equally close: the earlier one
+    two = _index(tmp_path / "two", [(0, 0, 0.0), (1, 0, 0.0), (0, 100, 0.3), (1, 100, 0.7), (0, 200, 0.52)])
+    with pytest.raises(SN.SnapshotError, match=r"lanes \[0, 1\]: name one with --init-lane"):
+        SN.closest(two, 0.5)
+    assert SN.closest(two, 0.5, lane=0)["requests"] == 200 and SN.closest(two, 0.5, lane=1)["requests"] == 100
+    with pytest.raises(SN.SnapshotError, match="--init-lane 2"):
+        SN.closest(two, 0.5, lane=2)
 
 
 def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, monkeypatch):
@@ -115,8 +143,23 @@ def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys)
     assert "needs --init" in capsys.readouterr().err
     assert run_cli("--setting", "task_adapt", "--init", pretrained, "--out", str(tmp_path / "t")) == 2
     assert "needs --task" in capsys.readouterr().err
-    assert run_cli("--setting", "env_adapt", "--init", str(tmp_path / "nothing"), "--out", str(tmp_path / "e2")) == 2
+    assert run_cli("--setting", "env_adapt", "--init", str(tmp_path / "nothing"), "--init-success", "0.5",
+                   "--out", str(tmp_path / "e2")) == 2
     assert "no evaluated policies" in capsys.readouterr().err
+    # SPEC 7b: a run folder needs a target success; a start of another algorithm or teacher, or
+    # one that never succeeded, is refused unless --init-unchecked says so
+    for extra, words in [((), "choose its snapshot with --init-success"),
+                         (("--init-success", "0"), "must lie in (0, 1]"),
+                         (("--init-success", "0.5", "--teacher", "top_down", "--algo", "hil"),
+                          "the --init policy is algo 'ceil', this run is 'hil'"),
+                         (("--init-success", "0.5"), "the --init policy is teacher 'top_down', this run is 'performance'"),
+                         (("--init-success", "0.5", "--teacher", "top_down"), "unseen success 0.0: an untrained start")]:
+        assert run_cli("--setting", "env_adapt", "--init", pretrained, *extra, "--out", str(tmp_path / "e3")) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1, err
+        assert not os.path.exists(tmp_path / "e3")
+    assert run_cli("--init-lane", "0", "--out", str(tmp_path / "e4")) == 2
+    assert "pass --init" in capsys.readouterr().err
     # unknown choices: argparse exits 2 naming the choices
     with pytest.raises(SystemExit) as e:
         run_cli("--algo", "dqn")
@@ -259,7 +302,8 @@ def test_load_init_loads_parameters_known_set_and_rho(pretrained):
     data["rho"] = np.linspace(0.1, 0.9, data["rho"].shape[0]).astype(np.float32)
     path = os.path.join(str(os.path.dirname(pretrained)), "edited_snapshot.npz")
     np.savez(path, **data)
-    EX.load_init(run, path)
+    from ceil_jax import snapshots as SN
+    run.learner = SN.load(run.learner, path, run.trainer.place)
     flat, _ = jax.tree_util.tree_flatten_with_path(run.learner.params)
     differs = 0
     for (p, leaf), old in zip(flat, jax.tree.leaves(fresh)):
@@ -425,3 +469,53 @@ def test_known_bad_cli_input(argv, cli_folders):
     argv = [str(paths[a]) if a in paths else a for a in argv]
     rc, _ = cli_outcome(argv)
     assert rc == 2
+
+
+def test_a_policy_file_is_exported_checked_and_adapted_from(pretrained, tmp_path, capsys):
+    """export_policy writes one snapshot with its meta and sha256; --init takes the file (its
+    algorithm and teacher checked like a run folder's); an edited file is refused."""
+    import numpy as np
+
+    from ceil_jax import snapshots as SN
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    import export_policy
+    dest = str(tmp_path / "policies" / "ceil.npz")
+    assert export_policy.main([pretrained, "--success", "0.5", "--out", dest]) == 0
+    meta = json.loads(capsys.readouterr().out)
+    assert meta["algo"] == "ceil" and meta["teacher"] == "top_down" and meta["lane"] == 0
+    arrays, read_meta = SN.read(dest)
+    assert read_meta == {k: v for k, v in meta.items() if k != "file"}
+    snap = dict(np.load(os.path.join(pretrained, "checkpoints", "evals", SN.closest(pretrained, 0.5)["file"])))
+    assert sorted(arrays) == sorted(snap)
+    for k in snap:
+        np.testing.assert_array_equal(arrays[k], snap[k])
+    # a policy file is refused like a run folder's snapshot: teacher differs, success 0
+    out = str(tmp_path / "adapt")
+    assert run_cli("--setting", "env_adapt", "--init", dest, "--out", out) == 2
+    assert "teacher 'top_down', this run is 'performance'" in capsys.readouterr().err
+    assert run_cli("--setting", "env_adapt", "--init", dest, "--init-success", "0.5", "--out", out) == 2
+    assert "one policy file" in capsys.readouterr().err
+    assert run_cli("--setting", "env_adapt", "--seeds", "2", "--init", dest, "--init-unchecked", "--budget", "64",
+                   "--out", out) == 0
+    cfg = json.load(open(os.path.join(out, "config.json")))
+    assert cfg["init_policy"]["file"] == os.path.abspath(dest) and cfg["init_policy"]["source"] == "scratch-ceil"
+    # one changed number and the file no longer matches its sha256
+    data = dict(np.load(dest))
+    data["rho"] = data["rho"] + np.float32(0.5)
+    np.savez(dest, **data)
+    with pytest.raises(SN.SnapshotError, match="does not match its sha256"):
+        SN.read(dest)
+
+
+def test_a_run_written_before_a_field_existed_resumes_with_the_value_it_ran_with():
+    """config.json of runs from before SPEC 7b has no rho_rule or level_rule: they ran with the
+    rules now called 'pops' and 'depth', so only those arguments resume them."""
+    from ceil_jax import Config
+    old = CK.config_dict(Config(algo="hil", rho_rule="pops", level_rule="depth"))
+    del old["rho_rule"], old["level_rule"]
+    old = json.loads(json.dumps(old))
+    assert CK.config_differences(old, Config(algo="hil", rho_rule="pops", level_rule="depth")) == {}
+    assert CK.config_differences(old, Config(algo="hil")) == {"level_rule": ("depth", "tree"),
+                                                              "rho_rule": ("pops", "executions")}
+    diff = CK.config_differences(old, Config(algo="ceil", rho_rule="pops", level_rule="depth"))
+    assert diff["algo"] == ("hil", "ceil") and "rho_rule" not in diff and "level_rule" not in diff

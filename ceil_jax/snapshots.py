@@ -1,0 +1,186 @@
+"""Policy snapshots and policy files: what an adaptation run starts from (SPEC 7, 7b).
+
+A run folder keeps a light snapshot of every lane at every evaluation point in
+``checkpoints/evals/`` (``r<requests>_lane<lane>.npz``: the lane's parameters, known set and the
+performance teacher's rho; ``index.jsonl``: one line per snapshot with its unseen success).
+
+A **policy file** is one snapshot made portable: the same arrays plus ``meta`` (a JSON string:
+the algorithm, teacher, preset and network fields it was trained with, where it came from, its
+unseen success and requests) and ``sha256`` (of the arrays and meta), checked when it is read.
+
+SPEC 7b's rules for the start of an adaptation, applied by ``choose``:
+  * from a run folder, the snapshot of a named lane whose unseen success is closest to a stated
+    target (ties: the earlier one), never the first one above a threshold;
+  * a start whose success is 0 is refused (an untrained policy is no pre-training);
+  * its algorithm and teacher must be the adapting run's, and its network the adapting run's.
+``unchecked=True`` (``--init-unchecked``) waives the first two checks, in so many words.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import Config
+
+FOLDER = os.path.join("checkpoints", "evals")
+INDEX = "index.jsonl"
+# the Config fields a policy's parameters depend on (they must match to load them)
+NETWORK_FIELDS = ("intention_input", "norm")
+MATCHED_FIELDS = ("algo", "teacher")
+
+
+class SnapshotError(ValueError):
+    """A snapshot or policy file that cannot be used as asked; the message is one line."""
+
+
+def save(out: str, learner, lane: int, requests: int, success: float):
+    """Append lane ``lane`` of ``learner`` (params, known set, rho) to the snapshots of run folder
+    ``out``, with its unseen success."""
+    folder = os.path.join(out, FOLDER)
+    os.makedirs(folder, exist_ok=True)
+    name = f"r{requests:012d}_lane{lane}.npz"
+    np.savez(os.path.join(folder, name), **arrays_of(learner, lane))
+    with open(os.path.join(folder, INDEX), "a") as f:
+        f.write(json.dumps({"file": name, "lane": lane, "requests": requests, "eval_success": success}) + "\n")
+
+
+def arrays_of(learner, lane: int) -> dict:
+    """{'known', 'rho', 'params/<path>'...} of one lane, as numpy arrays."""
+    pick = lambda x: np.asarray(x[lane])  # noqa: E731
+    arrays = {"known": pick(learner.proto.known), "rho": pick(learner.proto.rho)}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(learner.params)[0]:
+        arrays["params/" + jax.tree_util.keystr(path)] = pick(leaf)
+    return arrays
+
+
+def entries(run_folder: str) -> list[dict]:
+    """The snapshot index of a run folder; SnapshotError if it has none or it is unreadable."""
+    index = os.path.join(run_folder, FOLDER, INDEX)
+    if not os.path.exists(index):
+        raise SnapshotError(f"--init {run_folder!r} has no evaluated policies (expected {index})")
+    try:
+        with open(index) as f:
+            out = [json.loads(line) for line in f if line.strip()]
+        for e in out:
+            e["file"], e["lane"], e["requests"], e["eval_success"] = (str(e["file"]), int(e["lane"]),
+                                                                     int(e["requests"]), float(e["eval_success"]))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SnapshotError(f"--init {run_folder!r}: unreadable {index} ({type(e).__name__}: {e})") from None
+    if not out:
+        raise SnapshotError(f"--init {run_folder!r} has no evaluated policies ({index} is empty)")
+    return out
+
+
+def closest(run_folder: str, target: float, lane: int | None = None) -> dict:
+    """The snapshot entry of ``lane`` (required when the run has several) whose unseen success is
+    closest to ``target`` (ties: fewest requests)."""
+    es = entries(run_folder)
+    lanes = sorted({e["lane"] for e in es})
+    if lane is None:
+        if len(lanes) > 1:
+            raise SnapshotError(f"--init {run_folder!r} has lanes {lanes}: name one with --init-lane")
+        lane = lanes[0]
+    if lane not in lanes:
+        raise SnapshotError(f"--init-lane {lane}: {run_folder!r} has lanes {lanes}")
+    mine = [e for e in es if e["lane"] == lane]
+    return min(mine, key=lambda e: (abs(e["eval_success"] - target), e["requests"]))
+
+
+def _digest(arrays: dict, meta: str) -> str:
+    h = hashlib.sha256(meta.encode())
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(k.encode() + str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
+    return h.hexdigest()
+
+
+def export(run_folder: str, entry: dict, dest: str) -> dict:
+    """Write the snapshot ``entry`` of ``run_folder`` as a policy file at ``dest``; returns its meta."""
+    cfg = json.load(open(os.path.join(run_folder, "config.json")))["config"]
+    with np.load(os.path.join(run_folder, FOLDER, entry["file"])) as f:
+        arrays = dict(f)
+    meta = {f: cfg[f] for f in MATCHED_FIELDS + ("preset", "task", "success_head", "kernel_init") + NETWORK_FIELDS} | {
+        "source": os.path.basename(os.path.normpath(run_folder)), "lane": entry["lane"],
+        "requests": entry["requests"], "eval_success": entry["eval_success"]}
+    text = json.dumps(meta, sort_keys=True)
+    os.makedirs(os.path.dirname(os.path.abspath(dest)), exist_ok=True)
+    np.savez_compressed(dest, **arrays, meta=np.array(text), sha256=np.array(_digest(arrays, text)))
+    return meta
+
+
+def read(path: str) -> tuple[dict, dict | None]:
+    """(arrays, meta) of a policy file (meta checked against its sha256) or of a run folder's
+    snapshot file (meta None)."""
+    try:
+        with np.load(path) as f:
+            data = dict(f)
+    except (OSError, ValueError) as e:
+        raise SnapshotError(f"cannot read the policy {path!r}: {e}") from None
+    if "meta" not in data:
+        return data, None
+    text, digest = str(data.pop("meta")), str(data.pop("sha256", ""))
+    if _digest(data, text) != digest:
+        raise SnapshotError(f"the policy file {path!r} does not match its sha256 (damaged or edited)")
+    return data, json.loads(text)
+
+
+def choose(init: str, config: Config, target: float | None, lane: int | None, unchecked: bool) -> tuple[str, dict]:
+    """The file an adaptation run of ``config`` starts from, and what it is (SPEC 7b): ``init`` a
+    policy file (.npz) or a run folder (then ``target`` success is required, and ``lane`` where the
+    run has several lanes).  SnapshotError names what does not fit."""
+    if os.path.isfile(init):
+        if target is not None or lane is not None:
+            raise SnapshotError("--init-success and --init-lane choose a snapshot of a run folder; "
+                                f"{init!r} is one policy file")
+        _, meta = read(init)
+        if meta is None:
+            raise SnapshotError(f"{init!r} is a run's snapshot file without meta; pass its run folder "
+                                "(with --init-success) or a policy file")
+        info = {"file": os.path.abspath(init)} | meta
+    else:
+        if target is None:
+            raise SnapshotError(f"--init {init!r} is a run folder: choose its snapshot with --init-success "
+                                "(the unseen success to match, in (0, 1])")
+        entry = closest(init, target, lane)
+        try:
+            cfg = json.load(open(os.path.join(init, "config.json")))["config"]
+        except (OSError, ValueError, KeyError) as e:
+            raise SnapshotError(f"--init {init!r}: unreadable config.json ({type(e).__name__}: {e})") from None
+        info = entry | {f: cfg.get(f) for f in MATCHED_FIELDS + NETWORK_FIELDS} | {
+            "file": os.path.abspath(os.path.join(init, FOLDER, entry["file"])), "source": os.path.abspath(init)}
+    if not unchecked:
+        for f in MATCHED_FIELDS:
+            if info.get(f) != getattr(config, f):
+                raise SnapshotError(f"the --init policy is {f} {info.get(f)!r}, this run is {getattr(config, f)!r} "
+                                    "(pass --init-unchecked to start from it anyway)")
+        if not info["eval_success"] > 0:
+            raise SnapshotError(f"the --init policy has unseen success {info['eval_success']}: an untrained start "
+                                "(pass --init-unchecked to start from it anyway)")
+    for f in NETWORK_FIELDS:
+        if f in info and info[f] != getattr(config, f):
+            raise SnapshotError(f"the --init policy was trained with {f}={info[f]!r}, this run has "
+                                f"{getattr(config, f)!r}: its parameters do not fit")
+    return info["file"], info
+
+
+def load(learner, path: str, place=lambda x: x):
+    """``learner`` with every lane started from the policy at ``path``: parameters, target (a copy
+    of them), known set and rho; its optimizer, replay and counters as they are (fresh)."""
+    data, _ = read(path)
+    flat, treedef = jax.tree_util.tree_flatten_with_path(learner.params)
+    leaves = []
+    for p, leaf in flat:
+        k = "params/" + jax.tree_util.keystr(p)
+        if k not in data or data[k].shape != leaf.shape[1:]:
+            raise SnapshotError(f"the --init policy {path!r} does not fit this network ({k})")
+        leaves.append(jnp.broadcast_to(jnp.asarray(data[k]), leaf.shape))
+    params = jax.tree_util.tree_unflatten(treedef, leaves)
+    known = jnp.broadcast_to(jnp.asarray(data["known"]), learner.proto.known.shape)
+    rho = jnp.broadcast_to(jnp.asarray(data["rho"], jnp.float32), learner.proto.rho.shape)
+    return place(learner.replace(params=params, target=jax.tree.map(jnp.copy, params),
+                                 proto=learner.proto.replace(known=known, rho=rho)))
