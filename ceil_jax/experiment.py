@@ -23,6 +23,7 @@ import numpy as np
 
 from . import checkpoint as CK
 from . import devices as DV
+from . import plotting as PL
 from . import snapshots as SN
 from . import tasks as T
 from . import training as TR
@@ -266,51 +267,6 @@ def summary(run: TR.Run, compile_s: float) -> dict:
             "requests": np.asarray(run.learner.proto.requests).tolist()}
 
 
-def plot(out: str, rows: list[dict], title: str):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    lanes = sorted({r["lane"] for r in rows})
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    curves = []
-    for l in lanes:
-        rr = [r for r in rows if r["lane"] == l]
-        x, y = [r["requests"] for r in rr], [r["eval_success"] for r in rr]
-        ax.plot(x, y, color="tab:blue", alpha=0.25, lw=1)
-        curves.append((x, y))
-    n = min(len(c[0]) for c in curves)
-    x = np.mean([c[0][:n] for c in curves], 0)
-    ys = np.array([c[1][:n] for c in curves])
-    ax.plot(x, ys.mean(0), color="tab:blue", lw=2, label=f"mean of {len(lanes)} seeds")
-    ax.fill_between(x, ys.mean(0) - ys.std(0), ys.mean(0) + ys.std(0), color="tab:blue", alpha=0.2, label="+/- 1 std")
-    ax.set_xlabel("feedback requests")
-    ax.set_ylabel("success on unseen layouts")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "curves.png"), dpi=110)
-    plt.close(fig)
-    # utterance levels (Fig. 4): fraction of utterances at each level between evaluation points
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    names = ("I", "II", "III", "IV")
-    pts = sorted(((r["requests"], [r[f"level_{k}"] for k in names]) for r in rows if r["requests"] > 0),
-                 key=lambda p: p[0])
-    if pts:
-        x = np.array([p[0] for p in pts])
-        lv = np.array([p[1] for p in pts], float)
-        frac = lv / np.maximum(lv.sum(1, keepdims=True), 1)
-        ax.stackplot(x, frac.T, labels=[f"level {k}" for k in names], alpha=0.85)
-        ax.legend(loc="upper left")
-    ax.set_xlabel("feedback requests")
-    ax.set_ylabel("fraction of utterances")
-    ax.set_ylim(0, 1)
-    ax.set_title("utterance levels (I primitive ... IV main task)")
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, "levels.png"), dpi=110)
-    plt.close(fig)
-
-
 # --- the run --------------------------------------------------------------------------------------
 
 def _progress_line(p: dict, t0: float) -> str:
@@ -411,7 +367,7 @@ def _main(args) -> int:
     summ = summary(run, run.counters["compile_s"])
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(summ, f, indent=2)
-    plot(out, run.rows, f"{opts['setting']}: {config.algo}, {config.teacher} teacher, {config.task}")
+    PL.run_figures(out, f"{opts['setting']}: {config.algo}, {config.teacher} teacher, {config.task}")
     fs = summ["final_success"]
     print(f"done: final success {fs['mean']:.3f} +/- {fs['std']:.3f} over {run.lanes} seeds; outputs in {out}")
     return 0

@@ -1,0 +1,231 @@
+"""Figures of run folders: one module for a run's own figures and for comparisons across runs.
+
+A run folder (``experiments/run.py``) holds config.json and metrics.csv; everything here reads
+only those, so every figure can be regenerated from committed folders.
+
+  ``run_figures(folder)``          curves.png and levels.png of one run (written at its end)
+  ``comparison_figures(folders)``  per (setting, task, teacher): success vs requests of every
+                                   run in it, and its utterance levels per run; fil and frl (whose
+                                   curves do not depend on the teacher, SPEC 7b) are drawn in
+                                   every teacher's panel of their setting and task
+  ``label(config_json)``           "algo" plus the CLI choices that differ from its defaults
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections import defaultdict
+from typing import NamedTuple
+
+import numpy as np
+
+LEVELS = ("I", "II", "III", "IV")
+TEACHER_FREE = ("fil", "frl")  # their curves do not depend on the teacher
+# fields that say how a run was driven or laid out, not what learner it is
+_NOT_IN_LABEL = ("budget", "seeds", "eval_every", "eval_layouts", "eval_seed", "heldout_states", "devices", "kernels",
+                 "lane_map", "chunk")
+
+
+class RunData(NamedTuple):
+    folder: str
+    config: dict  # config.json
+    rows: list  # metrics.csv rows, numbers as floats
+    label: str
+
+
+def load(folder: str) -> RunData:
+    """A run folder's config.json and metrics.csv; ValueError if either is missing or unreadable."""
+    try:
+        with open(os.path.join(folder, "config.json")) as f:
+            cfg = json.load(f)
+        with open(os.path.join(folder, "metrics.csv")) as f:
+            rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        cfg["config"]["algo"], cfg["setting"]  # noqa: B018  (the keys every figure reads)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{folder!r} is not a complete run folder ({type(e).__name__}: {e})") from None
+    return RunData(folder, cfg, rows, label(cfg))
+
+
+def _num(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan") if v in ("", None) else v
+
+
+def label(cfg: dict, levels: bool = False) -> str:
+    """The algorithm, and the preset and configuration fields or values that differ from what
+    ``experiments/run.py`` gives for that algorithm, teacher, preset and setting by default (so
+    two variants of one algorithm can be told apart).  rho_rule is named only for the
+    performance teacher (no other reads rho), level_rule only in level figures (``levels``)."""
+    from . import checkpoint as CK
+    from . import experiment as EX
+    c = cfg["config"]
+    argv = ["--algo", c["algo"], "--teacher", c["teacher"], "--preset", c["preset"], "--setting", cfg["setting"]]
+    if cfg["setting"] == "task_adapt":
+        argv += ["--task", c["task"]]
+    try:
+        ref, ref_values, _ = EX.build(EX.parser().parse_args(argv))
+    except (EX.RunError, SystemExit):
+        return c["algo"]
+    diff = CK.config_differences(c, ref)
+    parts = [] if c["preset"] == "default" else [f"{c['preset']} preset"]
+    for k, (mine, _) in diff.items():
+        if k in _NOT_IN_LABEL or (k == "rho_rule" and c["teacher"] != "performance") or \
+                (k == "level_rule" and not levels):
+            continue
+        parts.append(f"{k}={_short(mine)}")
+    for k, v in cfg.get("values", {}).items():
+        if not np.isclose(v, float(getattr(ref_values, k)), rtol=1e-6):
+            parts.append(f"{k}={_short(v)}")
+    return c["algo"] + (f" ({', '.join(parts)})" if parts else "")
+
+
+def _short(v):
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, (list, tuple)):
+        return "/".join(_short(x) for x in v)
+    return str(v)
+
+
+def per_seed(rows: list, column: str) -> dict:
+    """{seed: (requests [n], values [n])} in the order of the rows."""
+    out = defaultdict(lambda: ([], []))
+    for r in rows:
+        x, y = out[int(r["seed"])]
+        x.append(r["requests"])
+        y.append(r[column])
+    return {s: (np.array(x, float), np.array(y, float)) for s, (x, y) in sorted(out.items())}
+
+
+def mean_curve(rows: list, column: str):
+    """(requests [P], values [seeds, P]) over the evaluation points every seed reached (point i
+    of each seed; its requests averaged)."""
+    seeds = per_seed(rows, column)
+    n = min(len(x) for x, _ in seeds.values())
+    req = np.mean([x[:n] for x, _ in seeds.values()], 0)
+    return req, np.array([y[:n] for _, y in seeds.values()])
+
+
+def level_fractions(rows: list):
+    """(requests [P], fractions [4, P]): the utterances of all seeds at each level between
+    evaluation points, summed over seeds per point (not one series of all seeds' rows)."""
+    counts = []
+    req = None
+    for k in LEVELS:
+        req, v = mean_curve(rows, f"level_{k}")
+        counts.append(v.sum(0))
+    lv = np.array(counts)
+    keep = lv.sum(0) > 0  # the request-0 point (and any point without utterances) has no fractions
+    return req[keep], (lv / np.maximum(lv.sum(0, keepdims=True), 1))[:, keep]
+
+
+def _success_axes(ax, runs: list[RunData], seeds_thin: bool):
+    for run in runs:
+        req, val = mean_curve(run.rows, "eval_success")
+        line, = ax.plot(req, val.mean(0), lw=2, label=f"{run.label} ({val.shape[0]} seed{'s' * (val.shape[0] > 1)})")
+        if val.shape[0] > 1:
+            ax.fill_between(req, val.min(0), val.max(0), alpha=0.18, color=line.get_color())
+        if seeds_thin:
+            for x, y in per_seed(run.rows, "eval_success").values():
+                ax.plot(x, y, lw=0.8, alpha=0.35, color=line.get_color())
+    ax.set_xlabel("feedback requests")
+    ax.set_ylabel("success on unseen layouts")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+
+
+def _levels_axes(ax, run: RunData):
+    req, frac = level_fractions(run.rows)
+    if len(req):
+        ax.stackplot(req, frac, labels=[f"level {k}" for k in LEVELS], alpha=0.85)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("feedback requests")
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def run_figures(folder: str, title: str | None = None) -> list[str]:
+    """curves.png (success per seed, mean and min-max band) and levels.png (fractions per level
+    between evaluation points, all seeds together) of one run folder."""
+    plt = _plt()
+    run = load(folder)
+    c = run.config["config"]
+    title = title or f"{run.config['setting']}: {c['algo']}, {c['teacher']} teacher, {c['task']}"
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    _success_axes(ax, [run], seeds_thin=True)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths = [os.path.join(folder, "curves.png"), os.path.join(folder, "levels.png")]
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    _levels_axes(ax, run)
+    ax.set_ylabel("fraction of utterances")
+    ax.set_title(f"utterance levels: {label(run.config, levels=True)}", fontsize=9)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(paths[1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def groups(runs: list[RunData]) -> dict:
+    """{(setting, task, teacher): [runs]}; fil and frl runs join every teacher's group of their
+    setting and task (and form their own where no other run has that setting and task)."""
+    out = defaultdict(list)
+    for r in runs:
+        c = r.config["config"]
+        if c["algo"] not in TEACHER_FREE:
+            out[(r.config["setting"], c["task"], c["teacher"])].append(r)
+    for r in runs:
+        c = r.config["config"]
+        if c["algo"] in TEACHER_FREE:
+            keys = [k for k in list(out) if k[:2] == (r.config["setting"], c["task"])]
+            for k in keys or [(r.config["setting"], c["task"], c["teacher"])]:
+                out[k].append(r)
+    return dict(sorted(out.items()))
+
+
+def comparison_figures(folders: list[str], out: str) -> list[str]:
+    """success_<setting>_<task>_<teacher>.png and levels_<...>.png for each group of the run
+    folders (``groups``); returns the paths written."""
+    plt = _plt()
+    runs = [load(f) for f in folders]
+    runs = [r for r in runs if r.rows]
+    os.makedirs(out, exist_ok=True)
+    written = []
+    for (setting, task, teacher), rs in groups(runs).items():
+        rs = sorted(rs, key=lambda r: (r.config["config"]["algo"], r.label))
+        tag = f"{setting}_{task}_{teacher}"
+        fig, ax = plt.subplots(figsize=(7.5, 4.5))
+        _success_axes(ax, rs, seeds_thin=False)
+        ax.set_title(f"{setting}: {task}, {teacher} teacher (band: min-max over seeds)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        written.append(os.path.join(out, f"success_{tag}.png"))
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
+        talkers = [r for r in rs if r.config["config"]["algo"] != "frl"]
+        if not talkers:
+            continue
+        fig, axes = plt.subplots(1, len(talkers), figsize=(3.3 * len(talkers), 3.4), squeeze=False)
+        for ax, r in zip(axes[0], talkers):
+            _levels_axes(ax, r)
+            ax.set_title(label(r.config, levels=True), fontsize=7)
+        axes[0][0].set_ylabel("fraction of utterances")
+        axes[0][-1].legend(loc="upper right", fontsize=7)
+        fig.suptitle(f"utterance levels: {setting}, {task}, {teacher} teacher", fontsize=9)
+        fig.tight_layout()
+        written.append(os.path.join(out, f"levels_{tag}.png"))
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
+    return written

@@ -1,0 +1,84 @@
+"""ceil_jax.plotting on hand-written run folders: labels name what differs from the CLI's
+defaults, a run's levels are summed over its seeds per evaluation point, fil and frl join every
+teacher's panel, and the figures are written."""
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from ceil_jax import checkpoint as CK
+from ceil_jax import experiment as EX
+from ceil_jax import plotting as PL
+
+
+def _folder(path, argv, rows):
+    """A run folder whose config.json is what experiments/run.py writes for ``argv``."""
+    config, values, opts = EX.build(EX.parser().parse_args(argv))
+    os.makedirs(path)
+    json.dump({"config": CK.config_dict(config), "values": {k: float(getattr(values, k)) for k in EX.VALUE_FLAGS},
+               "setting": opts["setting"]}, open(os.path.join(path, "config.json"), "w"))
+    with open(os.path.join(path, "metrics.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=EX.METRIC_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in EX.METRIC_COLUMNS})
+    return str(path)
+
+
+def _rows(seeds, points, success=lambda s, i: 0.1 * i, levels=lambda s, i: (1, 0, 0, 0)):
+    out = []
+    for i in range(points):
+        for s in range(seeds):
+            lv = levels(s, i)
+            out.append({"seed": s, "requests": 1000 * i + s, "eval_success": success(s, i),
+                        **{f"level_{k}": lv[j] for j, k in enumerate(PL.LEVELS)}})
+    return out
+
+
+def test_labels_name_the_choices_that_differ_from_the_defaults(tmp_path):
+    plain = PL.load(_folder(tmp_path / "a", ["--algo", "ceil"], _rows(1, 2)))
+    assert plain.label == "ceil"
+    odd = PL.load(_folder(tmp_path / "b", ["--algo", "ceil", "--replay-ratio", "4", "--batch-size", "96",
+                                           "--cost-wrong", "0.1", "--budget", "5000"], _rows(1, 2)))
+    assert odd.label == "ceil (batch_size=96, replay_ratio=4, cost_wrong=0.1)"  # the budget is not a variant
+    paper = PL.load(_folder(tmp_path / "c", ["--algo", "hil", "--preset", "paper"], _rows(1, 2)))
+    assert paper.label.startswith("hil (paper preset")
+    # rho_rule only matters to the performance teacher; level_rule only to the level figures
+    old = ["--rho-rule", "pops", "--level-rule", "depth"]
+    top = PL.load(_folder(tmp_path / "d", ["--algo", "ceil", *old], _rows(1, 2)))
+    assert top.label == "ceil" and PL.label(top.config, levels=True) == "ceil (level_rule=depth)"
+    perf = PL.load(_folder(tmp_path / "e", ["--algo", "ceil", "--teacher", "performance", *old], _rows(1, 2)))
+    assert perf.label == "ceil (rho_rule=pops)"
+
+
+def test_levels_are_summed_over_seeds_at_each_evaluation_point(tmp_path):
+    # seed 0 utters only level I, seed 1 only level IV, 3 and 1 utterances per point: 3/4 and 1/4
+    rows = _rows(2, 4, levels=lambda s, i: (0, 0, 0, 0) if i == 0 else (3, 0, 0, 0) if s == 0 else (0, 0, 0, 1))
+    req, frac = PL.level_fractions(rows)
+    np.testing.assert_allclose(req, [1000.5, 2000.5, 3000.5])  # the request-0 point has no utterances
+    np.testing.assert_allclose(frac, [[0.75] * 3, [0] * 3, [0] * 3, [0.25] * 3])
+    req, val = PL.mean_curve(rows, "eval_success")
+    assert val.shape == (2, 4)
+    np.testing.assert_allclose(val.mean(0), [0.0, 0.1, 0.2, 0.3])
+
+
+def test_fil_and_frl_join_every_teachers_panel_and_figures_are_written(tmp_path):
+    folders = [_folder(tmp_path / n, argv, _rows(2, 3)) for n, argv in [
+        ("ceil_perf", ["--algo", "ceil", "--teacher", "performance"]),
+        ("ceil_lang", ["--algo", "ceil", "--teacher", "language"]),
+        ("fil", ["--algo", "fil"]), ("frl", ["--algo", "frl"])]]
+    runs = [PL.load(f) for f in folders]
+    g = PL.groups(runs)
+    assert sorted(g) == [("scratch", "bake_pork", "language"), ("scratch", "bake_pork", "performance")]
+    for rs in g.values():
+        assert sorted(r.config["config"]["algo"] for r in rs) == ["ceil", "fil", "frl"]
+    written = PL.comparison_figures(folders, str(tmp_path / "figs"))
+    assert sorted(os.path.basename(p) for p in written) == [
+        "levels_scratch_bake_pork_language.png", "levels_scratch_bake_pork_performance.png",
+        "success_scratch_bake_pork_language.png", "success_scratch_bake_pork_performance.png"]
+    assert all(os.path.getsize(p) > 1000 for p in written)
+    assert PL.run_figures(folders[0]) == [os.path.join(folders[0], "curves.png"), os.path.join(folders[0], "levels.png")]
+    with pytest.raises(ValueError, match="not a complete run folder"):
+        PL.load(str(tmp_path / "nothing"))
