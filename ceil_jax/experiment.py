@@ -33,6 +33,9 @@ from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
+# main tasks a learner can be trained on from scratch: every task with a subtask tree
+# (bake_pork is the paper's; make_stick, 11 expert steps, is the quick check that learning works)
+SCRATCH_TASKS = tuple(n for i, n in enumerate(T.NAMES) if T.CHILDREN[i, 0] >= 0)
 DEFAULT_BUDGET = {"scratch": 150_000, "env_adapt": 10_000, "task_adapt": 10_000}
 DEFAULT_EVAL_EVERY = {"scratch": 15_000, "env_adapt": 1_000, "task_adapt": 1_000}
 # 10K requests of adaptation are ~625 updates of ceil's default recipe: a copy every 1,000 would
@@ -57,7 +60,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--budget", type=int, default=None,
                     help=f"feedback requests per seed (default: {DEFAULT_BUDGET})")
     ap.add_argument("--setting", choices=SETTINGS, default="scratch")
-    ap.add_argument("--task", choices=ADAPT_TASKS, default=None, help="main task for task_adapt")
+    ap.add_argument("--task", choices=SCRATCH_TASKS, default=None, metavar="TASK",
+                    help=f"main task: for task_adapt one of {', '.join(ADAPT_TASKS)}; for scratch any task with "
+                         f"subtasks ({', '.join(SCRATCH_TASKS)}; default bake_pork); not for env_adapt")
     ap.add_argument("--init", default=None,
                     help="what an adaptation starts from: a policy file (.npz, e.g. policies/*.npz) or a "
                          "bake_pork run folder (then its snapshot is chosen by --init-success and --init-lane)")
@@ -162,8 +167,10 @@ def build(args) -> tuple[Config, Values, dict]:
     setting = args.setting
     if setting == "task_adapt" and args.task is None:
         raise RunError(f"--setting task_adapt needs --task, one of: {', '.join(ADAPT_TASKS)}")
-    if setting != "task_adapt" and args.task is not None:
-        raise RunError("--task is only for --setting task_adapt")
+    if setting == "task_adapt" and args.task not in ADAPT_TASKS:
+        raise RunError(f"--setting task_adapt: --task must be one of {', '.join(ADAPT_TASKS)}, got {args.task!r}")
+    if setting == "env_adapt" and args.task is not None:
+        raise RunError("--task is not for --setting env_adapt (it continues bake_pork on shifted layouts)")
     if setting != "scratch" and not args.init:
         raise RunError(f"--setting {setting} needs --init, a bake_pork run folder to adapt from")
     if setting == "scratch" and args.init:

@@ -1,6 +1,6 @@
 """An independent plain-Python model of the Mining world's rules (SPEC section 1).
 
-Written from SPEC.md alone, as a test oracle for ``ceil_jax.world``: no jax, no numpy and nothing
+Written from the specification alone (docs/design.md, section 1), as a test oracle for ``ceil_jax.world``: no jax, no numpy and nothing
 imported from ``ceil_jax``.  Every table is re-stated here by name, exactly as in the SPEC, so a
 mistake in ``ceil_jax.rules`` cannot leak into the expectations.
 

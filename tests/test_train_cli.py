@@ -160,6 +160,12 @@ def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys)
         assert not os.path.exists(tmp_path / "e3")
     assert run_cli("--init-lane", "0", "--out", str(tmp_path / "e4")) == 2
     assert "pass --init" in capsys.readouterr().err
+    # --task: any task with subtasks from scratch, the two adaptation tasks for task_adapt, none for env_adapt
+    assert EX.build(EX.parser().parse_args(["--task", "make_stick"]))[0].task == "make_stick"
+    assert run_cli("--setting", "task_adapt", "--task", "make_stick", "--init", pretrained, "--out", str(tmp_path / "t2")) == 2
+    assert "must be one of bake_beef, smelt_silver" in capsys.readouterr().err
+    assert run_cli("--setting", "env_adapt", "--task", "bake_beef", "--init", pretrained, "--out", str(tmp_path / "t3")) == 2
+    assert "not for --setting env_adapt" in capsys.readouterr().err
     # unknown choices: argparse exits 2 naming the choices
     with pytest.raises(SystemExit) as e:
         run_cli("--algo", "dqn")
