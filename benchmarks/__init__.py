@@ -1,11 +1,11 @@
-"""Benchmarks behind the README's tables, each printing one JSON line per measurement:
+"""Throughput benchmarks, each printing one JSON line per measurement (committed under
+``results/``, cited in docs/performance.md):
 
-  world_throughput.py     world steps per second (vmapped layouts)
-  protocol_throughput.py  micro-steps and feedback requests per second of the protocol
-  train_throughput.py     acting, update and end-to-end rates of the trainer
-  learning_curve.py       success on unseen layouts vs requests, with the live measures
-  navigation_probe.py     the network alone on expert-labelled moves (held-out accuracy)
+  world_throughput.py      world steps per second (vmapped layouts)
+  protocol_throughput.py   micro-steps and feedback requests per second of the protocol
+  train_throughput.py      acting, update and end-to-end rates of the trainer
+  learning_throughput.py   a real run of the main command's shape, its time split, FLOPs, GFLOP/s
+  update_throughput.py     the update alone: lanes x devices x kernels x batch
 
-``probes/`` holds one-off diagnostics of the learning investigation; their results are in
-``results/probes/`` and their conclusions in the README.  Results: ``results/`` (see its README).
+Learning-curve experiments, probes and committed run folders are research, in ``research/``.
 """

@@ -296,7 +296,13 @@ def main(argv=None) -> int:
 
 
 def _main(args) -> int:
+    t_start = time.perf_counter()
     config, values, opts = build(args)
+
+    def log(message: str):
+        if not args.quiet:
+            print(f"\r[{time.perf_counter() - t_start:7.1f} s] {message}", file=sys.stderr, flush=True)
+
     out = opts["out"]
     ckdir = os.path.join(out, "checkpoints", "state")
     exists = os.path.exists(os.path.join(out, "config.json"))
@@ -326,7 +332,9 @@ def _main(args) -> int:
         except SN.SnapshotError as e:
             raise RunError(str(e)) from None
     key = jax.random.PRNGKey(opts["key"])
-    run = TR.Run(config, key, values)
+    log(f"{config.algo}, {config.teacher} teacher, {config.task}, {config.seeds} seed(s) x {config.budget:,} requests: "
+        "building the protocol (the expert's T* table: computed once, then cached on disk) and the trainer")
+    run = TR.Run(config, key, values, log=log)
     if args.resume:
         try:
             CK.restore(ckdir, run)
@@ -351,11 +359,15 @@ def _main(args) -> int:
                        "init_unchecked": opts["init_unchecked"], "init_policy": init_info,
                        "versions": versions(), "argv": sys.argv}, f, indent=2)
     t0 = time.perf_counter()
+    setup_s = t0 - t_start
+    before = {k: run.counters.get(k, 0.0) for k in ("compile_s", "wall_s", "eval_s")}
+    io_s = 0.0
     n_rows = len(run.rows)
     every = opts["checkpoint_every"]
     next_ckpt = (int(run.requests().min()) // every + 1) * every  # requests of the slowest seed
     while not run.finished():
         run.step()
+        t_io = time.perf_counter()
         for r in run.rows[n_rows:]:
             SN.save(out, run.learner, r["lane"], r["requests"], r["eval_success"])
         if len(run.rows) != n_rows:
@@ -365,16 +377,26 @@ def _main(args) -> int:
         if slowest >= next_ckpt and not run.finished():
             CK.save(ckdir, run)
             next_ckpt = (slowest // every + 1) * every
+        io_s += time.perf_counter() - t_io
         if not args.quiet:
             print(_progress_line(run.progress(), t0), end="", file=sys.stderr, flush=True)
     if not args.quiet:
         print(file=sys.stderr)
+    log("writing the last checkpoint, metrics, summary and figures")
+    t_io = time.perf_counter()
     CK.save(ckdir, run)
     write_metrics(out, run.rows)
+    PL.run_figures(out, f"{opts['setting']}: {config.algo}, {config.teacher} teacher, {config.task}")
+    io_s += time.perf_counter() - t_io
     summ = summary(run, run.counters["compile_s"])
+    # this process's wall time, split so that the parts add up to it
+    split = {"setup_s": setup_s} | {k: run.counters.get(k, 0.0) - before[k] for k in before} | {"outputs_s": io_s}
+    split["train_s"] = split.pop("wall_s")
+    split["total_s"] = time.perf_counter() - t_start
+    split["other_s"] = split["total_s"] - sum(v for k, v in split.items() if k != "total_s")
+    summ["time_this_process"] = split
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(summ, f, indent=2)
-    PL.run_figures(out, f"{opts['setting']}: {config.algo}, {config.teacher} teacher, {config.task}")
     fs = summ["final_success"]
     print(f"done: final success {fs['mean']:.3f} +/- {fs['std']:.3f} over {run.lanes} seeds; outputs in {out}")
     return 0

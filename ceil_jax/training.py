@@ -432,8 +432,9 @@ class Run:
     ``counters`` (see ``state_dict``)."""
 
     def __init__(self, config: Config, key, values: Values | list[Values] | None = None, lanes: int | None = None,
-                 trainer: Trainer | None = None, keys=None):
+                 trainer: Trainer | None = None, keys=None, log: Callable[[str], None] | None = None):
         self.config = config
+        self.log = log or (lambda message: None)  # told what the run is doing (``experiments/run.py``)
         if values is None:
             values = [config.values()] * (lanes or config.seeds)
         if isinstance(values, Values) and jnp.ndim(values.lr) == 0:
@@ -448,7 +449,7 @@ class Run:
         self.learner = self.trainer.init(lane_keys)
         jax.block_until_ready(self.learner)
         self.counters = {
-            "chunks": 0, "updates": 0, "wall_s": 0.0, "compile_s": 0.0, "init_s": time.perf_counter() - t0,
+            "chunks": 0, "updates": 0, "wall_s": 0.0, "compile_s": 0.0, "init_s": time.perf_counter() - t0, "eval_s": 0.0,
             "next_eval": [0] * self.lanes, "done": [False] * self.lanes,
             "acc_stats": np.zeros((self.lanes, len(STAT_NAMES))), "acc_levels": np.zeros((self.lanes, 4)),
             "acc_execs": np.zeros((self.lanes, 2, T.N_TASKS)),
@@ -505,6 +506,8 @@ class Run:
             return
         t0 = time.perf_counter()
         first = self.counters["chunks"] == 0
+        if first:
+            self.log("compiling the acting chunk and the update (the first chunk)")
         stats = self._act()
         if self.learning_started():
             self._learn(self.updates_due(stats))
@@ -556,6 +559,13 @@ class Run:
             self.counters["acc_updates"] += mask
 
     def _evaluate_due(self, final=False):
+        t0 = time.perf_counter()
+        try:
+            self._evaluate_due_lanes(final)
+        finally:
+            self.counters["eval_s"] = self.counters.get("eval_s", 0.0) + time.perf_counter() - t0
+
+    def _evaluate_due_lanes(self, final):
         c = self.config
         req = self.requests()
         for lane in range(self.lanes):
@@ -569,6 +579,9 @@ class Run:
                     self.counters["next_eval"][lane] = (int(req[lane]) // c.eval_every + 1) * c.eval_every
 
     def _record(self, lane):
+        if not self.rows:
+            self.log(f"evaluating on {self.config.eval_layouts} unseen layouts and {self.config.heldout_states} "
+                     "held-out states (the first time compiles the evaluator and builds the held-out set)")
         ev = self.trainer.evaluate(self.learner, self.values, lane)
         rate = ev.rate
         acc, tot = self.counters["acc_stats"][lane], self.counters["tot_stats"][lane]

@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY="${1:-.venv/bin/python}"
-RUNS=benchmarks/results/run
+RUNS=research/runs
 # the paper's comparisons: one panel per setting, task and teacher, every run of it
 "$PY" experiments/plot.py "$RUNS"/*/ --out docs/figures
 # the README's figure: ceil and hil from scratch, top-down teacher, 2 seeds x 600K requests

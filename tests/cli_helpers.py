@@ -12,10 +12,10 @@ TINY = ["--worlds", "4", "--chunk", "8", "--batch-size", "16", "--replay-capacit
 OUTPUTS = ("config.json", "metrics.csv", "summary.json", "curves.png", "levels.png", "checkpoints")
 
 
-def run_cli(*args):
+def run_cli(*args, quiet=True):
     """``experiment.main`` on ``args`` plus TINY (whose ``--seeds 1`` yields to a ``--seeds`` in
-    ``args``)."""
-    tiny = list(TINY)
+    ``args``; ``quiet=False`` leaves out its ``--quiet``)."""
+    tiny = list(TINY) if quiet else [a for a in TINY if a != "--quiet"]
     if "--seeds" in args:
         i = tiny.index("--seeds")
         del tiny[i:i + 2]

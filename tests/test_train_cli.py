@@ -31,6 +31,11 @@ def pretrained(tmp_path_factory):
 def test_scratch_run_writes_every_output(pretrained):
     rows, cfg = check_outputs(pretrained, 96)
     assert cfg["setting"] == "scratch" and cfg["config"]["teacher"] == "top_down"
+    # the summary splits this process's wall time into parts that leave little unaccounted
+    t = json.load(open(os.path.join(pretrained, "summary.json")))["time_this_process"]
+    assert sorted(t) == ["compile_s", "eval_s", "other_s", "outputs_s", "setup_s", "total_s", "train_s"]
+    assert all(t[k] > 0 for k in ("compile_s", "eval_s", "outputs_s", "setup_s", "total_s"))
+    assert 0 <= t["other_s"] <= 0.05 * t["total_s"] + 0.5, t
     assert os.listdir(os.path.join(pretrained, "checkpoints", "state"))
     assert os.path.exists(os.path.join(pretrained, "checkpoints", "evals", "index.jsonl"))
 
@@ -525,3 +530,16 @@ def test_a_run_written_before_a_field_existed_resumes_with_the_value_it_ran_with
                                                               "rho_rule": ("pops", "executions")}
     diff = CK.config_differences(old, Config(algo="ceil", rho_rule="pops", level_rule="depth"))
     assert diff["algo"] == ("hil", "ceil") and "rho_rule" not in diff and "level_rule" not in diff
+
+
+def test_a_run_says_what_it_is_doing_from_its_first_second(tmp_path, capsys):
+    """Without --quiet: a line per stage before the first progress line (the same program as
+    the pre-trained run, so nothing compiles here but the stages are still announced)."""
+    assert run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--out", str(tmp_path / "loud"),
+                   quiet=False) == 0
+    err = capsys.readouterr().err
+    stages = ["building the protocol", "evaluating on 4 unseen layouts", "compiling the acting chunk",
+              "writing the last checkpoint"]
+    at = [err.find(s) for s in stages]
+    assert all(i >= 0 for i in at) and at == sorted(at), err
+    assert err.find("requests ") > at[2]  # the progress line comes after the stages

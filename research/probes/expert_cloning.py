@@ -1,0 +1,106 @@
+"""Diagnostic: can the learner's network and update learn bake_pork from expert data alone?
+
+Fills a hil learner's replay with the oracle talker's conversations (every decision correct, so
+every label is the top-down teacher's answer), then runs hil's update (max-margin only) on it.
+After every block of updates it reports, on held-out expert records, how often the greedy choice
+equals the teacher's label (separately for the four moves and for everything else: pushes,
+PICKUP/USE, [done]), and the success rate of the usual test-time evaluation on unseen layouts.
+This separates "the network, update and evaluation can learn the task" from "DAgger on the
+learner's own states is slow".  Prints one JSON line per evaluation.
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
+
+from ceil_jax import Config  # noqa: E402
+from ceil_jax import network as N
+from ceil_jax import policies as Pol
+from ceil_jax import protocol as P
+from ceil_jax import replay as RB
+from ceil_jax import training as TR
+from ceil_jax import world as W
+
+
+def expert_replay(proto, cfg, ps, key, n):
+    """A replay of at least ``n`` oracle-talker records, the protocol state after them, and the
+    key after the last split."""
+    roll = jax.jit(functools.partial(P.rollout, proto, Pol.oracle_talker(), None), static_argnums=(3,))
+    insert = jax.jit(RB.insert_emission)
+    rep = RB.init(n + cfg.n_worlds * 64)
+    while int(RB.total(rep)) < n:
+        key, k1, k2 = jax.random.split(key, 3)
+        ps, em = roll(ps, k1, cfg.values(), 64)
+        ps = proto.refresh_bank(ps, k2)
+        rep = insert(rep, em)
+    return rep, ps, key
+
+
+def label_accuracy(params, recs):
+    """(move accuracy, other accuracy) of the greedy legal non-[do] choice against the labels."""
+    q, _ = N.apply(params, jax.vmap(W.planes)(recs.cells, recs.agent.astype(jnp.int32)), recs.inventory,
+                   recs.intention)
+    q = jnp.where(recs.legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -1e9)
+    ok = jnp.argmax(q, axis=1) == recs.label
+    move = (recs.label >= P.PRIM0) & (recs.label < P.PRIM0 + 4)
+    lab = recs.has_label & (recs.kind == RB.TRANSITION)
+    return (jnp.sum(ok & move & lab) / jnp.sum(move & lab), jnp.sum(ok & ~move & lab) / jnp.sum(~move & lab))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--records", type=int, default=200_000, help="expert micro-steps in the replay")
+    ap.add_argument("--held-out", type=int, default=8_000, help="held-out expert micro-steps for label accuracy")
+    ap.add_argument("--updates", type=int, default=4000)
+    ap.add_argument("--eval-every", type=int, default=500)
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--seed", type=int, default=0, help="key of the network initialisation")
+    ap.add_argument("--trace", action="store_true", help="after the last update, trace the greedy evaluation")
+    args = ap.parse_args()
+    # the paper network (SPEC 6): what this diagnostic measured (README "Results")
+    cfg = Config(algo="hil", preset="paper", n_worlds=256, batch_size=args.batch, replay_capacity=args.records,
+                 eval_layouts=100)
+    tr = TR.make_train(cfg, 1)
+    values = TR.stack_values([cfg.values(lr=args.lr)])
+    learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(args.seed), 1))
+    proto = tr.proto
+    ps = jax.tree.map(lambda x: x[0], learner.proto)
+    rep, ps, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(1), args.records)
+    held, _, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(2), args.held_out)
+    held = jax.tree.map(lambda x: x[:int(held.size[0])], held.records)
+    rep = RB.insert(RB.init(cfg.replay_segments), jax.tree.map(lambda x: x[:int(rep.size[0])], rep.records))
+    learner = learner.replace(replay=jax.tree.map(lambda x: x[None], rep))
+    accuracy = jax.jit(label_accuracy)
+    active = jnp.ones(1, bool)
+    t0 = time.perf_counter()
+    for i in range(args.updates + 1):
+        if i % args.eval_every == 0:
+            rate = tr.evaluate(learner, values, 0).rate
+            move_acc, other_acc = accuracy(jax.tree.map(lambda x: x[0], learner.params), held)
+            print(json.dumps({"benchmark": "expert_cloning", "lr": args.lr, "batch": args.batch, "seed": args.seed, "updates": i,
+                              "gradient_samples": i * cfg.batch_size, "expert_records": int(RB.total(rep)),
+                              "held_out_move_accuracy": round(float(move_acc), 4),
+                              "held_out_other_accuracy": round(float(other_acc), 4),
+                              "eval_success": rate, "wall_s": round(time.perf_counter() - t0, 1)}), flush=True)
+        if i < args.updates:
+            learner, _ = tr.update(learner, values, active)
+            if (i + 1) % cfg.target_every == 0:
+                learner = tr.sync_target(learner, active)
+    if args.trace:
+        from research.probes.eval_trace import trace_greedy
+        summary = trace_greedy(jax.tree.map(lambda x: x[0], learner.params), cfg, cfg.eval_layouts)
+        print(json.dumps({"benchmark": "expert_cloning_trace", "updates": args.updates, **summary}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
