@@ -268,7 +268,7 @@ def summary(run: TR.Run, compile_s: float) -> dict:
             "requests_to_50": reach(0.5),
             "requests_to_70": reach(0.7), "compile_s": compile_s, "run_s": wall,
             "requests_per_s": total_req / wall if wall > 0 else None,
-            "micro_steps_per_s": float(run.counters["tot_stats"][:, 8].sum()) / wall if wall > 0 else None,
+            "micro_steps_per_s": float(run.counters["tot_stats"][:, TR.STAT_NAMES.index("micro_steps")].sum()) / wall if wall > 0 else None,
             "updates": run.counters["updates"], "updates_per_seed": updates.tolist(),
             "target_copies_per_seed": (updates // run.config.target_every).tolist(),
             "requests": np.asarray(run.learner.proto.requests).tolist()}

@@ -415,7 +415,8 @@ def stack_values(values: list[Values]) -> Values:
 def metric_columns() -> tuple[str, ...]:
     return (("lane", "requests", "episodes", "primitive_steps", "micro_steps", "updates", "eval_success",
              "eval_root_primitive_share", "train_success", "requests_per_episode", "cost_per_episode",
-             "live_accuracy", "heldout_nav_accuracy", "heldout_other_accuracy", "beta")
+             "live_accuracy", "instructive_requests", "evaluative_requests", "heldout_nav_accuracy",
+             "heldout_other_accuracy", "beta")
             + tuple(f"level_{x}" for x in ("I", "II", "III", "IV"))
             + tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES
             + tuple(f"rho_{n}" for n in T.NAMES) + ("executions", "exec_success")
@@ -584,17 +585,20 @@ class Run:
                      "held-out states (the first time compiles the evaluator and builds the held-out set)")
         ev = self.trainer.evaluate(self.learner, self.values, lane)
         rate = ev.rate
-        acc, tot = self.counters["acc_stats"][lane], self.counters["tot_stats"][lane]
-        ep = max(acc[0], 1.0)
+        acc = dict(zip(STAT_NAMES, self.counters["acc_stats"][lane]))  # since the previous point
+        tot = dict(zip(STAT_NAMES, self.counters["tot_stats"][lane]))  # since the start
+        ep = max(acc["episodes"], 1.0)
         nupd = self.counters["acc_updates"][lane]
-        row = {"lane": lane, "requests": int(self.requests()[lane]), "episodes": int(tot[0]),
-               "primitive_steps": int(np.asarray(self.learner.proto.conv.world.steps[lane]).sum() + tot[4]),
-               "micro_steps": int(tot[8]), "updates": int(np.asarray(self.learner.updates)[lane]),
+        row = {"lane": lane, "requests": int(self.requests()[lane]), "episodes": int(tot["episodes"]),
+               "primitive_steps": int(np.asarray(self.learner.proto.conv.world.steps[lane]).sum() + tot["episode_steps"]),
+               "micro_steps": int(tot["micro_steps"]), "updates": int(np.asarray(self.learner.updates)[lane]),
                "eval_success": rate, "eval_root_primitive_share": ev.root_primitive_share,
-               "train_success": acc[1] / ep if acc[0] else float("nan"),
-               "requests_per_episode": acc[2] / ep if acc[0] else float("nan"),
-               "cost_per_episode": acc[3] / ep if acc[0] else float("nan"),
-               "live_accuracy": acc[9] / acc[6] if acc[6] else float("nan"), "beta": float(self.beta()[lane])}
+               "train_success": acc["successes"] / ep if acc["episodes"] else float("nan"),
+               "requests_per_episode": acc["episode_requests"] / ep if acc["episodes"] else float("nan"),
+               "cost_per_episode": acc["episode_cost"] / ep if acc["episodes"] else float("nan"),
+               "live_accuracy": acc["accepted"] / acc["instructive"] if acc["instructive"] else float("nan"),
+               "instructive_requests": int(acc["instructive"]), "evaluative_requests": int(acc["evaluative"]),
+               "beta": float(self.beta()[lane])}
         row["heldout_nav_accuracy"], row["heldout_other_accuracy"] = self.trainer.heldout(self.learner, lane)
         lv = self.counters["acc_levels"][lane]
         for i, name in enumerate(("I", "II", "III", "IV")):
@@ -635,7 +639,7 @@ class Run:
         req = self.requests()
         wall = max(self.counters["wall_s"], 1e-9)
         done_req = float(np.minimum(req, self.config.budget).sum())
-        rate = (float(self.counters["tot_stats"][:, 5].sum()) / wall) if self.counters["chunks"] > 1 else float("nan")
+        rate = (float(self.counters["tot_stats"][:, STAT_NAMES.index("requests")].sum()) / wall) if self.counters["chunks"] > 1 else float("nan")
         left = self.lanes * self.config.budget - done_req
         latest = {}
         for r in self.rows:

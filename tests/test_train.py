@@ -83,6 +83,12 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     rows = run.rows
     assert [r["lane"] for r in rows] == [0] * len(rows) and len(rows) >= 2
     assert rows[0]["requests"] == 0 and rows[-1]["requests"] == cfg.budget
+    # exact request accounting: the rows' instructive and evaluative requests add up to the budget
+    # (frl's requests are its per-step reward requests, neither kind)
+    talked = sum(r["instructive_requests"] + r["evaluative_requests"] for r in rows)
+    assert talked == (0 if algo == "frl" else cfg.budget)
+    if algo not in ("ceil", "ahil"):
+        assert all(r["evaluative_requests"] == 0 for r in rows)
     _finite_rows(rows)
     for leaf in jax.tree.leaves(run.learner.params):
         assert np.isfinite(np.asarray(leaf)).all()
