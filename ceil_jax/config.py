@@ -159,7 +159,7 @@ class Config:
     preset: str = "default"
     task: str = "bake_pork"
     layout: str = "train"
-    n_worlds: int = 64
+    n_worlds: int = 32
     episode_cap: int | None = None
     decision_cap: int | None = None
     exec_cap: int | None = None
@@ -184,7 +184,7 @@ class Config:
     #   frl_eps_*: frl's epsilon decays from start to end over the first fraction of the budget;
     #   kernel_init: the Q-network's kernel initialiser (KERNEL_INITS; the success head's bias
     #   starts at -3 whatever it is).
-    budget: int = 100_000
+    budget: int = 150_000
     seeds: int = 1
     batch_size: int | None = None  # None: the preset's value
     replay_capacity: int = 1_000_000
@@ -192,7 +192,7 @@ class Config:
     replay_ratio: float | None = None  # None: the preset's value
     learning_starts: int = 1_000
     target_every: int = 1_000
-    eval_every: int = 20_000
+    eval_every: int = 15_000
     eval_layouts: int = 100
     eval_seed: int = 0
     heldout_states: int = 1024

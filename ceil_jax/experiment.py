@@ -36,13 +36,31 @@ ADAPT_TASKS = ("bake_beef", "smelt_silver")
 # main tasks a learner can be trained on from scratch: every task with a subtask tree
 # (bake_pork is the paper's; make_stick, 11 expert steps, is the quick check that learning works)
 SCRATCH_TASKS = tuple(n for i, n in enumerate(T.NAMES) if T.CHILDREN[i, 0] >= 0)
-DEFAULT_BUDGET = {"scratch": 150_000, "env_adapt": 10_000, "task_adapt": 10_000}
-DEFAULT_EVAL_EVERY = {"scratch": 15_000, "env_adapt": 1_000, "task_adapt": 1_000}
+# One source of defaults: the CLI's are Config's (a test checks that the command line without
+# arguments builds exactly ``Config()``), but for the adaptation settings' schedule (SPEC 7).
+_D = {f.name: f.default for f in dataclasses.fields(Config)}
+DEFAULT_BUDGET = {"scratch": _D["budget"], "env_adapt": 10_000, "task_adapt": 10_000}
+DEFAULT_EVAL_EVERY = {"scratch": _D["eval_every"], "env_adapt": 1_000, "task_adapt": 1_000}
 # 10K requests of adaptation are ~625 updates of ceil's default recipe: a copy every 1,000 would
 # never happen, so adaptation copies every 50 (12 copies)
-DEFAULT_TARGET_EVERY = {"scratch": 1_000, "env_adapt": 50, "task_adapt": 50}
+DEFAULT_TARGET_EVERY = {"scratch": _D["target_every"], "env_adapt": 50, "task_adapt": 50}
 VALUE_FLAGS = {f.name: f.name.replace("_", "-") for f in dataclasses.fields(Values)}
 METRIC_COLUMNS = ("seed",) + tuple(c for c in TR.metric_columns() if c != "lane")
+
+
+def _per_setting(d: dict) -> str:
+    return ", ".join(f"{k} {v:,}" for k, v in d.items())
+
+
+class _Help(argparse.HelpFormatter):
+    """--help with each option's default appended once, where it has one and its help does not
+    already say it."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if action.default not in (None, False, argparse.SUPPRESS) and "default" not in h and action.option_strings:
+            h += " (default: %(default)s)"
+        return h
 
 
 class RunError(Exception):
@@ -52,13 +70,13 @@ class RunError(Exception):
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="experiments/run.py", description="Train CEIL or a baseline in the Mining world (SPEC 7).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_Help)
     ap.add_argument("--algo", choices=ALGOS, default="ceil")
     ap.add_argument("--teacher", choices=TEACHERS, default=None,
                     help="default: top_down for scratch, performance for the adaptation settings (P)")
-    ap.add_argument("--seeds", type=int, default=4, help="independent learners, trained in one program")
+    ap.add_argument("--seeds", type=int, default=_D["seeds"], help="independent learners, trained in one program")
     ap.add_argument("--budget", type=int, default=None,
-                    help=f"feedback requests per seed (default: {DEFAULT_BUDGET})")
+                    help=f"feedback requests per seed (default: {_per_setting(DEFAULT_BUDGET)})")
     ap.add_argument("--setting", choices=SETTINGS, default="scratch")
     ap.add_argument("--task", choices=SCRATCH_TASKS, default=None, metavar="TASK",
                     help=f"main task: for task_adapt one of {', '.join(ADAPT_TASKS)}; for scratch any task with "
@@ -74,26 +92,26 @@ def parser() -> argparse.ArgumentParser:
                     help="start from the --init policy even if its algorithm or teacher differ from this "
                          "run's or its success is 0 (SPEC 7b refuses both otherwise)")
     ap.add_argument("--eval-every", type=int, default=None, help="requests between evaluations")
-    ap.add_argument("--eval-layouts", type=int, default=100, help="fixed unseen layouts per evaluation")
+    ap.add_argument("--eval-layouts", type=int, default=_D["eval_layouts"], help="fixed unseen layouts per evaluation")
     ap.add_argument("--checkpoint-every", type=int, default=None,
                     help="requests per seed between resumable checkpoints (default: 5 x --eval-every)")
     ap.add_argument("--out", default=None, help="run folder (default: runs/<setting>-<algo>-<teacher>)")
     ap.add_argument("--resume", action="store_true", help="continue the interrupted run in --out")
     ap.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
-    ap.add_argument("--worlds", type=int, default=32, help="conversations per learner")
-    ap.add_argument("--chunk", type=int, default=32, help="micro-steps per jitted chunk")
+    ap.add_argument("--worlds", type=int, default=_D["n_worlds"], help="conversations per learner")
+    ap.add_argument("--chunk", type=int, default=_D["chunk"], help="micro-steps per jitted chunk")
     ap.add_argument("--batch-size", type=int, default=None, help="records per update (default: the preset's)")
     ap.add_argument("--replay-ratio", type=float, default=None,
                     help="gradient samples per micro-step (default: the preset's)")
-    ap.add_argument("--replay-capacity", type=int, default=1_000_000, help="records per learner")
-    ap.add_argument("--kernel-init", choices=KERNEL_INITS, default="lecun_normal",
+    ap.add_argument("--replay-capacity", type=int, default=_D["replay_capacity"], help="records per learner")
+    ap.add_argument("--kernel-init", choices=KERNEL_INITS, default=_D["kernel_init"],
                     help="the Q-network's kernel initialiser (the SPEC leaves it open)")
     ap.add_argument("--devices", type=int, default=None,
                     help="local devices the seeds spread over (default: all; README 'Performance')")
     ap.add_argument("--host-devices", type=int, default=None,
                     help="CPU devices JAX starts with (default: JAX's one; applied by experiments/run.py "
                     "before JAX starts, or set CEIL_JAX_HOST_DEVICES)")
-    ap.add_argument("--kernels", choices=KERNELS, default="fast",
+    ap.add_argument("--kernels", choices=KERNELS, default=_D["kernels"],
                     help="how the network's layers are computed (the same function either way)")
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
     p = ap.add_argument_group(
@@ -128,14 +146,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--margin-over", choices=MARGIN_OVER, default=None,
                    help="competitors of a label in the imitation term: all other legal decisions, or the "
                         "ones the teacher would reject")
-    p.add_argument("--rho-rule", choices=RHO_RULES, default="executions",
+    p.add_argument("--rho-rule", choices=RHO_RULES, default=_D["rho_rule"],
                    help="what moves the performance teacher's rho: the learner's executions (SPEC 7b) or every "
                         "popped instance (before 7b)")
-    p.add_argument("--level-rule", choices=LEVEL_RULES, default="tree",
+    p.add_argument("--level-rule", choices=LEVEL_RULES, default=_D["level_rule"],
                    help="an utterance's level: the uttered task's distance to the root (SPEC 7b) or the stack "
                         "depth (before 7b)")
     p.add_argument("--target-every", type=int, default=None,
-                   help=f"updates between target-network copies (default: {DEFAULT_TARGET_EVERY})")
+                   help=f"updates between target-network copies (default: {_per_setting(DEFAULT_TARGET_EVERY)})")
     g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr and PRESET_VALUES: the preset's, see above)")
     for name, flag in VALUE_FLAGS.items():
         g.add_argument(f"--{flag}", dest=name, type=float, default=None)
@@ -188,7 +206,7 @@ def build(args) -> tuple[Config, Values, dict]:
                         n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch_size,
                         replay_ratio=args.replay_ratio, replay_capacity=args.replay_capacity,
                         eval_every=eval_every, eval_layouts=args.eval_layouts,
-                        learning_starts=min(1000, args.replay_capacity), kernel_init=args.kernel_init,
+                        learning_starts=min(_D["learning_starts"], args.replay_capacity), kernel_init=args.kernel_init,
                         preset=args.preset, intention_input=args.intention_input, norm=args.norm,
                         imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
                         beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),

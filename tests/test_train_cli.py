@@ -543,3 +543,16 @@ def test_a_run_says_what_it_is_doing_from_its_first_second(tmp_path, capsys):
     at = [err.find(s) for s in stages]
     assert all(i >= 0 for i in at) and at == sorted(at), err
     assert err.find("requests ") > at[2]  # the progress line comes after the stages
+
+
+def test_the_command_line_without_arguments_is_the_apis_default_config():
+    """One source of defaults: ``experiments/run.py`` with no arguments trains ``Config()`` with
+    ``Config().values()``; --help names each default once."""
+    from ceil_jax import Config
+    config, values, opts = EX.build(EX.parser().parse_args([]))
+    assert config == Config()
+    assert values == Config().values()
+    assert opts["setting"] == "scratch" and config.budget == EX.DEFAULT_BUDGET["scratch"]
+    text = EX.parser().format_help()
+    assert "(default: None)" not in text and text.count("(default: {") == 0
+    assert "conversations per learner (default: 32)" in " ".join(text.split())
