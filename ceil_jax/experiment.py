@@ -8,6 +8,7 @@ snapshots in ``checkpoints/evals``).
 from __future__ import annotations
 
 import argparse
+import ast
 import csv
 import dataclasses
 import json
@@ -46,6 +47,21 @@ DEFAULT_EVAL_EVERY = {"scratch": _D["eval_every"], "env_adapt": 1_000, "task_ada
 DEFAULT_TARGET_EVERY = {"scratch": _D["target_every"], "env_adapt": 50, "task_adapt": 50}
 VALUE_FLAGS = {f.name: f.name.replace("_", "-") for f in dataclasses.fields(Values)}
 METRIC_COLUMNS = ("seed",) + tuple(c for c in TR.metric_columns() if c != "lane")
+
+
+def parse_pairs(items, allowed, what: str) -> dict:
+    """{NAME: value} from NAME=VALUE strings (values read as Python literals, else as strings);
+    ValueError naming ``what`` and the allowed names for a malformed item or an unknown name."""
+    out = {}
+    for item in items or ():
+        name, sep, text = item.partition("=")
+        if not sep or name not in allowed:
+            raise ValueError(f"{what} takes NAME=VALUE with NAME one of: {', '.join(sorted(allowed))}; got {item!r}")
+        try:
+            out[name] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            out[name] = text
+    return out
 
 
 def _per_setting(d: dict) -> str:
@@ -114,6 +130,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--kernels", choices=KERNELS, default=_D["kernels"],
                     help="how the network's layers are computed (the same function either way)")
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
+    ap.add_argument("--set", nargs="+", default=None, metavar="FIELD=VALUE",
+                    help="any Config field (docs/usage.md), applied after the options above, e.g. --set exec_cap=40 "
+                         "known=\"('get_wood','make_stick')\"")
     p = ap.add_argument_group(
         "SPEC 6b options (default: the --preset's value; " + "; ".join(
             f"{name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in fields.items()) + f", lr={_lr_text(name)}"
@@ -201,20 +220,24 @@ def build(args) -> tuple[Config, Values, dict]:
     budget = DEFAULT_BUDGET[setting] if args.budget is None else args.budget
     eval_every = args.eval_every or min(DEFAULT_EVAL_EVERY[setting], max(budget // 10, 1))
     try:
-        config = Config(algo=args.algo, teacher=teacher, task=args.task or "bake_pork",
-                        layout="shifted" if setting == "env_adapt" else "train", seeds=args.seeds, budget=budget,
-                        n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch_size,
-                        replay_ratio=args.replay_ratio, replay_capacity=args.replay_capacity,
-                        eval_every=eval_every, eval_layouts=args.eval_layouts,
-                        learning_starts=min(_D["learning_starts"], args.replay_capacity), kernel_init=args.kernel_init,
-                        preset=args.preset, intention_input=args.intention_input, norm=args.norm,
-                        imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
-                        beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
-                        td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
-                        target_every=args.target_every or DEFAULT_TARGET_EVERY[setting], update_unit=args.update_unit,
-                        margin_over=args.margin_over, success_head=args.success_head,
-                        exec_cap_scale=args.exec_cap_scale, kernels=args.kernels, devices=args.devices,
-                        rho_rule=args.rho_rule, level_rule=args.level_rule)
+        fields = dict(algo=args.algo, teacher=teacher, task=args.task or "bake_pork",
+                      layout="shifted" if setting == "env_adapt" else "train", seeds=args.seeds, budget=budget,
+                      n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch_size,
+                      replay_ratio=args.replay_ratio, replay_capacity=args.replay_capacity,
+                      eval_every=eval_every, eval_layouts=args.eval_layouts,
+                      learning_starts=min(_D["learning_starts"], args.replay_capacity), kernel_init=args.kernel_init,
+                      preset=args.preset, intention_input=args.intention_input, norm=args.norm,
+                      imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
+                      beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
+                      td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
+                      target_every=args.target_every or DEFAULT_TARGET_EVERY[setting], update_unit=args.update_unit,
+                      margin_over=args.margin_over, success_head=args.success_head,
+                      exec_cap_scale=args.exec_cap_scale, kernels=args.kernels, devices=args.devices,
+                      rho_rule=args.rho_rule, level_rule=args.level_rule)
+        # --set: the Config fields without an option of their own (learning_starts follows
+        # --replay-capacity unless set), resolved with the preset like the others
+        free = {f.name for f in dataclasses.fields(Config)} - set(fields) | {"learning_starts"}
+        config = Config(**fields | parse_pairs(args.set, free, "--set"))
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
         raise RunError(str(e)) from None

@@ -28,7 +28,7 @@ STEPS = 200  # decisions per conversation (a bake_pork expert episode is about 1
 # The Config fields that the protocol reads (protocol.make, its micro-step and teachers): two
 # configurations equal in these have the same held-out set, whatever their learner fields.
 PROTOCOL_FIELDS = ("algo", "teacher", "preset", "task", "layout", "episode_cap", "decision_cap", "exec_cap",
-                   "exec_cap_scale", "known", "rho_rate", "rho_floor", "rho_rule", "beta")
+                   "exec_cap_scale", "known", "rho_rate", "rho_floor", "rho_rule", "level_rule", "beta")
 _SETS: dict = {}  # (protocol fields, n, seed) -> the set, computed once per process
 
 

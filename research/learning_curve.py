@@ -39,24 +39,16 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository root (for probes)
 
 from ceil_jax import Config, Values  # noqa: E402
+from ceil_jax import experiment as EX  # noqa: E402
 from ceil_jax import training as TR  # noqa: E402
 
 
-def _literal(text):
-    try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return text
-
-
 def _pairs(items, allowed, what):
-    out = {}
-    for item in items or ():
-        name, sep, value = item.partition("=")
-        if not sep or name not in allowed:
-            raise SystemExit(f"error: {what} takes NAME=VALUE with NAME one of: {', '.join(sorted(allowed))}")
-        out[name] = _literal(value)
-    return out
+    """experiment.parse_pairs, exiting with its one-line message."""
+    try:
+        return EX.parse_pairs(items, allowed, what)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
 
 
 def main():

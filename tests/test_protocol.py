@@ -1,8 +1,9 @@
 """The protocol (SPEC 4-5) on scripted policies: hand-counted requests and costs on a hand-built
 corridor layout, the paper's example, who is followed (beta), the full-stack refusal and evaluation.
-The teachers' answers one decision at a time are in test_protocol_invariants.py."""
+The teachers' answers one decision at a time are in test_teachers.py."""
 import functools
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,9 +17,11 @@ from ceil_jax import protocol as P
 from ceil_jax import rules as R
 from ceil_jax import tasks as T
 from ceil_jax import world as W
+from hand_built import fresh_state as _fresh_state, known_mask as _known
 
 N = T.index
 VALUES = Values.make()
+DO, BAKE_PORK = P.DO, N("bake_pork")
 
 # A snake corridor of 12 cells; everything else in the interior is rock.
 PATH = [(1, c) for c in range(1, 9)] + [(2, 8), (3, 8), (3, 7), (3, 6)]
@@ -297,3 +300,77 @@ def test_exec_cap_scale_ends_a_failing_subtask_execution_and_the_episode_goes_on
     # talking again at bake_pork: the next decision is asked
     s, em = _one_step(proto, s, N("get_coal"))
     assert np.asarray(em.instructive).tolist() == [1, 1] and (np.asarray(s.conv.depth) == 2).all()
+
+
+# --- silent execution (moved from test_protocol_invariants.py) ------------------------------------
+
+EXEC_LEN = 160
+
+
+def test_oracle_executor_costs_one_evaluative_request_per_episode():
+    """ceil with an oracle executor: [do] at the root, then the expert silently.  Every episode
+    succeeds with exactly one request, the evaluative one, priced by the Values of its chunk."""
+    proto = P.make(Config(algo="ceil", teacher="top_down", n_worlds=128, bank_size=128))
+    chex.clear_trace_counter()
+    pol = Pol.oracle_executor()
+    roll = jax.jit(chex.assert_max_traces(lambda s, k, v: P.rollout(proto, pol, None, s, k, v, EXEC_LEN), n=1))
+    refresh = jax.jit(proto.refresh_bank)
+    s = _fresh_state(proto, jax.random.PRNGKey(3))
+    total_outcomes = total_episodes = 0
+    for i, c_eval in enumerate([0.2, 0.5, 0.125]):
+        values = Values.make(cost_evaluate=c_eval)
+        if i:
+            s = refresh(s, jax.random.PRNGKey(300 + i))  # a new state (fresh layouts): no retrace
+        before = int(s.requests)
+        s, em = roll(s, jax.random.PRNGKey(200 + i), values)
+        em = jax.device_get(em)
+        assert not em.instructive.any(), "a silent execution asked an instructive request"
+        assert not em.rewards.any()
+        np.testing.assert_array_equal(em.evaluative, em.outcome.valid)
+        ep = em.episode
+        assert ep.valid.sum() >= 128
+        np.testing.assert_array_equal(ep.requests[ep.valid], 1)
+        assert np.all(ep.success[ep.valid])
+        np.testing.assert_allclose(ep.cost[ep.valid], c_eval, rtol=1e-6)
+        assert np.all(ep.steps[ep.valid] <= proto.episode_cap) and np.all(ep.steps[ep.valid] > 0)
+        out = em.outcome
+        assert np.all(out.score[out.valid] == 1.0) and np.all(out.intention[out.valid] == BAKE_PORK)
+        # each outcome ends its episode in the same micro-step (the root is popped)
+        np.testing.assert_array_equal(out.valid, ep.valid)
+        assert int(s.requests) - before == out.valid.sum()
+        # the only talking decision is [do] at the root: level IV, transitions are [do] spans
+        np.testing.assert_array_equal(em.levels[..., :3], 0)
+        tr = em.transition
+        assert np.all(tr.decision[tr.valid] == DO) and np.all(tr.terminal[tr.valid]) and not tr.has_label.any()
+        # a [do] transition is priced when the [do] is taken: the one in flight in each world at
+        # the chunk's start carries the previous chunk's Values
+        r = tr.reward[tr.valid]
+        prev = [0.2, 0.5, 0.125][i - 1] if i else c_eval
+        assert np.all(np.isclose(r, -c_eval) | np.isclose(r, -prev))
+        if i:
+            assert np.isclose(r, -prev).sum() == 128
+        assert np.all(em.exec.decision[em.exec.valid] != DO)
+        total_outcomes += int(out.valid.sum())
+        total_episodes += int(ep.valid.sum())
+    assert int(s.requests) == total_outcomes == total_episodes == int(s.episodes)
+
+
+# --- regression: a bug found while writing these tests --------------------------------------------------------
+
+def test_evaluator_treats_an_illegal_decision_as_a_no_op():
+    """Regression (protocol.make_evaluator, ``one``): an illegal decision is replaced by -1 and
+    must be a no-op; ``is_task = u < T.N_TASKS`` once held for -1 and pushed a bogus intention.
+
+    Reproduction: the oracle executor that first utters [do] (illegal inside an execution) must
+    still solve every layout, since that decision is a no-op; with the bug most layouts fail."""
+    proto = P.make(Config(n_worlds=8, bank_size=8))
+    executor = Pol.oracle_executor()
+
+    def illegal_first(params, key, conv, legal):
+        u, gate = executor(params, key, conv, legal)
+        return jnp.where(conv.decisions == 0, DO, u).astype(jnp.int32), gate
+
+    # (the expert alone solves 100% of layouts: test_oracle.py and the oracle-executor test above)
+    rate, success, steps, _, _ = EV.make_evaluator(proto, illegal_first, 8)(None, _known(Config().known_tasks),
+                                                                     EV.eval_keys(0, 8), jax.random.PRNGKey(0))
+    assert rate == 1.0, f"one illegal decision derailed the evaluation: success {success}, steps {steps}"

@@ -390,6 +390,9 @@ def _flag_values():
             out[flag] = st.sampled_from(_FOLDERS)
         elif flag == "--batch-shares":
             out[flag] = _SHARES_TEXT
+        elif flag == "--set":
+            out[flag] = st.sampled_from(["exec_cap=40", "exec_cap=0", "exec_cap", "nosuch=1", "batch_size=64",
+                                         "known=('get_wood',)", "known=('chop',)", "rho_rate=2", "=", "heldout_states=x"])
         else:
             assert action.type in (int, float), flag  # a new kind of option: give it a strategy here
             out[flag] = _INT_TEXT if action.type is int else _FLOAT_TEXT
@@ -556,3 +559,21 @@ def test_the_command_line_without_arguments_is_the_apis_default_config():
     text = EX.parser().format_help()
     assert "(default: None)" not in text and text.count("(default: {") == 0
     assert "conversations per learner (default: 32)" in " ".join(text.split())
+
+
+def test_set_reaches_every_config_field_without_an_option_of_its_own():
+    from ceil_jax import Config
+    build = lambda *a: EX.build(EX.parser().parse_args(list(a)))  # noqa: E731
+    config = build("--set", "exec_cap=40", "known=('get_wood','make_stick')", "heldout_states=64")[0]
+    assert config.exec_cap == 40 and config.known == ("get_wood", "make_stick") and config.heldout_states == 64
+    assert config.replace(exec_cap=None, known=None, heldout_states=1024) == Config()
+    # resolved with the preset like the options: an unset preset field still takes the preset's value
+    assert build("--algo", "ceil", "--set", "replay_split=(0.6,0.3,0.1)")[0].batch_size == 192
+    for args, words in [(("--set", "batch_size=64"), "one of: "),  # it has --batch-size
+                        (("--set", "exec_cap"), "takes NAME=VALUE"),
+                        (("--set", "exec_cap=0"), "exec_cap must be a positive integer")]:
+        with pytest.raises(EX.RunError, match=words):
+            build(*args)
+    with pytest.raises(EX.RunError) as e:
+        build("--set", "nosuch=1")
+    assert "exec_cap" in str(e.value) and "batch_size" not in str(e.value).split("one of:")[1]
