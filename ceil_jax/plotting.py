@@ -137,12 +137,16 @@ def _success_axes(ax, runs: list[RunData], seeds_thin: bool):
     ax.grid(alpha=0.3)
 
 
-def _levels_axes(ax, run: RunData):
+def _levels_axes(ax, run: RunData) -> bool:
+    """Draw the level fractions of ``run``; False (and a note) where it uttered nothing (frl)."""
     req, frac = level_fractions(run.rows)
     if len(req):
         ax.stackplot(req, frac, labels=[f"level {k}" for k in LEVELS], alpha=0.85)
+    else:
+        ax.text(0.5, 0.5, "no utterances", ha="center", va="center", transform=ax.transAxes)
     ax.set_ylim(0, 1)
     ax.set_xlabel("feedback requests")
+    return bool(len(req))
 
 
 def _plt():
@@ -168,10 +172,10 @@ def run_figures(folder: str, title: str | None = None) -> list[str]:
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    _levels_axes(ax, run)
+    if _levels_axes(ax, run):
+        ax.legend(loc="upper left", fontsize=8)
     ax.set_ylabel("fraction of utterances")
     ax.set_title(f"utterance levels: {label(run.config, levels=True)}", fontsize=9)
-    ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(paths[1], dpi=110)
     plt.close(fig)
@@ -218,11 +222,12 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
         if not talkers:
             continue
         fig, axes = plt.subplots(1, len(talkers), figsize=(3.3 * len(talkers), 3.4), squeeze=False)
+        drawn = [_levels_axes(ax, r) for ax, r in zip(axes[0], talkers)]
         for ax, r in zip(axes[0], talkers):
-            _levels_axes(ax, r)
             ax.set_title(label(r.config, levels=True), fontsize=7)
         axes[0][0].set_ylabel("fraction of utterances")
-        axes[0][-1].legend(loc="upper right", fontsize=7)
+        if drawn[-1]:
+            axes[0][-1].legend(loc="upper right", fontsize=7)
         fig.suptitle(f"utterance levels: {setting}, {task}, {teacher} teacher", fontsize=9)
         fig.tight_layout()
         written.append(os.path.join(out, f"levels_{tag}.png"))

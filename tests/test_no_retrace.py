@@ -1,11 +1,21 @@
-"""reset, step, observe, valid_chain and solve compile once: new keys, tasks, states and
-LayoutParams of the same shapes reuse the compiled program (chex.assert_max_traces)."""
+"""reset, step, observe, valid_chain, solve and the protocol's micro_step compile once: new keys,
+tasks, states, Values and LayoutParams of the same shapes reuse the compiled program
+(chex.assert_max_traces)."""
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 
 from ceil_jax import oracle as O
+from ceil_jax import protocol as P
+from ceil_jax import tasks as T
 from ceil_jax import world as W
+from ceil_jax.config import Config, Values
+from hand_built import pork_world, stack, state, tree_world
+
+ND, BAKE_PORK, GET_WOOD = P.N_DECISIONS, T.index("bake_pork"), T.index("get_wood")
+VALUES = Values.make()
 
 
 def test_world_and_oracle_do_not_retrace():
@@ -37,3 +47,24 @@ def test_a_retrace_would_be_caught():
     except AssertionError:
         return
     raise AssertionError("assert_max_traces did not catch a retrace")
+
+
+RETRACE_CFG = Config(algo="ceil", teacher="performance", n_worlds=3, bank_size=2)
+
+
+def test_micro_step_does_not_retrace():
+    proto = P.make(RETRACE_CFG)
+    chex.clear_trace_counter()
+    step = jax.jit(chex.assert_max_traces(proto.micro_step, n=1))
+    n = RETRACE_CFG.n_worlds
+    s = state(proto, stack([tree_world(), pork_world(), tree_world()]))
+    for i in range(6):
+        values = Values.make(cost_correct=0.01 * (i + 1), cost_evaluate=0.1 + i)
+        u = jnp.asarray(np.random.default_rng(i).integers(0, ND, n), jnp.int32)
+        s, _ = step(s, u, jnp.asarray([i % 2 == 0] * n), jax.random.PRNGKey(i), values)
+        if i == 2:  # a new hand-built state of the same shapes is the same program
+            s = state(proto, stack([pork_world()] * n), rho=np.full(T.N_TASKS, 0.5),
+                       stack=[(BAKE_PORK, 0), (GET_WOOD, 0)])
+    # and the guard does catch a changed signature
+    with pytest.raises(AssertionError, match="traced > 1"):
+        step(s, jnp.zeros(n, jnp.int16), jnp.zeros(n, bool), jax.random.PRNGKey(6), VALUES)

@@ -82,3 +82,11 @@ def test_fil_and_frl_join_every_teachers_panel_and_figures_are_written(tmp_path)
     assert PL.run_figures(folders[0]) == [os.path.join(folders[0], "curves.png"), os.path.join(folders[0], "levels.png")]
     with pytest.raises(ValueError, match="not a complete run folder"):
         PL.load(str(tmp_path / "nothing"))
+
+
+def test_a_run_without_utterances_draws_its_levels_without_a_warning(tmp_path):
+    import warnings
+    folder = _folder(tmp_path / "frl", ["--algo", "frl"], _rows(1, 3, levels=lambda s, i: (0, 0, 0, 0)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        PL.run_figures(folder)

@@ -3,14 +3,13 @@
 3. a random legal policy never breaks the protocol's bookkeeping invariants, for every algorithm
    (requests, costs, the stack and caps, per-episode accounting, records, execution ids, levels,
    the known set and rho, each re-derived here from what each step saw and did);
-5. micro_step and rollout compile once (chex.assert_max_traces).
-Silent execution's one request per episode and the evaluator's regression test: test_protocol.py;
+micro_step compiling once: test_no_retrace.py; silent execution's one request per episode and the evaluator's regression test: test_protocol.py;
 the teachers' answers and rho: test_teachers.py; SPEC 7b: test_protocol_signals.py; bad
 configurations: test_config.py.
 """
 from __future__ import annotations
 
-import functools
+import types
 
 import chex
 import jax
@@ -21,29 +20,14 @@ import pytest
 from ceil_jax import oracle as O
 from ceil_jax import policies as POL
 from ceil_jax import protocol as P
-from ceil_jax import rules as R
 from ceil_jax import tasks as T
 from ceil_jax.config import Config, Values
 
+from hand_built import fresh_state as _fresh_state
+
 N = T.index
 PRIM0, DO, DONE, ND = P.PRIM0, P.DO, P.DONE, P.N_DECISIONS
-UP, PICKUP, USE_4 = PRIM0 + R.UP, PRIM0 + R.PICKUP, PRIM0 + R.ACTION_ID["USE_4"]
-GET_WOOD, GET_STONE, GET_COAL = N("get_wood"), N("get_stone"), N("get_coal")
-MAKE_STONE_PICKAXE = N("make_stone_pickaxe")
-GET_IRON, BAKE_PORK = N("get_iron"), N("bake_pork")
-
-
-from hand_built import fresh_state as _fresh_state  # noqa: E402
-from hand_built import pork_world as _pork_world, stack as _stack, state as _state, tree_world as _tree_world  # noqa: E402
-
-
-@functools.lru_cache(maxsize=None)
-def _stepper(cfg: Config):
-    proto = P.make(cfg)
-    return proto, jax.jit(proto.micro_step)
-
-
-VALUES = Values.make()
+GET_COAL, MAKE_STONE_PICKAXE, BAKE_PORK = N("get_coal"), N("make_stone_pickaxe"), N("bake_pork")
 
 
 # --- 3. a random legal policy never breaks an invariant ------------------------------------------
@@ -115,8 +99,8 @@ def _cat(trees):
     return jax.tree.map(lambda *x: np.concatenate(x, 0), *trees)
 
 
-@pytest.mark.parametrize("name", list(RANDOM_CASES))
-def test_random_legal_policy_keeps_every_invariant(name):
+def _trace(name):
+    """Three chunks of the random policy of RANDOM_CASES[name], and what each step saw and did."""
     cfg, policy, must_succeed = RANDOM_CASES[name]
     proto = P.make(cfg)
     algo = proto.algo
@@ -140,6 +124,17 @@ def test_random_legal_policy_keeps_every_invariant(name):
     silent = algo.silent
     hier = not silent
 
+    per_step = em.instructive + em.evaluative + em.rewards  # [L, B]
+    ep = em.episode
+    return types.SimpleNamespace(**{k: v for k, v in locals().items() if k in TRACE_NAMES})
+
+
+TRACE_NAMES = ("proto", "algo", "run", "s", "final", "cv", "t_idx", "talking", "silent", "hier", "cfg", "policy", "must_succeed", "outs", "cost_vals", "i", "values", "em", "seen", "after", "L", "B", "u", "legal", "exe", "out", "per_step", "ep")
+
+
+def _check_requests_and_costs(t):
+    """Request totals and per-step costs."""
+    final, cv, talking, silent, em, after, u, per_step = (t.final, t.cv, t.talking, t.silent, t.em, t.after, t.u, t.per_step)
     # -- request totals
     per_step = em.instructive + em.evaluative + em.rewards  # [L, B]
     assert np.all(np.isin(em.instructive, [0, 1])) and np.all(np.isin(em.evaluative, [0, 1]))
@@ -164,6 +159,11 @@ def test_random_legal_policy_keeps_every_invariant(name):
     assert np.all(np.where(em.instructive == 1, is_c | is_w, np.isclose(instr_cost, 0.0, atol=1e-6)))
     assert np.all(np.isfinite(em.cost))
 
+
+
+def _check_stack_and_episodes(t):
+    """The stack, the caps and per-episode accounting."""
+    proto, algo, cv, silent, cfg, must_succeed, em, after, L, B, u, per_step, ep = (t.proto, t.algo, t.cv, t.silent, t.cfg, t.must_succeed, t.em, t.after, t.L, t.B, t.u, t.per_step, t.ep)
     # -- the stack and the caps (after each step, ended episodes restarted)
     assert after["depth"].min() >= 1 and after["depth"].max() <= P.DEPTH
     assert after["steps"].max() <= proto.episode_cap and after["decisions"].max() <= proto.decision_cap
@@ -210,6 +210,11 @@ def test_random_legal_policy_keeps_every_invariant(name):
     if must_succeed:
         assert ep.success[ep.valid].any(), "no episode succeeded (weak test)"
 
+
+
+def _check_transitions(t):
+    """Transitions: one per talking decision, emitted at the next talking state."""
+    algo, final, cv, t_idx, talking, silent, hier, cfg, em, seen, after, B, u, legal, exe, ep = (t.algo, t.final, t.cv, t.t_idx, t.talking, t.silent, t.hier, t.cfg, t.em, t.seen, t.after, t.B, t.u, t.legal, t.exe, t.ep)
     # -- transitions: one per talking decision, emitted at the next talking state
     tr = em.transition
     v = tr.valid
@@ -291,6 +296,11 @@ def test_random_legal_policy_keeps_every_invariant(name):
     np.testing.assert_array_equal(v.sum(0), makes.sum(0) - pend.valid)
     np.testing.assert_array_equal(tr.terminal.sum(0) + (pend.valid & pend.terminal), ep.valid.sum(0))
 
+
+
+def _check_executions(t):
+    """Execution records, ids and outcomes."""
+    algo, final, t_idx, talking, silent, em, seen, after, L, B, u, legal, exe, out = (t.algo, t.final, t.t_idx, t.talking, t.silent, t.em, t.seen, t.after, t.L, t.B, t.u, t.legal, t.exe, t.out)
     # -- execution records, ids and outcomes
     ex, out = em.exec, em.outcome
     if silent:
@@ -332,6 +342,11 @@ def test_random_legal_policy_keeps_every_invariant(name):
         assert np.all(et <= out_step[ex.exec_id[et, eb]])
         np.testing.assert_array_equal(st_b[ex.exec_id[et, eb]], eb)
 
+
+
+def _check_levels_known_rho(t):
+    """Utterance levels, the known set and rho."""
+    algo, talking, silent, hier, cfg, em, seen, after, L, B, u, out = (t.algo, t.talking, t.silent, t.hier, t.cfg, t.em, t.seen, t.after, t.L, t.B, t.u, t.out)
     # -- utterance levels, the known set and rho
     lv = em.levels
     assert np.all(np.isin(lv, [0, 1]))
@@ -380,24 +395,11 @@ def test_random_legal_policy_keeps_every_invariant(name):
             np.testing.assert_array_equal(after["rho"], 0.0)
 
 
-# --- 5. no retracing ------------------------------------------------------------------------------
-
-RETRACE_CFG = Config(algo="ceil", teacher="performance", n_worlds=3, bank_size=2)
-
-
-def test_micro_step_does_not_retrace():
-    proto = P.make(RETRACE_CFG)
-    chex.clear_trace_counter()
-    step = jax.jit(chex.assert_max_traces(proto.micro_step, n=1))
-    n = RETRACE_CFG.n_worlds
-    s = _state(proto, _stack([_tree_world(), _pork_world(), _tree_world()]))
-    for i in range(6):
-        values = Values.make(cost_correct=0.01 * (i + 1), cost_evaluate=0.1 + i)
-        u = jnp.asarray(np.random.default_rng(i).integers(0, ND, n), jnp.int32)
-        s, _ = step(s, u, jnp.asarray([i % 2 == 0] * n), jax.random.PRNGKey(i), values)
-        if i == 2:  # a new hand-built state of the same shapes is the same program
-            s = _state(proto, _stack([_pork_world()] * n), rho=np.full(T.N_TASKS, 0.5),
-                       stack=[(BAKE_PORK, 0), (GET_WOOD, 0)])
-    # and the guard does catch a changed signature
-    with pytest.raises(AssertionError, match="traced > 1"):
-        step(s, jnp.zeros(n, jnp.int16), jnp.zeros(n, bool), jax.random.PRNGKey(6), VALUES)
+@pytest.mark.parametrize("name", list(RANDOM_CASES))
+def test_random_legal_policy_keeps_every_invariant(name):
+    t = _trace(name)
+    _check_requests_and_costs(t)
+    _check_stack_and_episodes(t)
+    _check_transitions(t)
+    _check_executions(t)
+    _check_levels_known_rho(t)
