@@ -3,7 +3,7 @@ with the wall time split between acting, updates, target copies, evaluation, the
 measurement and the host, FLOPs per request from XLA's cost analysis, and the achieved GFLOP/s
 beside a large float32 matmul timed in the same process (this machine's practical peak).
 
-One JSON line per configuration (``--lanes 4,1,2``).  Each configuration is a ``training.Run``
+One JSON line per configuration (``--lanes 4,1,2``).  Each configuration is a ``driver.Run``
 of the default preset (ceil unless ``--algo``) with the CLI's trainer shape (32 worlds, chunk 32),
 trained for ``--requests`` requests per lane with an evaluation at request 0 and at the end
 (``--eval-every``), exactly as ``experiments/run.py`` would.  The first call of every compiled
@@ -19,7 +19,6 @@ in a worktree and run this file from there with ``PYTHONPATH`` pointing at it.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -95,10 +94,12 @@ def measure(args, lanes: int) -> dict:
     import numpy as np
 
     from ceil_jax import Config
+    from ceil_jax.config import FIELDS
     from ceil_jax import network as N
     from ceil_jax import training as TR
+    from ceil_jax import driver as DR
 
-    fields = {f.name for f in dataclasses.fields(Config)}
+    fields = set(FIELDS)
     kw = dict(algo=args.algo, seeds=lanes, n_worlds=args.worlds, chunk=args.chunk, budget=args.requests,
               eval_every=args.eval_every, eval_layouts=args.eval_layouts)
     for name, value in (("devices", args.devices), ("replay_ratio", args.replay_ratio),
@@ -114,7 +115,7 @@ def measure(args, lanes: int) -> dict:
     times = {n: {"compile": 0.0, "run": 0.0} for n in names}
     wrapped = trainer._replace(**{n: Timed(getattr(trainer, n), n, times) for n in names})
     t0 = time.perf_counter()
-    run = TR.Run(config, key, lanes=lanes, trainer=wrapped)
+    run = DR.Run(config, key, lanes=lanes, trainer=wrapped)
     init_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     run.run()
@@ -193,7 +194,6 @@ def main(argv=None):
     peak = matmul_gflops()
     for lanes in (int(x) for x in args.lanes.split(",")):
         row = measure(args, lanes)
-        import ceil_jax
         row |= {"ceil_jax": os.path.dirname(ceil_jax.__file__), "matmul_gflops": peak, "share_of_matmul_peak": row["model_gflops"] / peak, "jax": jax.__version__,
                 "machine": platform.machine(), "cpus": os.cpu_count(), "processor": platform.processor()}
         print(json.dumps(row), flush=True)

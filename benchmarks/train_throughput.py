@@ -22,7 +22,7 @@ import optax
 
 from ceil_jax import Config
 from ceil_jax import network as N
-from ceil_jax import training as TR
+from ceil_jax import driver as DR
 
 
 def bare_ceilings(n_worlds, batch, lanes, repeats, net):
@@ -83,7 +83,7 @@ def bare_ceilings(n_worlds, batch, lanes, repeats, net):
 def measure(algo, args):
     cfg = Config(algo=algo, n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch, seeds=args.seeds,
                  replay_capacity=args.replay, learning_starts=1, replay_ratio=args.ratio, preset=args.preset)
-    run = TR.Run(cfg, jax.random.PRNGKey(0))
+    run = DR.Run(cfg, jax.random.PRNGKey(0))
     tr, lanes = run.trainer, run.lanes
     active = jnp.ones(lanes, bool)
     limit = jnp.full(lanes, 2 ** 31 - 1, jnp.int32)  # no request budget: the chunks are timed whole

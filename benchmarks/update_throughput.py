@@ -24,7 +24,7 @@ def one(spec: str, algo: str, calls: int) -> dict:
     import jax.numpy as jnp
 
     from ceil_jax import Config
-    from ceil_jax import training as TR
+    from ceil_jax import driver as DR
     from learning_throughput import matmul_gflops, model_flops_per_sample
 
     parts = spec.split(":")
@@ -32,7 +32,7 @@ def one(spec: str, algo: str, calls: int) -> dict:
     kw = {"batch_size": int(parts[3])} if len(parts) > 3 else {}
     cfg = Config(algo=algo, seeds=lanes, devices=devices, kernels=kernels, n_worlds=32, replay_capacity=100_000,
                  budget=10 ** 9, **kw)
-    run = TR.Run(cfg, jax.random.PRNGKey(0))
+    run = DR.Run(cfg, jax.random.PRNGKey(0))
     tr = run.trainer
     for _ in range(2):
         run._act()

@@ -8,7 +8,8 @@ devices.configure_host_devices()
 
 from . import rules, tasks, world, oracle, config, protocol, policies  # noqa: F401,E402
 from .config import Config, Values  # noqa: F401,E402
-from . import network, replay, losses, training  # noqa: F401,E402
-from .training import make_train, sweep, train  # noqa: F401,E402
+from . import network, replay, losses, learner, training, driver  # noqa: F401,E402
+from .training import make_train  # noqa: F401,E402
+from .driver import sweep, train  # noqa: F401,E402
 
 __version__ = "0.1.0"

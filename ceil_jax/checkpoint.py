@@ -84,7 +84,8 @@ def _file_digests(step_dir: str) -> dict:
 
 
 def config_dict(config: Config) -> dict:
-    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    """Every flat field of ``config`` (the form of a run's config.json and a checkpoint's meta)."""
+    return config.as_dict()
 
 
 # Config fields added after runs were written, with the value that reproduces what those runs

@@ -1,5 +1,13 @@
-"""Configuration: ``Config`` (static: whatever changes the compiled program) and ``Values``
-(a pytree of sweepable numbers).  Everything is validated at construction time, before any jit.
+"""Configuration: ``Config`` (static, hashable) and ``Values`` (a pytree of sweepable numbers).
+
+``Config`` composes one frozen sub-configuration per concern (``CONCERNS``): protocol, acting,
+network, loss, replay, schedule, evaluation, placement.  It is built from flat field names
+(``Config(algo="hil", n_worlds=8)``, as the CLI, ``--set`` and a run's config.json spell them) or
+from sub-configurations, and reads flat (``config.n_worlds`` is ``config.acting.n_worlds``).  The
+caches of compiled programs, evaluators and held-out sets are keyed on the sub-configurations that
+shape them (``training.program_key``, ``training.evaluation_config``, ``heldout.expert_states``),
+so a field added to a concern keys every cache that concern keys.  Everything is validated at
+construction time, before any jit.
 """
 from __future__ import annotations
 
@@ -38,31 +46,19 @@ MARGIN_OVER = ("all", "wrong")  # the imitation term's competitors: every other 
 RHO_RULES = ("executions", "pops")  # SPEC 7b: rho from the learner's executions / from every popped instance (SPEC 5)
 LEVEL_RULES = ("tree", "depth")  # SPEC 7b: an utterance's level by tree distance / by the stack depth it lands on
 
-# Presets (SPEC 6b): the values of the preset-controlled fields (those left None at construction)
-# and the learning rate.  "paper" is SPEC 6 read literally (Algorithm 1 follows the learner, the
-# intention enters after the encoder, no normalisation, uniform replay, the paper's rates);
-# "default" is the measured recipe (README "Results" gives the measurements behind it).
-PRESETS = ("default", "paper")
-PRESET_FIELDS = {
-    "paper": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
-                  beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
-                  update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared"),
-    "default": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
-                    beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares="uniform",
-                    replay_ratio=8.0, update_unit="request", margin_over="all", batch_size=128,
-                    success_head="shared"),
-}
-# Per-algorithm values of a preset, over PRESET_FIELDS.  The default preset's batches for ceil and
-# ahil hold as many transitions as the others' (128) plus 32 execution records and 32 outcomes,
-# with the updates per request unchanged (12 / 192 = 8 / 128): with 64 transitions a batch the
-# moves were not learned within 80K requests (README "Results").
-# Their success head reads the shared features without training them: its cross-entropy through the
-# shared layers held the moves' Q-values collapsed (README "Results").
-_GATED_DEFAULT = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 / 6, 1 / 6), margin_over="wrong",
-                      success_head="detached")
-PRESET_ALGO_FIELDS = {"paper": {}, "default": {"ceil": _GATED_DEFAULT, "ahil": _GATED_DEFAULT}}
-PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
-# Values other than the learning rate that a preset sets per algorithm (README "Results"):
+# Presets (SPEC 6b), one table: for each preset, the values that fields left None at
+# construction take (``fields``, and per algorithm ``algo_fields`` on top), and the ``Values``
+# defaults it sets (``values``: the learning rate and others, per algorithm).  "paper" is SPEC 6
+# read literally (Algorithm 1 follows the learner, the intention enters after the encoder, no
+# normalisation, uniform replay, the paper's rates); "default" is the measured recipe
+# (docs/presets.md gives the measurements behind every value).
+#
+# Why the default preset's per-algorithm values (docs/presets.md):
+# - ceil and ahil batches hold as many transitions as the others' (128) plus 32 execution records
+#   and 32 outcomes, with the updates per request unchanged (12 / 192 = 8 / 128): with 64
+#   transitions a batch the moves were not learned within 80K requests.  Their success head reads
+#   the shared features without training them: its cross-entropy through the shared layers held
+#   the moves' Q-values collapsed.
 # - td_weight: at 1 ceil's primitive Q-values stay collapsed, all moves equal, and it never learns
 #   to walk; at 0.1 it walks on the teacher's states, but its greedy test-time walk falls into
 #   two-move loops (78% of moves undo the previous one) and solves no unseen layout by 200K
@@ -72,9 +68,42 @@ PRESET_LR = {"paper": PAPER_LR, "default": {a: 1e-3 for a in ALGOS}}
 # - eps_do, tau: at eps_do 0.03 an exploratory [do] comes about once per 33 talking decisions and
 #   ends most training episodes (0.04-0.16 succeeded); at 0.003 with tau 0.9 the gate's
 #   executions succeed ~95% of the time and so do 0.6-0.8 of the training episodes.
+_GATED_FIELDS = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 / 6, 1 / 6), margin_over="wrong",
+                     success_head="detached")
 _GATE = {"eps_do": 0.003, "tau": 0.9}
-PRESET_VALUES = {"paper": {}, "default": {"ceil": {"td_weight": 0.03, "si_weight": 0.1} | _GATE,
-                                          "ahil": {"si_weight": 0.1} | _GATE}}
+PRESET_TABLE = {
+    "paper": {
+        "fields": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
+                       beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
+                       update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared"),
+        "algo_fields": {},
+        "values": {a: {"lr": PAPER_LR[a]} for a in ALGOS},
+    },
+    "default": {
+        "fields": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
+                       beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares="uniform", replay_ratio=8.0,
+                       update_unit="request", margin_over="all", batch_size=128, success_head="shared"),
+        "algo_fields": {"ceil": _GATED_FIELDS, "ahil": _GATED_FIELDS},
+        "values": {a: {"lr": 1e-3} for a in ALGOS}
+                  | {"ceil": {"lr": 1e-3, "td_weight": 0.03, "si_weight": 0.1} | _GATE,
+                     "ahil": {"lr": 1e-3, "si_weight": 0.1} | _GATE},
+    },
+}
+PRESETS = ("default", "paper")
+assert set(PRESETS) == set(PRESET_TABLE)
+PRESET_FIELDS = {name: p["fields"] for name, p in PRESET_TABLE.items()}  # the fields every preset sets
+
+
+def preset_fields(preset: str, algo: str) -> dict:
+    """The values that ``preset`` gives its fields for ``algo``."""
+    p = PRESET_TABLE[preset]
+    return p["fields"] | p["algo_fields"].get(algo, {})
+
+
+def preset_values(preset: str, algo: str) -> dict:
+    """The ``Values`` defaults that ``preset`` sets for ``algo`` (the learning rate and others)."""
+    return dict(PRESET_TABLE[preset]["values"][algo])
+
 
 # Learn-from-scratch starts with the bake_pork tree plus get_iron, a plausible wrong utterance.
 DEFAULT_KNOWN = tuple(T.NAMES[t] for t in T.subtree("bake_pork")) + ("get_iron",)
@@ -111,144 +140,249 @@ def _positive_int(label, value, allow_none=False):
         raise ValueError(f"{label} must be a positive integer{' or None' if allow_none else ''}, got {value!r}")
 
 
+# --- the concerns --------------------------------------------------------------------------------
+# Fields left None take the preset's value (PRESET_TABLE); every field lives in exactly one concern.
+
+
 @dataclasses.dataclass(frozen=True)
-class Config:
-    """Static configuration of a learner-teacher system (hashable; changes recompile).
+class ProtocolConfig:
+    """What one conversation is (SPEC 4-5, 7b).
 
-    Protocol fields (SPEC 4-5):
-      algo, teacher, follow: see ALGOS, TEACHERS, FOLLOWS.
-      task: main task name (must have a subtask tree); layout: 'train' or 'shifted' for training
-        episodes (evaluation always uses the 'eval' key stream of the same distribution).
-      n_worlds: conversations per learner advancing in lock step.
-      episode_cap / decision_cap / exec_cap: primitive steps per episode (None: 4x the expert's mean
-        for the main task), decisions per episode (None: 2x the primitive cap), primitive steps per
-        execution (None: what is left of the episode's).
-      exec_cap_scale: None (SPEC 4: an execution may use what is left of the episode's primitive
-        steps, so a failed one ends its episode), or k > 0: an execution of a subtask i also ends
-        after round(k * T*(i)) primitive steps (T*: the expert's mean steps for i on the training
-        layouts; at least 1), so a failed execution hands the conversation back to the teacher.
-        The main task's execution keeps the SPEC's cap, so test-time evaluation is unchanged.
-      bank_size: fresh layouts held for auto-reset, regenerated between chunks (None: 4 * n_worlds).
-      known: task names the learner knows at the start (None: the bake_pork tree + get_iron).
-      rho_rate: the performance teacher's moving-average rate; rho_floor: added to rho when sampling.
-      rho_rule: RHO_RULES (SPEC 7b).  'executions': rho_u moves when an execution of u ends, toward
-        its score (a cap that cuts it counts as a failure); talking pops do not count, so a
-        learner that never executes keeps rho = 0.  'pops' (SPEC 5 before 7b): every popped
-        instance of u, talking or executing, counts whether it was satisfied.
-      level_rule: LEVEL_RULES (SPEC 7b), how the utterance-level histogram counts a talking
-        decision.  'tree': by the uttered task's distance to the root of the main task's tree
-        (0 IV, 1 III, 2 II; 3 or more, tasks outside the tree and primitives I); a push counts
-        the pushed task, [do] the task it executes, [done] is not an utterance.  'depth' (before
-        7b): a push by the stack index it lands on, [do] by its intention's index.
-      beta, beta_end, beta_decay (SPEC 6b, DAgger's mixture): a wrong talking decision is replaced
-        by the teacher's answer before it is applied with probability beta, which goes linearly
-        from ``beta`` to ``beta_end`` over the first ``beta_decay`` fraction of the budget
-        (beta 0 is Algorithm 1 as written, "follow the learner"; 1 "follow the teacher").
-        Executions are never corrected.
-
-    Preset (SPEC 6b): ``preset`` names the values that fields left None take (PRESETS; see
-    ``PRESET_FIELDS``): intention_input, norm, imitation_loss, beta, beta_end, beta_decay,
-    td_corrected, grad_clip, batch_shares, replay_ratio, update_unit, margin_over, batch_size,
-    success_head
-    (with per-algorithm values in ``PRESET_ALGO_FIELDS``), and the learning rate and
-    ``PRESET_VALUES`` of ``values()``.
-    """
+    algo, teacher: ALGOS, TEACHERS.  task: the main task (it must have a subtask tree); layout:
+    'train' or 'shifted', the distribution of training episodes (evaluation draws from the same one
+    with the 'eval' key stream).
+    episode_cap / decision_cap / exec_cap: primitive steps per episode (None: 4x the expert's mean
+    for the main task), decisions per episode (None: 2x the primitive cap), primitive steps per
+    execution (None: what is left of the episode's).
+    exec_cap_scale: None (SPEC 4: an execution may use what is left of the episode's primitive
+    steps, so a failed one ends its episode), or k > 0: an execution of a subtask i also ends after
+    round(k * T*(i)) primitive steps (T*: the expert's mean steps for i on the training layouts; at
+    least 1), so a failed execution hands the conversation back to the teacher.  The main task's
+    execution keeps the SPEC's cap, so test-time evaluation is unchanged.
+    known: task names the learner knows at the start (None: the bake_pork tree + get_iron).
+    rho_rate: the performance teacher's moving-average rate; rho_floor: added to rho when sampling.
+    rho_rule: RHO_RULES (SPEC 7b).  'executions': rho_u moves when an execution of u ends, toward
+    its score (a cap that cuts it counts as a failure); talking pops do not count, so a learner that
+    never executes keeps rho = 0.  'pops' (SPEC 5 before 7b): every popped instance of u, talking or
+    executing, counts whether it was satisfied.
+    level_rule: LEVEL_RULES (SPEC 7b), how the utterance-level histogram counts a talking decision.
+    'tree': by the uttered task's distance to the root of the main task's tree (0 IV, 1 III, 2 II;
+    3 or more, tasks outside the tree and primitives I); a push counts the pushed task, [do] the task
+    it executes, [done] is not an utterance.  'depth' (before 7b): a push by the stack index it
+    lands on, [do] by its intention's index."""
 
     algo: str = "ceil"
     teacher: str = "top_down"
-    preset: str = "default"
     task: str = "bake_pork"
     layout: str = "train"
-    n_worlds: int = 32
     episode_cap: int | None = None
     decision_cap: int | None = None
     exec_cap: int | None = None
     exec_cap_scale: float | None = None
-    bank_size: int | None = None
     known: tuple[str, ...] | None = None
     rho_rate: float = 0.01
     rho_floor: float = 0.01
     rho_rule: str = "executions"
     level_rule: str = "tree"
-    # Learner and trainer fields (SPEC 6):
-    #   budget: feedback requests per learner; seeds: independent learners in one program;
-    #   batch_size: records per update; replay_capacity: records per learner;
-    #   chunk: micro-steps per jitted acting chunk; replay_ratio: gradient samples per micro-step;
-    #   learning_starts: records in the replay before the first update; target_every: updates
-    #   between hard target-network copies; eval_every: requests between evaluations;
-    #   eval_layouts / eval_seed: the fixed set of unseen evaluation layouts; heldout_states: the
-    #   size of the fixed set of expert-labelled states whose greedy accuracy is reported;
-    #   lane_map: how learners (seeds x swept values) share the network's convolutions:
-    #   'unroll' (one convolution per learner inside the compiled program) or 'vmap'
-    #   (batched weights; measured 2-3x slower on XLA:CPU, see README);
-    #   frl_eps_*: frl's epsilon decays from start to end over the first fraction of the budget;
-    #   kernel_init: the Q-network's kernel initialiser (KERNEL_INITS; the success head's bias
-    #   starts at -3 whatever it is).
+
+
+@dataclasses.dataclass(frozen=True)
+class ActingConfig:
+    """How many conversations a learner holds and how they are stepped (SPEC 8).
+
+    n_worlds: conversations per learner advancing in lock step; bank_size: fresh layouts held for
+    auto-reset, regenerated between chunks (None: 4 * n_worlds); chunk: micro-steps per jitted
+    acting chunk."""
+
+    n_worlds: int = 32
+    bank_size: int | None = None
+    chunk: int = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """The Q-network (SPEC 6, 6b).
+
+    intention_input: INTENTION_INPUTS (after the encoder only, the paper, or also as input planes);
+    norm: NORMS (LayerNorm before every ReLU); success_head: SUCCESS_HEADS, 'shared' (SPEC 6: the
+    success head's cross-entropy trains the layers it shares with the Q head) or 'detached' (it
+    trains the head alone, on the same features); kernel_init: KERNEL_INITS (the success head's bias
+    starts at -3 whatever it is); kernels: KERNELS, how the layers are computed (it changes how,
+    never what, the network computes; docs/performance.md)."""
+
+    intention_input: str | None = None
+    norm: str | None = None
+    success_head: str | None = None
+    kernel_init: str = "lecun_normal"
+    kernels: str = "fast"
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    """The fused loss and its optimizer (SPEC 6, 6b).
+
+    imitation_loss: IMITATION_LOSSES (hil and fil only may use 'ce'; ceil and ahil keep the
+    margin); td_corrected: whether a corrected decision's transition (the learner's u paired with
+    the state the teacher's answer produced) enters TD (its margin label is kept either way);
+    margin_over: MARGIN_OVER, the competitors of an instructive label in the imitation term: 'all'
+    (SPEC 6: every other legal decision but [do]) or 'wrong' (only the decisions the teacher would
+    reject, so that two correct decisions of one state, e.g. a push of chain[0] and a*, never demand
+    opposite orders and TD on costs is left to rank them; self-imitation keeps 'all'); grad_clip:
+    global gradient-norm clipping per learner (0: none)."""
+
+    imitation_loss: str | None = None
+    td_corrected: bool | None = None
+    margin_over: str | None = None
+    grad_clip: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """The replay and how batches are drawn from it (SPEC 6).
+
+    replay_capacity: records per learner; replay_split: fractions of it held for each record kind
+    (transition, exec, outcome; None: all to transitions for algorithms without executions, else
+    0.5/0.4/0.1); batch_size: records per update; batch_shares: 'uniform' (records drawn uniformly
+    from the whole replay) or fractions (transition, exec, outcome) of each batch drawn from each
+    kind."""
+
+    replay_capacity: int = 1_000_000
+    replay_split: tuple[float, float, float] | None = None
+    batch_size: int | None = None
+    batch_shares: tuple[float, float, float] | str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class ScheduleConfig:
+    """When things happen: what the Python driver steers between compiled calls (none of it
+    changes a compiled program).
+
+    budget: feedback requests per learner; seeds: independent learners in one program;
+    replay_ratio: gradient samples per update_unit (UPDATE_UNITS: per micro-step, every decision
+    including the silent ones inside executions, or per feedback request, so that the updates a
+    budget buys do not depend on how much the learner executes); learning_starts: records in the
+    replay before the first update; target_every: updates between hard target-network copies;
+    eval_every: requests between evaluations.
+    beta, beta_end, beta_decay (SPEC 6b, DAgger's mixture): a wrong talking decision is replaced by
+    the teacher's answer before it is applied with probability beta, which goes linearly from
+    ``beta`` to ``beta_end`` over the first ``beta_decay`` fraction of the budget (beta 0 is
+    Algorithm 1 as written, "follow the learner"; 1 "follow the teacher").  Executions are never
+    corrected.
+    frl_eps_*: frl's epsilon decays from start to end over the first fraction of the budget."""
+
     budget: int = 150_000
     seeds: int = 1
-    batch_size: int | None = None  # None: the preset's value
-    replay_capacity: int = 1_000_000
-    chunk: int = 32
-    replay_ratio: float | None = None  # None: the preset's value
+    replay_ratio: float | None = None
+    update_unit: str | None = None
     learning_starts: int = 1_000
     target_every: int = 1_000
     eval_every: int = 15_000
-    eval_layouts: int = 100
-    eval_seed: int = 0
-    heldout_states: int = 1024
-    lane_map: str = "unroll"
-    frl_eps_start: float = 1.0
-    frl_eps_end: float = 0.05
-    frl_eps_fraction: float = 0.1
-    kernel_init: str = "lecun_normal"
-    # Performance fields (they change how, never what, a program computes; see README
-    # "Performance"):
-    #   kernels: KERNELS, how the network's layers are computed.
-    #   devices: how many of the local devices the lanes spread over (None: all of them; on CPU
-    #     the host device count is set before JAX starts, see ``ceil_jax.devices``).  Lanes are
-    #     split over a (lane, batch) device mesh: gcd(lanes, devices) groups of lanes, and the
-    #     rest of the devices split each update's batch, their gradients summed.
-    kernels: str = "fast"
-    devices: int | None = None
-    # SPEC 6b options (None: the preset's value):
-    #   intention_input: INTENTION_INPUTS; norm: NORMS; imitation_loss: IMITATION_LOSSES (hil and
-    #   fil only may use 'ce'; ceil and ahil keep the margin); beta / beta_end / beta_decay: see
-    #   above; td_corrected: whether a corrected decision's transition (the learner's u paired with
-    #   the state the teacher's answer produced) enters TD (its margin label is kept either way);
-    #   grad_clip: global gradient-norm clipping per learner (0: none); batch_shares: 'uniform'
-    #   (records drawn uniformly from the whole replay) or fractions (transition, exec, outcome) of
-    #   each batch drawn from each record kind; replay_split: fractions of replay_capacity held for
-    #   each kind (None: all to transitions for algorithms without executions, else 0.5/0.4/0.1);
-    #   update_unit: UPDATE_UNITS, replay_ratio gradient samples per micro-step (every decision,
-    #   silent ones inside executions included) or per feedback request (so the updates a budget
-    #   buys do not depend on how much the learner executes); margin_over: MARGIN_OVER, the
-    #   competitors of an instructive label in the imitation term: 'all' (SPEC 6: every other
-    #   legal decision but [do]) or 'wrong' (only the decisions the teacher would reject, so that
-    #   two correct decisions of one state, e.g. a push of chain[0] and a*, never demand opposite
-    #   orders and TD on costs is left to rank them; self-imitation keeps 'all'); success_head:
-    #   SUCCESS_HEADS, 'shared' (SPEC 6: the success head's cross-entropy trains the layers it
-    #   shares with the Q head) or 'detached' (it trains the head alone, on the same features).
-    intention_input: str | None = None
-    norm: str | None = None
-    imitation_loss: str | None = None
     beta: float | None = None
     beta_end: float | None = None
     beta_decay: float | None = None
-    td_corrected: bool | None = None
-    grad_clip: float | None = None
-    batch_shares: tuple[float, float, float] | str | None = None
-    replay_split: tuple[float, float, float] | None = None
-    update_unit: str | None = None
-    margin_over: str | None = None
-    success_head: str | None = None
+    frl_eps_start: float = 1.0
+    frl_eps_end: float = 0.05
+    frl_eps_fraction: float = 0.1
 
-    def __post_init__(self):
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationConfig:
+    """What a learner is measured on: eval_layouts unseen layouts drawn with eval_seed (fixed for a
+    run), and heldout_states expert-labelled states whose greedy accuracy is reported."""
+
+    eval_layouts: int = 100
+    eval_seed: int = 0
+    heldout_states: int = 1024
+
+
+@dataclasses.dataclass(frozen=True)
+class PlacementConfig:
+    """Where the lanes (seeds x swept values) run; neither changes what a lane computes.
+
+    lane_map: LANE_MAPS, 'unroll' (one convolution per learner inside the compiled program) or
+    'vmap' (batched weights; measured 2-3x slower on XLA:CPU, docs/performance.md); devices: how
+    many of the local devices the lanes spread over (None: all of them; on CPU the host device
+    count is set before JAX starts, see ``ceil_jax.devices``).  Lanes are split over a (lane, batch)
+    device mesh: gcd(lanes, devices) groups of lanes, and the rest of the devices split each
+    update's batch, their gradients summed."""
+
+    lane_map: str = "unroll"
+    devices: int | None = None
+
+
+CONCERNS = {"protocol": ProtocolConfig, "acting": ActingConfig, "network": NetworkConfig, "loss": LossConfig,
+            "replay": ReplayConfig, "schedule": ScheduleConfig, "evaluation": EvaluationConfig,
+            "placement": PlacementConfig}
+# flat field name -> its concern; every name in exactly one concern (checked here, at import)
+FIELD_CONCERN = {f.name: concern for concern, cls in CONCERNS.items() for f in dataclasses.fields(cls)}
+assert len(FIELD_CONCERN) == sum(len(dataclasses.fields(c)) for c in CONCERNS.values()), "a field in two concerns"
+assert not set(FIELD_CONCERN) & (set(CONCERNS) | {"preset"})
+FIELDS = ("preset",) + tuple(FIELD_CONCERN)  # every flat field name, in order
+DEFAULTS = {"preset": "default"} | {f.name: f.default for cls in CONCERNS.values() for f in dataclasses.fields(cls)}
+
+
+@dataclasses.dataclass(frozen=True, init=False)
+class Config:
+    """Static configuration of a learner-teacher system (hashable; changes recompile): a preset
+    and one sub-configuration per concern (``CONCERNS``; their docstrings describe every field).
+
+    ``Config(**flat_fields)`` or ``Config(protocol=ProtocolConfig(...), ..., **flat_fields)`` (flat
+    fields apply on top of the given sub-configurations); ``config.n_worlds`` reads a field from
+    its concern.  Fields left None take the preset's value (``preset_fields``: intention_input,
+    norm, imitation_loss, beta, beta_end, beta_decay, td_corrected, grad_clip, batch_shares,
+    replay_ratio, update_unit, margin_over, batch_size, success_head), and ``values()`` gives the
+    preset's learning rate and other Values (``preset_values``)."""
+
+    preset: str
+    protocol: ProtocolConfig
+    acting: ActingConfig
+    network: NetworkConfig
+    loss: LossConfig
+    replay: ReplayConfig
+    schedule: ScheduleConfig
+    evaluation: EvaluationConfig
+    placement: PlacementConfig
+
+    def __init__(self, preset: str = "default", **kw):
+        parts = {}
+        for concern, cls in CONCERNS.items():
+            part = kw.pop(concern, None)
+            if part is None:
+                part = cls()
+            elif not isinstance(part, cls):
+                raise ValueError(f"{concern} must be a {cls.__name__}, got {type(part).__name__}")
+            parts[concern] = part
+        unknown = sorted(set(kw) - set(FIELD_CONCERN))
+        if unknown:
+            raise TypeError(f"Config got unknown field(s) {', '.join(unknown)}; allowed: {', '.join(FIELDS)}")
+        for concern in parts:
+            own = {k: v for k, v in kw.items() if FIELD_CONCERN[k] == concern}
+            if own:
+                parts[concern] = dataclasses.replace(parts[concern], **own)
+        object.__setattr__(self, "preset", preset)
+        for concern, part in parts.items():
+            object.__setattr__(self, concern, part)
+        self._validate()
+
+    def __getattr__(self, name):
+        """A flat field, read from its concern (only called when ordinary lookup fails)."""
+        concern = FIELD_CONCERN.get(name)
+        if concern is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        return getattr(object.__getattribute__(self, concern), name)
+
+    def _put(self, name, value):
+        """Set a flat field during construction (its concern replaced by a copy)."""
+        concern = FIELD_CONCERN[name]
+        object.__setattr__(self, concern, dataclasses.replace(getattr(self, concern), **{name: value}))
+
+    def _validate(self):
         _choice("algorithm", self.algo, ALGOS)
         _choice("teacher", self.teacher, TEACHERS)
         _choice("preset", self.preset, PRESETS)
-        for name, value in self.preset_fields(self.preset, self.algo).items():
+        for name, value in preset_fields(self.preset, self.algo).items():
             if getattr(self, name) is None:
-                object.__setattr__(self, name, value)
+                self._put(name, value)
         self._check_6b()
         t = T.index(self.task)
         if T.CHILDREN[t, 0] < 0:
@@ -266,7 +400,7 @@ class Config:
             raise ValueError(f"known must be a sequence of task names, not the string {self.known!r}")
         if self.known is not None:
             try:
-                object.__setattr__(self, "known", tuple(self.known))
+                self._put("known", tuple(self.known))
             except TypeError:
                 raise ValueError(f"known must be a sequence of task names, got {self.known!r}") from None
             for k in self.known:
@@ -324,7 +458,7 @@ class Config:
             raise ValueError(f"grad_clip must be a finite number >= 0 (0: no clipping), got {g!r}")
         if self.batch_shares != "uniform":
             shares = _fractions("batch_shares", self.batch_shares, "'uniform' or ")
-            object.__setattr__(self, "batch_shares", shares)
+            self._put("batch_shares", shares)
             if self.algo not in HAS_EXECUTIONS and shares[0] != 1.0:
                 raise ValueError(f"batch_shares of {self.algo} must be 'uniform' or (1, 0, 0): it writes "
                                  "no execution or outcome records")
@@ -334,12 +468,13 @@ class Config:
                 for share, frac, kind in zip(self.batch_shares, split, ("transition", "exec", "outcome")):
                     if share > 0 and frac == 0:
                         raise ValueError(f"replay_split holds no {kind} records but batch_shares samples them")
-            object.__setattr__(self, "replay_split", split)
+            self._put("replay_split", split)
 
-    @staticmethod
-    def preset_fields(preset: str, algo: str) -> dict:
-        """The values that ``preset`` gives its fields for ``algo``."""
-        return PRESET_FIELDS[preset] | PRESET_ALGO_FIELDS[preset].get(algo, {})
+    preset_fields = staticmethod(preset_fields)
+
+    def as_dict(self) -> dict:
+        """Every flat field and its value (what a run's config.json holds)."""
+        return {name: getattr(self, name) for name in FIELDS}
 
     @property
     def replay_segments(self) -> tuple[int, int, int]:
@@ -367,13 +502,13 @@ class Config:
         return W.layout_params(self.layout)
 
     def replace(self, **kw) -> "Config":
-        return dataclasses.replace(self, **kw)
+        """A copy with flat fields (or whole sub-configurations) replaced, validated again."""
+        parts = {"preset": self.preset} | {c: getattr(self, c) for c in CONCERNS}
+        return Config(**(parts | kw))
 
     def values(self, **kw) -> "Values":
-        """Default Values for this algorithm (the preset's learning rate and PRESET_VALUES), with
-        overrides."""
-        preset = {"lr": PRESET_LR[self.preset][self.algo]} | PRESET_VALUES[self.preset].get(self.algo, {})
-        return Values.make(**(preset | kw))
+        """Default Values for this algorithm (the preset's, ``preset_values``), with overrides."""
+        return Values.make(**(preset_values(self.preset, self.algo) | kw))
 
 
 @struct.dataclass

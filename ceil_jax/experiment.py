@@ -19,7 +19,6 @@ import time
 from importlib import metadata
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import checkpoint as CK
@@ -28,9 +27,10 @@ from . import plotting as PL
 from . import snapshots as SN
 from . import tasks as T
 from . import training as TR
+from . import driver as DR
 from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LEVEL_RULES, NORMS, PRESETS,
-                     RHO_RULES, TEACHERS, UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, PRESET_FIELDS, PRESET_LR,
-                     PRESET_VALUES, PRESET_ALGO_FIELDS)
+                     RHO_RULES, TEACHERS, UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, DEFAULTS, FIELDS,
+                     PRESET_TABLE)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
@@ -39,7 +39,7 @@ ADAPT_TASKS = ("bake_beef", "smelt_silver")
 SCRATCH_TASKS = tuple(n for i, n in enumerate(T.NAMES) if T.CHILDREN[i, 0] >= 0)
 # One source of defaults: the CLI's are Config's (a test checks that the command line without
 # arguments builds exactly ``Config()``), but for the adaptation settings' schedule (SPEC 7).
-_D = {f.name: f.default for f in dataclasses.fields(Config)}
+_D = DEFAULTS
 DEFAULT_BUDGET = {"scratch": _D["budget"], "env_adapt": 10_000, "task_adapt": 10_000}
 DEFAULT_EVAL_EVERY = {"scratch": _D["eval_every"], "env_adapt": 1_000, "task_adapt": 1_000}
 # 10K requests of adaptation are ~625 updates of ceil's default recipe: a copy every 1,000 would
@@ -136,10 +136,10 @@ def parser() -> argparse.ArgumentParser:
     p = ap.add_argument_group(
         "SPEC 6b options (default: the --preset's value; " + "; ".join(
             f"{name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in fields.items()) + f", lr={_lr_text(name)}"
-            + "".join(f", {a} {k}={v:g}" for a, vs in PRESET_VALUES[name].items() for k, v in vs.items())
+            + "".join(f", {a} {k}={v:g}" for a, vs in _non_lr_values(name).items() for k, v in vs.items())
             + "".join(f"; {a}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in vs.items())
-                      for a, vs in PRESET_ALGO_FIELDS[name].items())
-            for name, fields in PRESET_FIELDS.items()) + ")")
+                      for a, vs in PRESET_TABLE[name]["algo_fields"].items())
+            for name, fields in ((n, p["fields"]) for n, p in PRESET_TABLE.items())) + ")")
     p.add_argument("--preset", choices=PRESETS, default="default",
                    help="'paper': SPEC 6 read literally; 'default': the measured recipe (README Results)")
     p.add_argument("--intention-input", choices=INTENTION_INPUTS, default=None)
@@ -183,8 +183,14 @@ def _fmt(v):
     return ",".join(f"{x:g}" for x in v) if isinstance(v, tuple) else (f"{v:g}" if isinstance(v, float) else str(v))
 
 
+def _non_lr_values(preset):
+    """{algo: the preset's Values other than lr} for the algorithms that have some."""
+    out = {a: {k: v for k, v in vs.items() if k != "lr"} for a, vs in PRESET_TABLE[preset]["values"].items()}
+    return {a: vs for a, vs in out.items() if vs}
+
+
 def _lr_text(preset):
-    lrs = PRESET_LR[preset]
+    lrs = {a: vs["lr"] for a, vs in PRESET_TABLE[preset]["values"].items()}
     if len(set(lrs.values())) == 1:
         return f"{next(iter(lrs.values())):g}"
     return " ".join(f"{a} {v:g}" for a, v in lrs.items())
@@ -236,7 +242,7 @@ def build(args) -> tuple[Config, Values, dict]:
                       rho_rule=args.rho_rule, level_rule=args.level_rule)
         # --set: the Config fields without an option of their own (learning_starts follows
         # --replay-capacity unless set), resolved with the preset like the others
-        free = {f.name for f in dataclasses.fields(Config)} - set(fields) | {"learning_starts"}
+        free = set(FIELDS) - set(fields) | {"learning_starts"}
         config = Config(**fields | parse_pairs(args.set, free, "--set"))
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
     except ValueError as e:
@@ -285,7 +291,7 @@ def write_metrics(out: str, rows: list[dict]):
     os.replace(tmp, path)
 
 
-def summary(run: TR.Run, compile_s: float) -> dict:
+def summary(run: DR.Run, compile_s: float) -> dict:
     lanes = run.lanes
     per = [[r for r in run.rows if r["lane"] == l] for l in range(lanes)]
     final = [p[-1]["eval_success"] for p in per if p]
@@ -375,7 +381,7 @@ def _main(args) -> int:
     key = jax.random.PRNGKey(opts["key"])
     log(f"{config.algo}, {config.teacher} teacher, {config.task}, {config.seeds} seed(s) x {config.budget:,} requests: "
         "building the protocol (the expert's T* table: computed once, then cached on disk) and the trainer")
-    run = TR.Run(config, key, values, log=log)
+    run = DR.Run(config, key, values, log=log)
     if args.resume:
         try:
             CK.restore(ckdir, run)
@@ -402,25 +408,31 @@ def _main(args) -> int:
     t0 = time.perf_counter()
     setup_s = t0 - t_start
     before = {k: run.counters.get(k, 0.0) for k in ("compile_s", "wall_s", "eval_s")}
-    io_s = 0.0
-    n_rows = len(run.rows)
     every = opts["checkpoint_every"]
-    next_ckpt = (int(run.requests().min()) // every + 1) * every  # requests of the slowest seed
-    while not run.finished():
-        run.step()
+    # time spent writing outputs, and the next checkpoint (requests of the slowest seed)
+    io = {"s": 0.0, "next_ckpt": (int(run.requests().min()) // every + 1) * every}
+
+    def on_rows(rows):  # each evaluation's policy snapshot, and metrics.csv rewritten
         t_io = time.perf_counter()
-        for r in run.rows[n_rows:]:
+        for r in rows:
             SN.save(out, run.learner, r["lane"], r["requests"], r["eval_success"])
-        if len(run.rows) != n_rows:
-            write_metrics(out, run.rows)
-            n_rows = len(run.rows)
+        write_metrics(out, run.rows)
+        io["s"] += time.perf_counter() - t_io
+
+    def after_chunk(_):  # a checkpoint every checkpoint_every requests of the slowest seed
         slowest = int(run.requests().min())
-        if slowest >= next_ckpt and not run.finished():
+        if slowest >= io["next_ckpt"] and not run.finished():
+            t_io = time.perf_counter()
             CK.save(ckdir, run)
-            next_ckpt = (slowest // every + 1) * every
-        io_s += time.perf_counter() - t_io
+            io["next_ckpt"] = (slowest // every + 1) * every
+            io["s"] += time.perf_counter() - t_io
+
+    def progress(p):
         if not args.quiet:
-            print(_progress_line(run.progress(), t0), end="", file=sys.stderr, flush=True)
+            print(_progress_line(p, t0), end="", file=sys.stderr, flush=True)
+
+    run.run(progress=progress, on_rows=on_rows, after_chunk=after_chunk)
+    io_s = io["s"]
     if not args.quiet:
         print(file=sys.stderr)
     log("writing the last checkpoint, metrics, summary and figures")

@@ -20,27 +20,30 @@ from . import oracle as O
 from . import policies as PO
 from . import protocol as P
 from . import world as W
-from .config import Config
+from .config import ActingConfig, Config
 from .decisions import NOT_DO
 
 N_WORLDS = 256  # conversations collected in parallel
 STEPS = 200  # decisions per conversation (a bake_pork expert episode is about 100)
-# The Config fields that the protocol reads (protocol.make, its micro-step and teachers): two
-# configurations equal in these have the same held-out set, whatever their learner fields.
-PROTOCOL_FIELDS = ("algo", "teacher", "preset", "task", "layout", "episode_cap", "decision_cap", "exec_cap",
-                   "exec_cap_scale", "known", "rho_rate", "rho_floor", "rho_rule", "level_rule", "beta")
-_SETS: dict = {}  # (protocol fields, n, seed) -> the set, computed once per process
+_SETS: dict = {}  # (ProtocolConfig, n, seed) -> the set, computed once per process
 
 
 def expert_states(proto: P.Protocol, n: int, seed: int = 0):
     """``n`` expert-labelled states of ``proto``'s main task, as device arrays: cells uint8
     [n, 10, 10], agent int32 [n, 2], inventory uint8 [n, 19], intention int32 [n], legal bool
     [n, 30], correct bool [n, 30], nav bool [n].  Deterministic given ``seed``; computed once per
-    process for each protocol (``PROTOCOL_FIELDS``), ``n`` and ``seed``."""
-    key = (tuple(getattr(proto.config, f) for f in PROTOCOL_FIELDS), n, seed)
+    process for each protocol sub-configuration (``Config.protocol``: two configurations equal
+    there have the same held-out set, whatever their other fields), ``n`` and ``seed``."""
+    key = (proto.config.protocol, n, seed)
     if key not in _SETS:
         _SETS[key] = _collect(proto, n, seed)
     return _SETS[key]
+
+
+def collection_config(config: Config) -> Config:
+    """The configuration the expert states are collected with: ``config``'s protocol, N_WORLDS
+    conversations, the rest at the defaults (beta 1: the expert is never corrected anyway)."""
+    return Config(protocol=config.protocol, acting=ActingConfig(n_worlds=N_WORLDS, bank_size=N_WORLDS))
 
 
 @functools.lru_cache(maxsize=8)
@@ -80,7 +83,7 @@ def _collector(cfg: Config):
 
 
 def _collect(proto: P.Protocol, n: int, seed: int):
-    proto, collect = _collector(proto.config.replace(n_worlds=N_WORLDS, bank_size=N_WORLDS))
+    proto, collect = _collector(collection_config(proto.config))
     key = jax.random.fold_in(W.stream(jax.random.PRNGKey(seed), "eval"), 1)  # not the eval layouts' keys
     k_init, k_run = jax.random.split(key)
     state = proto.init(k_init)

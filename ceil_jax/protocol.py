@@ -339,7 +339,6 @@ def _within(a: Advance, s: ProtocolState, limit) -> Advance:
     em = a.emission
     mine = em.instructive + em.evaluative + em.rewards  # [B]
     go = (s.requests < limit) & (s.requests + jnp.cumsum(mine) <= limit)
-    nothing = jnp.zeros_like(go)
     em = em.replace(
         transition=em.transition.replace(valid=em.transition.valid & go),
         exec=em.exec.replace(valid=em.exec.valid & go), outcome=em.outcome.replace(valid=em.outcome.valid & go),

@@ -3,7 +3,7 @@ the live measures beside it (live accuracy: the share of talking decisions the t
 greedy accuracy on the fixed held-out expert-labelled states, navigation and the rest apart;
 the loss terms, the spread of Q and the batch composition).
 
-Each algorithm is one ``training.Run`` of ``--seeds`` learners (one compiled program).  The
+Each algorithm is one ``driver.Run`` of ``--seeds`` learners (one compiled program).  The
 outputs in ``--out`` are rewritten at every evaluation point, so a long run killed midway keeps
 what it measured:
 
@@ -20,7 +20,6 @@ compiled program, seed s of every value starting from the same key; each value i
 from __future__ import annotations
 
 import argparse
-import ast
 import csv
 import dataclasses
 import json
@@ -39,8 +38,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository root (for probes)
 
 from ceil_jax import Config, Values  # noqa: E402
+from ceil_jax.config import FIELDS  # noqa: E402
 from ceil_jax import experiment as EX  # noqa: E402
-from ceil_jax import training as TR  # noqa: E402
+from ceil_jax import driver as DR  # noqa: E402
 
 
 def _pairs(items, allowed, what):
@@ -84,7 +84,7 @@ def main():
             with open(path) as f:
                 rows += list(csv.DictReader(f))
         return draw(args.out, rows, args.task, args.teacher)
-    fields = {f.name for f in dataclasses.fields(Config)}
+    fields = set(FIELDS)
     sets = _pairs(args.set, fields, "--set")
     value_names = {f.name for f in dataclasses.fields(Values)}
     vals = _pairs(args.value, value_names, "--value")
@@ -112,22 +112,21 @@ def main():
         t0 = time.perf_counter()
         key = jax.random.PRNGKey(args.key)
         lanes = [v for v in lane_values for _ in range(args.seeds)]  # lane = value index * seeds + seed
-        seed_keys = TR.Run.lane_keys(key, args.first_seed + args.seeds)[args.first_seed:]
-        run = TR.Run(cfg, key, lanes, keys=jnp.concatenate([seed_keys] * len(lane_values)))
-        seen = 0
-        while not run.finished():
-            run.step()
-            if len(run.rows) != seen:
-                for r in run.rows[seen:]:
-                    vi, seed = divmod(r["lane"], args.seeds)
-                    rows.append({"label": names[vi], "algo": algo, "seed": args.first_seed + seed}
-                                | {k: v for k, v in r.items() if k != "lane"})
-                seen = len(run.rows)
-                write_csv(csv_path, rows)
-                draw(args.out, rows, args.task, args.teacher)
-                p = run.progress()
-                print(f"[{label}] requests {p['requests']} / {cfg.budget}  {p['requests_per_s']:.0f} req/s  "
-                      f"eval {p['eval_success']}  {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        seed_keys = DR.Run.lane_keys(key, args.first_seed + args.seeds)[args.first_seed:]
+        run = DR.Run(cfg, key, lanes, keys=jnp.concatenate([seed_keys] * len(lane_values)))
+
+        def on_rows(new, label=label, names=names, algo=algo, run=run, t0=t0, cfg=cfg):
+            for r in new:
+                vi, seed = divmod(r["lane"], args.seeds)
+                rows.append({"label": names[vi], "algo": algo, "seed": args.first_seed + seed}
+                            | {k: v for k, v in r.items() if k != "lane"})
+            write_csv(csv_path, rows)
+            draw(args.out, rows, args.task, args.teacher)
+            p = run.progress()
+            print(f"[{label}] requests {p['requests']} / {cfg.budget}  {p['requests_per_s']:.0f} req/s  "
+                  f"eval {p['eval_success']}  {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+
+        run.run(on_rows=on_rows)  # the CLI's driver loop (driver.Run.run)
         req_all, succ_all = run.curves()
         live_all = run.curves("live_accuracy")[1]
         wall = round(time.perf_counter() - t0, 1)

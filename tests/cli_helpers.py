@@ -1,10 +1,11 @@
 """Helpers for tests that drive experiments/run.py's main (``experiment.main``) with a tiny
-configuration, shared by test_train_cli.py and test_train.py (where the CLI run of each
+configuration, shared by the test_cli_*.py modules and test_train.py (where the CLI run of each
 algorithm reuses the trainer that the tiny-budget test compiled: the same program)."""
 import csv
 import json
 import os
 
+from ceil_jax import checkpoint as CK
 from ceil_jax import experiment as EX
 
 TINY = ["--worlds", "4", "--chunk", "8", "--batch-size", "16", "--replay-capacity", "4096", "--eval-layouts", "4",
@@ -37,3 +38,27 @@ def check_outputs(out, budget):
     cfg = json.load(open(os.path.join(out, "config.json")))
     assert cfg["versions"]["jax"] and cfg["config"]["budget"] == budget
     return rows, cfg
+
+
+def snapshot_files(folder):
+    """{path: bytes} of every file under ``folder`` (to show that a refused command touched nothing)."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for f in files:
+            p = os.path.join(root, f)
+            out[p] = open(p, "rb").read()
+    return out
+
+
+def write_run_folder(path, argv, rows):
+    """A run folder whose config.json is what experiments/run.py writes for ``argv``."""
+    config, values, opts = EX.build(EX.parser().parse_args(argv))
+    os.makedirs(path)
+    json.dump({"config": CK.config_dict(config), "values": {k: float(getattr(values, k)) for k in EX.VALUE_FLAGS},
+               "setting": opts["setting"]}, open(os.path.join(path, "config.json"), "w"))
+    with open(os.path.join(path, "metrics.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=EX.METRIC_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in EX.METRIC_COLUMNS})
+    return str(path)

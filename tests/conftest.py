@@ -23,16 +23,41 @@ if not os.environ.get("CEIL_JAX_TEST_XLA_OPT"):
 import pytest  # noqa: E402
 
 
+def _map_count() -> int | None:
+    """Memory maps of this process (Linux), or None where it cannot be read."""
+    try:
+        with open("/proc/self/maps") as fh:
+            return sum(1 for _ in fh)
+    except OSError:
+        return None
+
+
+def _map_limit() -> int:
+    """Clear compiled programs once the process holds a quarter of the kernel's map limit."""
+    try:
+        with open("/proc/sys/vm/max_map_count") as fh:
+            return int(fh.read()) // 4
+    except (OSError, ValueError):
+        return 16_000
+
+
+_MAP_LIMIT = _map_limit()
+_CLEARS = []  # (module, maps before clearing) of every clear
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _free_compiled_programs(request):
-    """Drop every compiled program after each test module.  A full suite compiles thousands of
-    XLA executables in one process; two fresh-clone suites segfaulted inside XLA's compiler at
-    the same test, 40% of the way through, which fits the process running out of memory maps
-    (vm.max_map_count is 65,530 here).  Clearing between modules only costs recompiles.  A module
-    that sets ``KEEP_PROGRAMS_FOR_NEXT_MODULE = True`` hands its programs to the next module in
-    collection order (test_train.py to test_train_cli.py, whose CLI runs are the same programs)."""
+    """Drop every compiled program after a module once the process holds many memory maps.  A
+    full suite compiles thousands of XLA executables in one process; two fresh-clone suites
+    segfaulted inside XLA's compiler at the same test, 40% of the way through, which fits the
+    process running out of memory maps (vm.max_map_count was 65,530 there).  Programs (the
+    trainers of ``training.make_train``, evaluators, held-out collectors, jit's caches) are
+    otherwise shared by every module that builds the same configuration, whatever the order the
+    modules run in; clearing only costs recompiles.  Where the map count cannot be read, every
+    module clears."""
     yield
-    if getattr(request.module, "KEEP_PROGRAMS_FOR_NEXT_MODULE", False):
+    maps = _map_count()
+    if maps is not None and maps < _MAP_LIMIT:
         return
     import jax
 
@@ -42,3 +67,20 @@ def _free_compiled_programs(request):
     heldout._collector.cache_clear()
     training._evaluation.cache_clear()
     jax.clear_caches()
+    _CLEARS.append((request.module.__name__, maps))
+
+
+def pytest_terminal_summary(terminalreporter):
+    terminalreporter.write_line(f"compiled programs cleared after {len(_CLEARS)} module(s) (limit {_MAP_LIMIT:,} "
+                                f"memory maps; now {_map_count()}): {', '.join(m for m, _ in _CLEARS) or 'none'}")
+
+
+@pytest.fixture(scope="session")
+def pretrained(tmp_path_factory):
+    """A tiny ceil run folder (96 requests, evaluated at 0, 48 and 96), shared by the modules that
+    resume, adapt from or refuse to touch it (test_cli_runs.py, test_cli_refusals.py)."""
+    from cli_helpers import run_cli
+
+    out = str(tmp_path_factory.mktemp("runs") / "scratch-ceil")
+    assert run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--out", out) == 0
+    return out

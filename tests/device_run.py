@@ -3,7 +3,6 @@
 ``LxD`` (L lanes over D devices; ``LxD-flax`` with Config.kernels='flax') and, for
 ``resume-LxD``, checkpoints that run one chunk early and restores and finishes it; writes every run's parameters and counters to OUT.npz under
 ``SPEC/``."""
-import os
 import sys
 import tempfile
 
@@ -12,7 +11,7 @@ import numpy as np
 
 from ceil_jax import Config
 from ceil_jax import checkpoint as CK
-from ceil_jax import training as TR
+from ceil_jax import driver as DR
 
 TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=10_000, eval_every=10_000,
             eval_layouts=4, replay_ratio=1.0, learning_starts=16, update_unit="micro_step")
@@ -45,11 +44,11 @@ def main(out, specs):
         lanes, devices = (int(x) for x in shape.split("x"))
         cfg = Config(**TINY, seeds=lanes, devices=devices, kernels=kernels or "fast")
         if not resume:
-            run = chunks(TR.Run(cfg, jax.random.PRNGKey(7)), CHUNKS)
+            run = chunks(DR.Run(cfg, jax.random.PRNGKey(7)), CHUNKS)
         else:
             with tempfile.TemporaryDirectory() as d:
-                CK.save(d, chunks(TR.Run(cfg, jax.random.PRNGKey(7)), CHUNKS - 1))
-                run = chunks(CK.restore(d, TR.Run(cfg, jax.random.PRNGKey(7))), 1)
+                CK.save(d, chunks(DR.Run(cfg, jax.random.PRNGKey(7)), CHUNKS - 1))
+                run = chunks(CK.restore(d, DR.Run(cfg, jax.random.PRNGKey(7))), 1)
         layout = run.trainer.layout
         groups, splits = (lanes, devices // lanes) if devices >= lanes else (devices, 1)
         assert (layout.lane_groups, layout.batch_splits) == (groups, splits), layout

@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from ceil_jax import tasks as T
 from ceil_jax.config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LANE_MAPS, MARGIN_OVER, NORMS,
                              PRESETS, TEACHERS, UPDATE_UNITS, Config, Values)
+from ceil_jax.config import FIELDS as CONFIG_FIELDS
 
 
 @pytest.mark.parametrize("kwargs, names", [
@@ -109,7 +110,7 @@ def test_good_config_and_values_are_accepted():
 
 # --- property-based: random input gives a usable Config or a one-line ValueError ---------------
 
-FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+FIELDS = set(CONFIG_FIELDS)
 POSITIVE_INTS = ("n_worlds", "budget", "seeds", "batch_size", "replay_capacity", "chunk", "target_every",
                  "eval_every", "eval_layouts", "heldout_states")
 OPTIONAL_POSITIVE_INTS = ("episode_cap", "decision_cap", "exec_cap", "bank_size")
@@ -169,6 +170,7 @@ def _real(x):
 def check_usable(cfg: Config):
     """What the compiled program and the driver rely on for every accepted Config."""
     assert hash(cfg) == hash(cfg.replace()) and cfg == cfg.replace()
+    assert Config(**cfg.as_dict()) == cfg  # its flat form (a run's config.json) builds it again
     for name in POSITIVE_INTS:
         v = getattr(cfg, name)
         assert isinstance(v, int) and not isinstance(v, bool) and v > 0, (name, v)

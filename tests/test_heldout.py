@@ -46,25 +46,30 @@ def test_the_set_is_shared_by_configurations_with_the_same_protocol_only():
 
 
 def test_every_config_field_the_protocol_reads_keys_the_held_out_sets():
-    """A source scan: a Config field read by the protocol's modules but missing from
-    PROTOCOL_FIELDS would let two different protocols share one held-out set."""
+    """A source scan: the held-out sets are keyed on ``Config.protocol``, so every Config field
+    read by the protocol's modules must live in ProtocolConfig, or be one that the collection
+    configuration sets itself (the acting fields, and beta); otherwise two different protocols
+    would share one held-out set."""
     import dataclasses
     import pathlib
     import re
 
     import ceil_jax
-    fields = {f.name for f in dataclasses.fields(Config)}
+    from ceil_jax.config import FIELDS, ActingConfig, ProtocolConfig
+    protocol = {f.name for f in dataclasses.fields(ProtocolConfig)}
     derived = {"task_id": "task", "layout_params": "layout", "known_tasks": "known"}
-    overridden = {"n_worlds", "bank_size"}  # the collection sets its own
+    collection = HO.collection_config(Config(algo="fil", beta=0.0, n_worlds=3))
+    fixed = {f.name for f in dataclasses.fields(ActingConfig)} | {"beta"}
+    assert all(getattr(collection, f) == getattr(Config(), f) for f in fixed - {"n_worlds", "bank_size"})
     root = pathlib.Path(ceil_jax.__file__).parent
     read = set()
     for name in ("protocol.py", "conversation.py", "teachers.py", "records.py", "decisions.py", "algorithms.py",
                  "evaluation.py", "oracle.py", "policies.py", "heldout.py", "world.py", "tasks.py", "rules.py"):
         read |= set(re.findall(r"\b(?:config|cfg)\.([a-z_]+)", (root / name).read_text()))
-    read = {derived.get(r, r) for r in read}
-    assert "episode_cap" in read and "algo" in read  # the scan finds the reads
-    assert read & fields - overridden <= set(HO.PROTOCOL_FIELDS), read & fields - set(HO.PROTOCOL_FIELDS)
-    assert set(HO.PROTOCOL_FIELDS) <= fields
+    read = {derived.get(r, r) for r in read} & set(FIELDS)
+    assert "episode_cap" in read and "algo" in read and "beta" in read  # the scan finds the reads
+    assert read - fixed <= protocol, read - fixed - protocol
+    assert collection.protocol == Config(algo="fil").protocol  # the protocol is kept
 
 
 def test_too_many_states_asked_is_refused():

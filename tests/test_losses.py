@@ -7,7 +7,7 @@ from ceil_jax import algorithms as A
 from ceil_jax import losses as L
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
-from ceil_jax import training as TR
+from ceil_jax import learner as LR
 from ceil_jax.config import Config
 
 
@@ -114,7 +114,7 @@ def test_lane_losses_mask_terms_by_record_kind_and_algorithm(algo):
 
 
 def _lane_losses(algo):
-    return TR.lane_losses_for(A.ALGORITHMS[algo].terms)
+    return LR.lane_losses_for(A.ALGORITHMS[algo].terms)
 
 
 def test_cross_entropy_by_hand():
@@ -143,14 +143,14 @@ def test_corrected_decisions_stay_out_of_td_but_keep_their_margin():
     q, recs = _two_transitions([False, True])
     values = Config(algo="ceil").values()
     z = jnp.zeros((2, P.N_DECISIONS))
-    both = np.asarray(TR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=True)(q, jnp.zeros(2), z, recs,
+    both = np.asarray(LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=True)(q, jnp.zeros(2), z, recs,
                                                                                  jnp.zeros(2), values))
-    kept = np.asarray(TR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=False)(q, jnp.zeros(2), z, recs,
+    kept = np.asarray(LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=False)(q, jnp.zeros(2), z, recs,
                                                                                   jnp.zeros(2), values))
     assert both[0] == pytest.approx(((1 + 0.01) ** 2 + (3 + 0.05) ** 2) / 2, rel=1e-5)
     assert kept[0] == pytest.approx((1 + 0.01) ** 2, rel=1e-5)
     assert kept[1] == both[1] > 0  # the margin sees both records
-    half = np.asarray(TR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=False)(
+    half = np.asarray(LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, td_corrected=False)(
         q, jnp.zeros(2), z, recs, jnp.zeros(2), values.replace(td_weight=jnp.float32(0.5))))
     assert half[4] == pytest.approx(0.5 * kept[0] + kept[1] + kept[2] + kept[3], rel=1e-6)
 
@@ -159,7 +159,7 @@ def test_hil_with_cross_entropy_uses_it_as_its_imitation_term():
     q, recs = _two_transitions([False, False])
     values = Config(algo="hil").values()
     z = jnp.zeros((2, P.N_DECISIONS))
-    out = np.asarray(TR.lane_losses_for(A.ALGORITHMS["hil"].terms, imitation_loss="ce")(q, jnp.zeros(2), z, recs,
+    out = np.asarray(LR.lane_losses_for(A.ALGORITHMS["hil"].terms, imitation_loss="ce")(q, jnp.zeros(2), z, recs,
                                                                                   jnp.zeros(2), values))
     expect = np.mean(np.asarray(L.cross_entropy(q, recs.label, recs.legal)))
     assert out[1] == pytest.approx(expect, rel=1e-6) and out[0] == 0.0
@@ -188,10 +188,10 @@ def test_lane_losses_margin_over_and_its_diagnostic():
     recs = recs.replace(accept=jnp.asarray([mask(3, 1), mask(4, 2)]))  # the high competitors are correct
     values = Config(algo="ahil").values()
     z = jnp.zeros((2, P.N_DECISIONS))
-    run = lambda over: np.asarray(TR.lane_losses_for(A.ALGORITHMS["ahil"].terms, margin_over=over)(  # noqa: E731
+    run = lambda over: np.asarray(LR.lane_losses_for(A.ALGORITHMS["ahil"].terms, margin_over=over)(  # noqa: E731
         q, jnp.zeros(2), z, recs, jnp.zeros(2), values))
     full, wrong = run("all"), run("wrong")
-    vs_wrong = len(TR.LOSS_NAMES) + TR.DIAG_NAMES.index("margin_vs_wrong")
+    vs_wrong = len(LR.LOSS_NAMES) + LR.DIAG_NAMES.index("margin_vs_wrong")
     assert full[1] == pytest.approx(((0.8 + 1.0) + (0.8 + 3.0)) / 2, rel=1e-6)
     assert wrong[1] == pytest.approx(0.8, rel=1e-6)  # every wrong competitor has Q 0
     assert full[vs_wrong] == wrong[vs_wrong] == pytest.approx(0.8, rel=1e-6)
@@ -208,7 +208,7 @@ def test_si_weight_scales_self_imitation_in_the_total():
     q = jnp.asarray([q_row({2: 0.5}), q_row({})])
     z, w = jnp.zeros((2, P.N_DECISIONS)), jnp.asarray([1.0, 0.0])
     values = Config(algo="ahil").values(si_weight=1.0)
-    f = TR.lane_losses_for(A.ALGORITHMS["ahil"].terms)
+    f = LR.lane_losses_for(A.ALGORITHMS["ahil"].terms)
     one = np.asarray(f(q, jnp.zeros(2), z, recs, w, values))
     quarter = np.asarray(f(q, jnp.zeros(2), z, recs, w, values.replace(si_weight=jnp.float32(0.25))))
     assert one[2] == quarter[2] == pytest.approx(1.3, rel=1e-6)
@@ -220,7 +220,7 @@ def test_success_weight_scales_the_success_term_in_the_total():
     recs = RB._zeros(1).replace(kind=jnp.asarray([RB.OUTCOME], jnp.uint8), score=jnp.ones(1))
     q, z, w = jnp.zeros((1, P.N_DECISIONS)), jnp.zeros((1, P.N_DECISIONS)), jnp.zeros(1)
     values = Config(algo="ceil").values(td_weight=1.0)
-    f = TR.lane_losses_for(A.ALGORITHMS["ceil"].terms)
+    f = LR.lane_losses_for(A.ALGORITHMS["ceil"].terms)
     one = np.asarray(f(q, jnp.zeros(1), z, recs, w, values))
     half = np.asarray(f(q, jnp.zeros(1), z, recs, w, values.replace(success_weight=jnp.float32(0.5))))
     assert one[3] == half[3] == pytest.approx(np.log(2), rel=1e-6)

@@ -1,30 +1,13 @@
 """ceil_jax.plotting on hand-written run folders: labels name what differs from the CLI's
 defaults, a run's levels are summed over its seeds per evaluation point, fil and frl join every
 teacher's panel, and the figures are written."""
-import csv
-import json
 import os
 
 import numpy as np
 import pytest
 
-from ceil_jax import checkpoint as CK
-from ceil_jax import experiment as EX
 from ceil_jax import plotting as PL
-
-
-def _folder(path, argv, rows):
-    """A run folder whose config.json is what experiments/run.py writes for ``argv``."""
-    config, values, opts = EX.build(EX.parser().parse_args(argv))
-    os.makedirs(path)
-    json.dump({"config": CK.config_dict(config), "values": {k: float(getattr(values, k)) for k in EX.VALUE_FLAGS},
-               "setting": opts["setting"]}, open(os.path.join(path, "config.json"), "w"))
-    with open(os.path.join(path, "metrics.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=EX.METRIC_COLUMNS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r.get(k, "") for k in EX.METRIC_COLUMNS})
-    return str(path)
+from cli_helpers import write_run_folder as _folder
 
 
 def _rows(seeds, points, success=lambda s, i: 0.1 * i, levels=lambda s, i: (1, 0, 0, 0)):

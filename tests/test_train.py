@@ -10,30 +10,18 @@ import pytest
 
 import ceil_jax
 from ceil_jax import algorithms as A
-from ceil_jax import Config, Values
+from ceil_jax import Config
 from ceil_jax import evaluation as EV
 from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import tasks as T
 from ceil_jax import training as TR
+from ceil_jax import driver as DR
+from ceil_jax import learner as LR
 from ceil_jax import world as W
 from cli_helpers import check_outputs, run_cli
-
-# test_train_cli.py, next in collection order, runs experiments/run.py on the same tiny programs
-# (ceil with 1 and 2 lanes): conftest keeps them compiled for it.
-KEEP_PROGRAMS_FOR_NEXT_MODULE = True
-
-TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=96, eval_every=48, eval_layouts=4, replay_ratio=1.0,
-            learning_starts=16)
-
-
-def trainer(config: Config, lanes: int):
-    return TR.make_train(config, lanes)
-
-
-def tiny(**kw):
-    return Config(**(TINY | kw))
+from train_helpers import tiny, trainer
 
 
 def _finite_rows(rows):
@@ -77,7 +65,7 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     tr = trainer(cfg, 1)
     # the SPEC's eps_do (0.03, not the default preset's 0.003), so that a run this short executes
     values = cfg.values(eps_do=0.03) if algo in ("ceil", "ahil") else None
-    run = TR.Run(cfg, jax.random.PRNGKey(0), values, trainer=_spy_act(tr, calls)).run()
+    run = DR.Run(cfg, jax.random.PRNGKey(0), values, trainer=_spy_act(tr, calls)).run()
     assert run.finished() and int(run.requests()[0]) == cfg.budget  # exactly (SPEC 7b)
     assert run.counters["updates"] > 0
     rows = run.rows
@@ -132,7 +120,7 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     _, terms = tr.update(run.learner.replace(replay=rep), run.values, jnp.ones(1, bool))
     terms = np.asarray(terms)[0]
     assert tr.act._cache_size() == 1 and tr.update._cache_size() == 1  # these checks compiled nothing new
-    for i, (name, on) in enumerate(zip(TR.LOSS_NAMES, A.ALGORITHMS[algo].terms)):
+    for i, (name, on) in enumerate(zip(LR.LOSS_NAMES, A.ALGORITHMS[algo].terms)):
         if on:
             assert np.isfinite(terms[i]) and terms[i] > 0, (name, terms[i])
         else:
@@ -142,7 +130,7 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
 
 @pytest.mark.parametrize("algo", ["ahil", "hil", "fil", "frl"])
 def test_cli_smoke_every_algorithm(algo, tmp_path):
-    """experiments/run.py writes every output for each algorithm (ceil: test_train_cli's
+    """experiments/run.py writes every output for each algorithm (ceil: test_cli_runs.py's
     pre-trained run).  It sits here, after the tiny-budget test, because its configuration is
     the same program: the CLI run reuses that compiled trainer instead of compiling it again."""
     out = str(tmp_path / algo)
@@ -153,8 +141,8 @@ def test_cli_smoke_every_algorithm(algo, tmp_path):
 def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
     cfg = tiny(seeds=2)
     tr = trainer(cfg, 2)
-    a = TR.Run(cfg, jax.random.PRNGKey(1), trainer=tr).run()
-    b = TR.Run(cfg, jax.random.PRNGKey(1), trainer=tr).run()
+    a = DR.Run(cfg, jax.random.PRNGKey(1), trainer=tr).run()
+    b = DR.Run(cfg, jax.random.PRNGKey(1), trainer=tr).run()
     pa, pb = (jax.tree.leaves(x.learner.params) for x in (a, b))
     assert not np.allclose(np.asarray(pa[0][0]), np.asarray(pa[0][1]))  # two lanes, two learners
     for x, y in zip(pa, pb):
@@ -177,7 +165,7 @@ def test_sweep_costs_and_seeds_in_one_compiled_program(monkeypatch, lane_map, n_
     costs = [(0.01, 0.05, 0.2), {"cost_wrong": 0.2, "cost_evaluate": 1.0, "lr": 1e-4}, (0.0, 0.05, 0.2)][:n_costs]
     lanes = n_costs * seeds
     lr = np.repeat([1e-3, 1e-4, 1e-3][:n_costs], seeds)  # the default preset's lr, where not swept
-    seen, real_run, real_step = {}, TR.Run.run, TR.Run.step
+    seen, real_run, real_step = {}, DR.Run.run, DR.Run.step
 
     def recording_run(self, *args, **kw):
         seen["initial"] = jax.tree.map(np.array, self.learner.params)  # a copy: updates donate the buffers
@@ -188,8 +176,8 @@ def test_sweep_costs_and_seeds_in_one_compiled_program(monkeypatch, lane_map, n_
         if "first_update" not in seen and (np.asarray(self.learner.updates) == 1).all():
             seen["first_update"] = jax.tree.map(np.array, self.learner.params)
 
-    monkeypatch.setattr(TR.Run, "run", recording_run)
-    monkeypatch.setattr(TR.Run, "step", recording_step)
+    monkeypatch.setattr(DR.Run, "run", recording_run)
+    monkeypatch.setattr(DR.Run, "step", recording_step)
     res = ceil_jax.sweep(cfg, costs=costs, seeds=seeds, key=jax.random.PRNGKey(2))
     assert res.run.trainer is TR.make_train(cfg.replace(budget=7, target_every=9), lanes)  # shared program
     assert res.eval_success.shape[:2] == (n_costs, seeds) and res.requests.shape == res.eval_success.shape
@@ -240,7 +228,7 @@ def _fixed_batch_learner(algo, lanes=1):
     """A learner whose replay is cut down to its first 16 records (one batch) from real episodes."""
     cfg = tiny(algo=algo, learning_starts=10**9)
     tr = trainer(cfg, lanes)
-    run = TR.Run(cfg, jax.random.PRNGKey(3), trainer=tr)
+    run = DR.Run(cfg, jax.random.PRNGKey(3), trainer=tr)
     run.step()  # acting only (learning_starts is never reached)
     assert int(RB.total(run.learner.replay)[0]) >= 16
     rep = run.learner.replay  # at most 16 records of each kind, the first ones written
@@ -257,24 +245,10 @@ def test_updates_on_a_fixed_batch_reduce_the_loss(algo):
     losses = []
     for _ in range(30):
         learner, terms = tr.update(learner, values.replace(lr=jnp.full(1, 1e-3, jnp.float32)), active)
-        losses.append(float(terms[0, TR.LOSS_NAMES.index("total")]))
+        losses.append(float(terms[0, LR.LOSS_NAMES.index("total")]))
     first, last = np.mean(losses[:3]), np.mean(losses[-3:])
     assert last < 0.5 * first, losses
 
-
-def test_target_network_syncs_on_schedule():
-    cfg = tiny(target_every=3, learning_starts=1, update_unit="micro_step")
-    tr = trainer(cfg, 1)
-    run = TR.Run(cfg, jax.random.PRNGKey(4), trainer=tr)
-    assert run.updates_per_chunk == 2
-    same = lambda: all(np.array_equal(np.asarray(a), np.asarray(b))  # noqa: E731
-                       for a, b in zip(jax.tree.leaves(run.learner.params), jax.tree.leaves(run.learner.target)))
-    run.step()  # 2 updates: target still the initial network
-    assert run.counters["updates"] == 2 and not same()
-    run.step()  # updates 3 and 4: synced after the 3rd, then one more update
-    assert run.counters["updates"] == 4 and not same()
-    run.step()  # updates 5 and 6: synced after the 6th
-    assert run.counters["updates"] == 6 and same()
 
 
 def test_sweep_refuses_non_finite_costs_before_compiling():
@@ -288,57 +262,11 @@ def test_kernel_init_reaches_the_network():
     for name, std in (("lecun_normal", 1 / 32), ("he_normal", 2 ** 0.5 / 32)):
         cfg = tiny(algo="hil", kernel_init=name)
         tr = TR.make_train(cfg)
-        learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(0), cfg.seeds))
+        learner = tr.init(DR.Run.lane_keys(jax.random.PRNGKey(0), cfg.seeds))
         kernel = np.asarray(learner.params["Dense_0"]["kernel"])
         assert kernel.shape[-2:] == (1024, 256)
         assert abs(kernel.std() / std - 1) < 0.02, (name, kernel.std())
 
-
-def _choose(q, logit, legal, eps=0.0, gated=True, greedy=False, **values):
-    b = q.shape[0]
-    return TR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
-                     Values.make(**values), jnp.full(b, eps, jnp.float32), jax.random.PRNGKey(7), gated=gated,
-                     greedy=greedy)
-
-
-def test_the_gate_takes_do_and_otherwise_excludes_it():
-    """SPEC 6: [do] is taken where it is legal and sigmoid(logit) >= tau (or with probability
-    eps_do); otherwise the choice excludes [do] even where Q([do]) is the largest."""
-    b = 4
-    q = np.zeros((b, P.N_DECISIONS))
-    q[:, P.DO] = 5.0  # [do] has the highest value everywhere
-    q[:, P.PRIM0 + 2] = 1.0  # the best other decision
-    legal = np.ones((b, P.N_DECISIONS), bool)
-    legal[3, P.DO] = False  # inside an execution [do] is not legal
-    logit = np.array([3.0, -3.0, 0.0, 3.0])  # sigmoid: 0.95, 0.05, 0.5 (= tau: opens), 0.95
-    for greedy in (True, False):
-        u, gate = _choose(q, logit, legal, eps_do=0.0, greedy=greedy)
-        assert np.asarray(gate).tolist() == [True, False, True, True]
-        assert np.asarray(u).tolist() == [P.DO, P.PRIM0 + 2, P.DO, P.PRIM0 + 2]
-    # eps_do = 1 opens every gate while exploring, never in greedy evaluation
-    u, gate = _choose(q, np.full(b, -9.0), legal, eps_do=1.0)
-    assert np.asarray(u).tolist() == [P.DO] * 3 + [P.PRIM0 + 2]
-    u, gate = _choose(q, np.full(b, -9.0), legal, eps_do=1.0, greedy=True)
-    assert not np.asarray(gate).any() and (np.asarray(u) == P.PRIM0 + 2).all()
-    # algorithms without a gate never take [do]
-    u, gate = _choose(q, np.full(b, 9.0), legal, gated=False)
-    assert not np.asarray(gate).any() and (np.asarray(u) == P.PRIM0 + 2).all()
-
-
-def test_choose_explores_with_epsilon_over_the_legal_decisions_without_do():
-    n = 4000
-    q = np.zeros((n, P.N_DECISIONS))
-    q[:, 3] = 1.0
-    legal = np.zeros((n, P.N_DECISIONS), bool)
-    legal[:, [3, 7, P.PRIM0, P.DONE, P.DO]] = True
-    u, _ = _choose(q, np.full(n, -9.0), legal, eps=0.2, eps_do=0.0)
-    counts = {d: int((np.asarray(u) == d).sum()) for d in (3, 7, P.PRIM0, P.DONE, P.DO)}
-    assert counts[P.DO] == 0
-    # greedy 80%, plus a quarter of the 20% random draws over the 4 legal non-[do] decisions
-    assert abs(counts[3] / n - 0.85) < 0.03
-    for d in (7, P.PRIM0, P.DONE):
-        assert abs(counts[d] / n - 0.05) < 0.015
-    assert sum(counts.values()) == n
 
 
 def test_training_keys_and_layouts_are_disjoint_from_evaluation():
@@ -347,10 +275,10 @@ def test_training_keys_and_layouts_are_disjoint_from_evaluation():
     between chunks) equals an evaluation layout (this config's, nor the default 100)."""
     cfg = tiny(seeds=2)  # the seeds test's program
     key = jax.random.PRNGKey(0)
-    keys = np.asarray(TR.Run.lane_keys(key, 2))
+    keys = np.asarray(DR.Run.lane_keys(key, 2))
     eval_stream = np.asarray(W.stream(key, "eval"))
     assert not any(np.array_equal(k, eval_stream) for k in keys)
-    run = TR.Run(cfg, key, trainer=trainer(cfg, 2))
+    run = DR.Run(cfg, key, trainer=trainer(cfg, 2))
     ev_keys = jnp.concatenate([EV.eval_keys(cfg.eval_seed, n) for n in (cfg.eval_layouts, Config().eval_layouts)])
     ev = jax.jit(jax.vmap(W.reset, in_axes=(0, None, None)), static_argnums=1)(ev_keys, cfg.task_id, cfg.layout_params)
     ev_maps = {(np.asarray(c).tobytes(), tuple(np.asarray(a))) for c, a in zip(ev.cells, ev.agent)}
@@ -368,29 +296,6 @@ def test_training_keys_and_layouts_are_disjoint_from_evaluation():
     bank = cfg.bank_size or 4 * cfg.n_worlds
     assert len(seen) > 0.9 * 2 * (cfg.n_worlds + 4 * bank)  # fresh layouts, not one bank again
 
-
-def test_a_lane_past_its_budget_writes_nothing_updates_nothing_and_adds_no_stats():
-    cfg = tiny(seeds=2, update_unit="micro_step")
-    tr = trainer(cfg, 2)
-    run = TR.Run(cfg, jax.random.PRNGKey(5), trainer=tr)
-    run.step()
-    run.step()
-    run.counters["done"][1] = True  # lane 1 has spent its budget
-    updates = np.asarray(run.learner.updates).copy()
-    before = jax.tree.map(np.array, (run.learner.params, run.learner.replay.size, run.learner.proto.requests))
-    tot = run.counters["tot_stats"].copy()
-    run.step()
-    after = (run.learner.params, run.learner.replay.size, run.learner.proto.requests)
-    moved = 0
-    for a, b in zip(jax.tree.leaves(before[0]), jax.tree.leaves(after[0])):
-        np.testing.assert_array_equal(a[1], np.asarray(b)[1])  # frozen parameters
-        moved += not np.array_equal(a[0], np.asarray(b)[0])
-    assert moved > 0  # lane 0 still learns
-    np.testing.assert_array_equal(before[1][1], np.asarray(after[1])[1])  # no records written
-    assert int(before[2][1]) == int(np.asarray(after[2])[1])
-    np.testing.assert_array_equal(run.counters["tot_stats"][1], tot[1])  # no requests, steps, episodes
-    assert (run.counters["tot_stats"][0, [5, 8]] > tot[0, [5, 8]]).all()
-    np.testing.assert_array_equal(np.asarray(run.learner.updates) - updates, [run.updates_per_chunk, 0])
 
 
 def test_evaluation_uses_the_learners_known_set(monkeypatch):
@@ -422,56 +327,3 @@ def test_evaluation_uses_the_learners_known_set(monkeypatch):
     values = TR.stack_values([cfg.values()] * 2)
     assert tr.evaluate(learner, values, 0)[0] == 0.0
     assert tr.evaluate(learner, values, 1)[0] == 1.0
-
-
-def test_beta_schedule_goes_linearly_from_beta_to_beta_end():
-    cfg = tiny(beta=1.0, beta_end=0.2, beta_decay=0.5, budget=1000)
-    np.testing.assert_allclose(cfg.beta_at([0, 250, 500, 900]), [1.0, 0.6, 0.2, 0.2], rtol=1e-6)
-    assert (tiny(preset="paper").beta_at([0, 10**6]) == 0).all()
-
-
-def test_presets_resolve_the_spec_6b_fields():
-    paper = Config(preset="paper")
-    assert (paper.intention_input, paper.norm, paper.beta, paper.grad_clip, paper.batch_shares) == \
-        ("late", "none", 0.0, 0.0, "uniform")
-    assert float(paper.values().lr) == pytest.approx(5e-5) and float(Config(algo="hil", preset="paper").values().lr) \
-        == pytest.approx(1e-4)
-    d = Config()
-    assert (d.intention_input, d.norm, d.beta, d.batch_size, d.replay_ratio) == ("early", "layer", 1.0, 192, 12.0)
-    assert RB.share_counts(d.batch_size, d.batch_shares) == (128, 32, 32)
-    assert Config(algo="hil").batch_shares == "uniform"  # hil writes transitions only
-    # an explicit field wins over the preset
-    assert Config(preset="paper", norm="layer").norm == "layer"
-    # preset values: ceil's TD weight (README Results), 1 under the paper preset and for the others
-    assert float(d.values().td_weight) == pytest.approx(0.03) and float(paper.values().td_weight) == 1.0
-    # the gate of ceil and ahil (README Results); the SPEC's under the paper preset and for the others
-    for algo in ("ceil", "ahil"):
-        v = Config(algo=algo).values()
-        assert (float(v.eps_do), float(v.tau)) == (pytest.approx(0.003), pytest.approx(0.9)), algo
-    for c in (paper, Config(algo="ahil", preset="paper"), Config(algo="hil")):
-        assert (float(c.values().eps_do), float(c.values().tau)) == (pytest.approx(0.03), 0.5)
-    assert float(Config(algo="ahil").values().td_weight) == 1.0
-    assert float(d.values().si_weight) == pytest.approx(0.1) and float(paper.values().si_weight) == 1.0
-    assert (d.success_head, paper.success_head, Config(algo="hil").success_head) == ("detached", "shared", "shared")
-    assert float(d.values(td_weight=0.5).td_weight) == 0.5  # an explicit value wins
-
-
-def test_updates_per_request_follow_the_requests_made():
-    """update_unit='request': replay_ratio gradient samples per feedback request of each lane,
-    the fraction carried between chunks, so after any number of chunks each lane has made
-    exactly floor(ratio * its requests / batch) updates (learning starts with the first record),
-    whatever the other lane did; 'micro_step' gives a fixed number per chunk."""
-    cfg = tiny(algo="ceil", learning_starts=1, replay_ratio=3.0, update_unit="request", seeds=2)
-    values = [cfg.values(), cfg.values(eps_do=1.0)]  # lane 1 executes at every talking decision
-    run = TR.Run(cfg, jax.random.PRNGKey(6), values, trainer=trainer(cfg, 2))
-    for _ in range(4):
-        run.step()
-        req = run.requests()
-        want = (3.0 * req / cfg.batch_size).astype(int)
-        np.testing.assert_array_equal(np.asarray(run.learner.updates), want)
-        assert run.counters["updates"] == want.max()
-    assert req[0] != req[1]
-    micro = TR.Run(cfg.replace(update_unit="micro_step", seeds=1), jax.random.PRNGKey(6), trainer=trainer(cfg, 1))
-    micro.step()
-    micro.step()
-    assert micro.counters["updates"] == 2 * micro.updates_per_chunk == 2 * int(3.0 * 4 * 8 / 16)

@@ -1,7 +1,7 @@
 """Scripted, hand-checked scenarios for the Mining world's rules (SPEC 1) on tiny built states.
 
 Every expectation is a literal written from the SPEC tables (cell codes, item slots and action
-numbers are typed out below), never computed by the code under test.  ``step`` is always jitted.
+numbers are typed out in world_vocab.py), never computed by the code under test.  ``step`` is always jitted.
 """
 from __future__ import annotations
 
@@ -12,68 +12,13 @@ import pytest
 
 from ceil_jax import world
 
-# --- Literal vocabulary (SPEC 1), typed out independently of ceil_jax.rules ---------------------
-FLOOR, TREE, STONE_OBJ, GRASS, PIG, COW, COAL_OBJ, IRON_OBJ, SILVER_OBJ, GOLD, DIAMOND_OBJ = range(11)
-LUMBERSHOP, WORKSPACE, FURNACE, BLOCK, WATER = 11, 12, 13, 14, 15
-
-(WOOD, STONE, STRING, STICK, ARROW, BOW, STONE_PICKAXE, COAL, PORK, BEEF, IRON_ORE, IRON,
- IRON_PICKAXE, SILVER_ORE, SILVER, BAKED_PORK, BAKED_BEEF, GOLD_ORE, DIAMOND) = range(19)
-
-UP, DOWN, LEFT, RIGHT, PICKUP, USE_1, USE_2, USE_3, USE_4 = range(9)
-
-step = jax.jit(world.step)
-observe = jax.jit(world.observe)
-
-AGENT = (4, 4)  # default agent cell for single-cell scenarios
-
-
-def make_state(objects=None, agent=AGENT, inv=None, steps=0, task=9) -> world.WorldState:
-    """A WorldState: wall ring of 14, floor inside, ``objects`` {(r, c): code}, ``inv`` {slot: n}."""
-    cells = np.zeros((10, 10), np.uint8)
-    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = BLOCK
-    for (r, c), code in (objects or {}).items():
-        cells[r, c] = code
-    inventory = np.zeros(19, np.uint8)
-    for slot, n in (inv or {}).items():
-        inventory[slot] = n
-    return world.WorldState(cells=jnp.asarray(cells, jnp.uint8), agent=jnp.asarray(agent, jnp.int32),
-                            inventory=jnp.asarray(inventory, jnp.uint8), task=jnp.int32(task),
-                            steps=jnp.int32(steps))
-
-
-def inv_array(counts) -> np.ndarray:
-    """An expected inventory [19] from {slot: n}."""
-    out = np.zeros(19, np.int64)
-    for slot, n in counts.items():
-        out[slot] = n
-    return out
-
-
-def assert_state(s: world.WorldState, *, cells=None, agent=None, inv=None, steps=None, like=None):
-    """Check fields of ``s``; ``like`` is a state whose unspecified fields must be unchanged."""
-    if like is not None:
-        cells = np.asarray(like.cells) if cells is None else cells
-        agent = np.asarray(like.agent) if agent is None else agent
-        inv = np.asarray(like.inventory) if inv is None else inv
-        steps = int(like.steps) if steps is None else steps
-        assert int(s.task) == int(like.task)
-    if cells is not None:
-        np.testing.assert_array_equal(np.asarray(s.cells), cells, err_msg="cells")
-    if agent is not None:
-        np.testing.assert_array_equal(np.asarray(s.agent), agent, err_msg="agent")
-    if inv is not None:
-        np.testing.assert_array_equal(np.asarray(s.inventory), inv, err_msg="inventory")
-    if steps is not None:
-        assert int(s.steps) == steps
-    assert s.cells.dtype == jnp.uint8 and s.cells.shape == (10, 10)
-    assert s.agent.dtype == jnp.int32 and s.agent.shape == (2,)
-    assert s.inventory.dtype == jnp.uint8 and s.inventory.shape == (19,)
-    assert s.steps.dtype == jnp.int32 and s.task.dtype == jnp.int32
-
-
-def cells_with(objects) -> np.ndarray:
-    """Expected code map: wall ring, floor, ``objects`` {(r, c): code}."""
-    return np.asarray(make_state(objects).cells)
+# the SPEC's literal vocabulary and hand-built states
+from world_vocab import (AGENT, ARROW, BAKED_BEEF, BAKED_PORK, BEEF, BLOCK, BOW, COAL, COAL_OBJ, COW, DIAMOND,
+                         DIAMOND_OBJ, DOWN, FLOOR, FURNACE, GOLD, GOLD_ORE, GRASS, IRON, IRON_OBJ, IRON_ORE,
+                         IRON_PICKAXE, LEFT, LUMBERSHOP, PICKUP, PIG, PORK, RIGHT, SILVER, SILVER_OBJ,
+                         SILVER_ORE, STICK, STONE, STONE_OBJ, STONE_PICKAXE, STRING, TREE, UP, USE_1, USE_2,
+                         USE_3, USE_4, WATER, WOOD, WORKSPACE, assert_state, cells_with, inv_array,
+                         make_state, step)
 
 
 # --- Pickups ------------------------------------------------------------------------------------
@@ -377,45 +322,3 @@ def test_scripted_bake_pork_episode():
     left = {(1, 7): LUMBERSHOP, (1, 8): WORKSPACE, (2, 6): FURNACE, (5, 5): BLOCK, (6, 6): WATER}
     assert_state(s, cells=cells_with(left), steps=23)
     assert bool(world.success(s))
-
-
-# --- Observation --------------------------------------------------------------------------------
-
-def test_observe_planes_on_a_hand_built_state():
-    """Plane 0 agent, 1 block, 2 water, 3..15 objects 1..13; floor cells have no plane set."""
-    objects = {(2, 3): TREE, (3, 3): BLOCK, (4, 7): WATER, (6, 2): FURNACE, (7, 7): DIAMOND_OBJ,
-               (5, 5): PIG, (1, 8): LUMBERSHOP}
-    s = make_state(objects, agent=(5, 5), inv={COAL: 4, BOW: 1})
-    obs = observe(s)
-    g = np.asarray(obs.grid)
-    assert g.shape == (10, 10, 16) and obs.grid.dtype == jnp.uint8
-    np.testing.assert_array_equal(np.asarray(obs.inventory), inv_array({COAL: 4, BOW: 1}))
-
-    def on(r, c):
-        return sorted(np.flatnonzero(g[r, c]).tolist())
-
-    assert on(2, 3) == [3]          # tree (code 1) -> plane 3
-    assert on(3, 3) == [1]          # interior rock -> block plane
-    assert on(4, 7) == [2]          # water
-    assert on(6, 2) == [15]         # furnace (code 13) -> plane 15
-    assert on(7, 7) == [12]         # diamond (code 10) -> plane 12
-    assert on(1, 8) == [13]         # lumbershop (code 11) -> plane 13
-    assert on(5, 5) == [0, 6]       # agent standing on a pig (code 4) -> planes 0 and 6
-    assert on(4, 4) == []           # floor
-    assert on(0, 0) == [1] and on(9, 4) == [1] and on(3, 0) == [1]  # wall ring is block
-    assert g[..., 0].sum() == 1     # exactly one agent cell
-    assert g[..., 1].sum() == 36 + 1  # 36 ring cells + 1 rock
-    assert g[..., 2].sum() == 1
-    assert g[..., 3:].sum() == 5    # five objects: tree, furnace, diamond, pig, lumbershop
-    assert set(np.unique(g).tolist()) == {0, 1}
-
-
-def test_observe_follows_the_agent_and_removed_objects():
-    """After walking onto a tree and picking it up, its plane clears and the agent plane moves."""
-    s = make_state({(4, 5): TREE})
-    s = step(step(s, RIGHT), PICKUP)
-    g = np.asarray(observe(s).grid)
-    assert g[4, 5].tolist() == [1] + [0] * 15
-    assert g[4, 4].sum() == 0
-    assert g[..., 3].sum() == 0
-    assert np.asarray(observe(s).inventory)[WOOD] == 1

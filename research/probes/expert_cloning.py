@@ -28,6 +28,7 @@ from ceil_jax import policies as Pol
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import training as TR
+from ceil_jax import driver as DR
 from ceil_jax import world as W
 
 
@@ -72,7 +73,7 @@ def main():
                  eval_layouts=100)
     tr = TR.make_train(cfg, 1)
     values = TR.stack_values([cfg.values(lr=args.lr)])
-    learner = tr.init(TR.Run.lane_keys(jax.random.PRNGKey(args.seed), 1))
+    learner = tr.init(DR.Run.lane_keys(jax.random.PRNGKey(args.seed), 1))
     proto = tr.proto
     ps = jax.tree.map(lambda x: x[0], learner.proto)
     rep, ps, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(1), args.records)

@@ -27,7 +27,7 @@ from ceil_jax import config as C
 from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import tasks as T
-from ceil_jax import training as TR
+from ceil_jax import driver as DR
 from research.navigation_probe import samples, shortest_moves  # noqa: E402
 
 
@@ -57,7 +57,7 @@ def main():
         return (jnp.mean(choice == jnp.asarray(act)), jnp.mean(jnp.take_along_axis(jnp.asarray(good), choice[:, None], 1)),
                 N.encoder_alive(params, grid, inv, jnp.asarray(intent), net))
 
-    run = TR.Run(cfg, jax.random.PRNGKey(0), values)
+    run = DR.Run(cfg, jax.random.PRNGKey(0), values)
     t0, last = time.perf_counter(), -1
 
     def report(tag=None):

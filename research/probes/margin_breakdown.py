@@ -27,14 +27,13 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
 
-from ceil_jax import losses as L  # noqa: E402
 from ceil_jax import network as N  # noqa: E402
 from ceil_jax import protocol as P  # noqa: E402
 from ceil_jax import replay as RB  # noqa: E402
 from ceil_jax import tasks as T  # noqa: E402
-from ceil_jax import training as TR  # noqa: E402
+from ceil_jax import driver as DR  # noqa: E402
 from ceil_jax import world as W  # noqa: E402
-from ceil_jax.config import Config, Values  # noqa: E402
+from ceil_jax.config import FIELDS, Config, Values  # noqa: E402
 from research.learning_curve import _pairs as parse_pairs  # noqa: E402  (the same NAME=VALUE parsing)
 
 
@@ -117,12 +116,12 @@ def main():
     ap.add_argument("--label", default=None)
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
-    sets = parse_pairs(args.set, {f.name for f in dataclasses.fields(Config)}, "--set")
+    sets = parse_pairs(args.set, set(FIELDS), "--set")
     vals = parse_pairs(args.value, {f.name for f in dataclasses.fields(Values)}, "--value")
     cfg = Config(**({"algo": args.algo, "task": args.task, "preset": args.preset, "budget": args.budget,
                      "seeds": 1, "eval_every": args.budget} | sets))
     t0 = time.perf_counter()
-    run = TR.Run(cfg, jax.random.PRNGKey(args.key), [cfg.values(**vals)])
+    run = DR.Run(cfg, jax.random.PRNGKey(args.key), [cfg.values(**vals)])
     while not run.finished():
         run.step()
     train_s = time.perf_counter() - t0
@@ -136,7 +135,7 @@ def main():
     head = {"benchmark": "margin_breakdown", "label": args.label or args.algo, "algo": args.algo,
             "requests": int(last["requests"]), "updates": int(last["updates"]), "eval_success": last["eval_success"],
             "live_accuracy": last["live_accuracy"], "loss_margin": last["loss_margin"], "train_s": round(train_s, 1),
-            "config": {k: v for k, v in dataclasses.asdict(cfg).items()}, "values": vals}
+            "config": cfg.as_dict(), "values": vals}
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "a") as f:
         for row in [head] + [{"benchmark": "margin_breakdown", "label": head["label"]} | g

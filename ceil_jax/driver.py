@@ -1,0 +1,334 @@
+"""The Python driver of a training run: ``Run`` (the learner state plus the counters of the loop,
+one chunk of acting then its updates per ``step``, evaluations on schedule), and the API's
+``train`` and ``sweep``.  ``Run.run`` is the one driver loop, with callbacks for new metric rows
+and for each chunk; the command line (``experiment``) and the research drivers use it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import replay as RB
+from . import tasks as T
+from . import world as W
+from .config import Config, Values
+from .learner import DIAG_NAMES, LOSS_NAMES
+from .training import STAT_NAMES, Trainer, make_train, stack_values
+
+class Run:
+    """A training run: the learner state plus the Python-side counters of the driver loop.
+
+    ``step()`` runs one chunk (acting, then its updates); ``run()`` loops until every lane has
+    spent its budget, evaluating each lane at requests 0, eval_every, 2 * eval_every, ... and at
+    the end of its budget.  Everything needed to continue exactly is in ``learner``, ``rows``
+    and ``counters`` (what ``checkpoint.save`` writes).  ``counters``, JSON-able by design:
+      chunks, updates: chunks run and updates made (the most any lane made in a chunk, summed);
+      wall_s, compile_s, init_s, eval_s: seconds running chunks, compiling (the first chunk),
+        building the learners, evaluating;
+      next_eval [L]: requests at which each lane is next evaluated (None once it is finished);
+      done [L]: whether each lane has spent its budget; update_credit [L]: each lane's fraction
+        of an update carried to the next chunk (update_unit 'request');
+      acc_stats / tot_stats [L, STAT_NAMES]: chunk statistics since the lane's last evaluation /
+        since the start; acc_levels [L, 4]: talking decisions per utterance level; acc_execs
+        [L, 2, tasks]: ended and satisfied executions per intention; acc_losses [L, LOSS_NAMES +
+        DIAG_NAMES] and acc_updates [L]: summed loss terms and updates since the last evaluation."""
+
+    def __init__(self, config: Config, key, values: Values | list[Values] | None = None, lanes: int | None = None,
+                 trainer: Trainer | None = None, keys=None, log: Callable[[str], None] | None = None):
+        self.config = config
+        self.log = log or (lambda message: None)  # told what the run is doing (``experiments/run.py``)
+        if values is None:
+            values = [config.values()] * (lanes or config.seeds)
+        if isinstance(values, Values) and jnp.ndim(values.lr) == 0:
+            values = [values] * (lanes or config.seeds)
+        self.values = stack_values(values) if isinstance(values, list) else values
+        self.lanes = int(self.values.lr.shape[0])
+        self.trainer = trainer or make_train(config, self.lanes)
+        self.updates_per_chunk = max(1, int(round(config.replay_ratio * config.n_worlds * config.chunk
+                                                  / config.batch_size)))
+        lane_keys = self.lane_keys(key, self.lanes) if keys is None else keys
+        t0 = time.perf_counter()
+        self.learner = self.trainer.init(lane_keys)
+        jax.block_until_ready(self.learner)
+        self.counters = {
+            "chunks": 0, "updates": 0, "wall_s": 0.0, "compile_s": 0.0, "init_s": time.perf_counter() - t0, "eval_s": 0.0,
+            "next_eval": [0] * self.lanes, "done": [False] * self.lanes,
+            "acc_stats": np.zeros((self.lanes, len(STAT_NAMES))), "acc_levels": np.zeros((self.lanes, 4)),
+            "acc_execs": np.zeros((self.lanes, 2, T.N_TASKS)),
+            "acc_losses": np.zeros((self.lanes, len(LOSS_NAMES) + len(DIAG_NAMES))), "acc_updates": np.zeros(self.lanes),
+            "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))), "update_credit": [0.0] * self.lanes,
+        }
+        self.rows: list[dict] = []
+
+    @staticmethod
+    def lane_keys(key, lanes):
+        """One key per lane, from the training stream of ``key`` (disjoint from the stream whose
+        keys draw the evaluation layouts)."""
+        train = W.stream(key, "train")
+        return jax.vmap(lambda i: jax.random.fold_in(train, i))(jnp.arange(lanes))
+
+    # -- the loop ---------------------------------------------------------------------------------
+    def requests(self) -> np.ndarray:
+        return np.asarray(self.learner.proto.requests)
+
+    def active(self) -> np.ndarray:
+        return ~np.asarray(self.counters["done"])
+
+    def finished(self) -> bool:
+        return all(self.counters["done"])
+
+    def frl_eps(self) -> jax.Array:
+        c = self.config
+        frac = np.clip(self.requests() / (c.frl_eps_fraction * c.budget), 0.0, 1.0)
+        return jnp.asarray(c.frl_eps_start + frac * (c.frl_eps_end - c.frl_eps_start), jnp.float32)
+
+    def updates_due(self, stats) -> np.ndarray:
+        """Updates of each lane (int [L]) after a chunk whose statistics are ``stats``
+        [L, STAT_NAMES]: replay_ratio gradient samples per micro-step (``updates_per_chunk``), or
+        per request the lane made in the chunk, its fraction carried to the next chunk; 0 for a
+        lane past its budget.  A lane with fewer updates due than another is masked out of the
+        extra ones (its parameters and optimizer stay), so each lane gets its own schedule."""
+        c, active = self.config, self.active()
+        if c.update_unit == "micro_step":
+            return np.where(active, self.updates_per_chunk, 0)
+        credit = np.asarray(self.counters["update_credit"], np.float64)
+        credit = credit + c.replay_ratio * stats[:, STAT_NAMES.index("requests")] / c.batch_size
+        n = np.where(active, np.floor(credit), 0).astype(int)
+        self.counters["update_credit"] = (credit - n).tolist()
+        return n
+
+    def beta(self) -> np.ndarray:
+        """The follow-the-teacher probability of each lane now (SPEC 6b schedule)."""
+        return self.config.beta_at(self.requests())
+
+    def step(self):
+        """One chunk: the evaluations that are due, acting, then this chunk's updates."""
+        self._evaluate_due()
+        if self.finished():
+            return
+        t0 = time.perf_counter()
+        first = self.counters["chunks"] == 0
+        if first:
+            self.log("compiling the acting chunk and the update (the first chunk)")
+        stats = self._act()
+        if self.learning_started():
+            self._learn(self.updates_due(stats))
+        jax.block_until_ready(self.learner.params)
+        self.counters["compile_s" if first else "wall_s"] += time.perf_counter() - t0
+        self.counters["chunks"] += 1
+        for lane, spent in enumerate(self.requests() >= self.config.budget):
+            if spent:
+                self.counters["done"][lane] = True
+        self._evaluate_due(final=True)
+
+    # -- the work of a chunk ----------------------------------------------------------------------
+    def _act(self) -> np.ndarray:
+        """One chunk of acting in every active lane; adds its statistics to the counters and
+        returns them (float [L, STAT_NAMES])."""
+        self.learner, (stats, levels, execs) = self.trainer.act(
+            self.learner, self.values, self.frl_eps()[:, None], jnp.asarray(self.beta()), jnp.asarray(self.active()),
+            jnp.full(self.lanes, self.config.budget, jnp.int32))
+        stats = np.asarray(stats)
+        self.counters["acc_stats"] += stats
+        self.counters["tot_stats"] += stats
+        self.counters["acc_levels"] += np.asarray(levels)
+        self.counters["acc_execs"] += np.asarray(execs)
+        return stats
+
+    def learning_started(self) -> bool:
+        """Every lane's replay holds at least ``learning_starts`` records (and one at least)."""
+        return int(np.min(np.asarray(RB.total(self.learner.replay)))) >= max(self.config.learning_starts, 1)
+
+    def _learn(self, due: np.ndarray):
+        """``due`` [L] updates per lane (the lanes with fewer due are masked out of the later
+        ones), each lane's target synced after every ``target_every``-th of its updates.  The
+        schedule is computed on the host from the update counts at the chunk's start, so nothing
+        waits for the device between updates; the loss terms come back once, after the chunk."""
+        tr, every = self.trainer, self.config.target_every
+        before = np.asarray(self.learner.updates)
+        terms, masks = [], []
+        for i in range(int(due.max(initial=0))):
+            mask = due > i  # lanes that still have an update due in this chunk
+            self.learner, lterms = tr.update(self.learner, self.values, jnp.asarray(mask))
+            terms.append(lterms)
+            masks.append(mask)
+            sync = mask & ((before + i + 1) % every == 0)  # a masked lane has made updates 0..i of this chunk
+            if sync.any():
+                self.learner = tr.sync_target(self.learner, jnp.asarray(sync))
+        self.counters["updates"] += len(terms)
+        for lterms, mask in zip(jax.device_get(terms), masks):
+            self.counters["acc_losses"] += np.asarray(lterms) * mask[:, None]
+            self.counters["acc_updates"] += mask
+
+    def _evaluate_due(self, final=False):
+        t0 = time.perf_counter()
+        try:
+            self._evaluate_due_lanes(final)
+        finally:
+            self.counters["eval_s"] = self.counters.get("eval_s", 0.0) + time.perf_counter() - t0
+
+    def _evaluate_due_lanes(self, final):
+        c = self.config
+        req = self.requests()
+        for lane in range(self.lanes):
+            at_end = self.counters["done"][lane] and self.counters["next_eval"][lane] is not None
+            if (self.counters["next_eval"][lane] is not None and req[lane] >= self.counters["next_eval"][lane]) or \
+                    (final and at_end):
+                self._record(lane)
+                if self.counters["done"][lane]:
+                    self.counters["next_eval"][lane] = None
+                else:
+                    self.counters["next_eval"][lane] = (int(req[lane]) // c.eval_every + 1) * c.eval_every
+
+    def _record(self, lane):
+        if not self.rows:
+            self.log(f"evaluating on {self.config.eval_layouts} unseen layouts and {self.config.heldout_states} "
+                     "held-out states (the first time compiles the evaluator and builds the held-out set)")
+        ev = self.trainer.evaluate(self.learner, self.values, lane)
+        rate = ev.rate
+        acc = dict(zip(STAT_NAMES, self.counters["acc_stats"][lane]))  # since the previous point
+        tot = dict(zip(STAT_NAMES, self.counters["tot_stats"][lane]))  # since the start
+        ep = max(acc["episodes"], 1.0)
+        nupd = self.counters["acc_updates"][lane]
+        row = {"lane": lane, "requests": int(self.requests()[lane]), "episodes": int(tot["episodes"]),
+               "primitive_steps": int(np.asarray(self.learner.proto.conv.world.steps[lane]).sum() + tot["episode_steps"]),
+               "micro_steps": int(tot["micro_steps"]), "updates": int(np.asarray(self.learner.updates)[lane]),
+               "eval_success": rate, "eval_root_primitive_share": ev.root_primitive_share,
+               "train_success": acc["successes"] / ep if acc["episodes"] else float("nan"),
+               "requests_per_episode": acc["episode_requests"] / ep if acc["episodes"] else float("nan"),
+               "cost_per_episode": acc["episode_cost"] / ep if acc["episodes"] else float("nan"),
+               "live_accuracy": acc["accepted"] / acc["instructive"] if acc["instructive"] else float("nan"),
+               "instructive_requests": int(acc["instructive"]), "evaluative_requests": int(acc["evaluative"]),
+               "beta": float(self.beta()[lane])}
+        row["heldout_nav_accuracy"], row["heldout_other_accuracy"] = self.trainer.heldout(self.learner, lane)
+        lv = self.counters["acc_levels"][lane]
+        for i, name in enumerate(("I", "II", "III", "IV")):
+            row[f"level_{name}"] = int(lv[i])
+        for i, name in enumerate(tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES):
+            row[name] = self.counters["acc_losses"][lane, i] / nupd if nupd else float("nan")
+        rho = np.asarray(self.learner.proto.rho[lane])
+        for i, name in enumerate(T.NAMES):
+            row[f"rho_{name}"] = float(rho[i])
+        n_exec, n_ok = self.counters["acc_execs"][lane]
+        row["executions"] = int(n_exec.sum())
+        row["exec_success"] = float(n_ok.sum() / n_exec.sum()) if n_exec.sum() else float("nan")
+        for i, name in enumerate(T.NAMES):
+            row[f"executions_{name}"] = int(n_exec[i])
+        for i, name in enumerate(T.NAMES):
+            row[f"exec_success_{name}"] = float(n_ok[i] / n_exec[i]) if n_exec[i] else float("nan")
+        row["wall_s"] = self.counters["wall_s"] + self.counters["compile_s"]
+        self.rows.append(row)
+        self.counters["acc_stats"][lane] = 0
+        self.counters["acc_levels"][lane] = 0
+        self.counters["acc_execs"][lane] = 0
+        self.counters["acc_losses"][lane] = 0
+        self.counters["acc_updates"][lane] = 0
+
+    def run(self, progress: Callable[[dict], None] | None = None, stop_after_chunks: int | None = None,
+            on_rows: Callable[[list[dict]], None] | None = None, after_chunk: Callable[["Run"], None] | None = None):
+        """The driver loop: chunks until every lane spent its budget (or ``stop_after_chunks``
+        chunks).  After each chunk, in this order: ``on_rows(rows)`` with the metric rows its
+        evaluations added (if any; e.g. write them, save snapshots), ``after_chunk(run)`` (e.g. a
+        checkpoint), ``progress(run.progress())``.  The CLI (``experiment``) and the research
+        drivers use this one loop."""
+        n = 0
+        while not self.finished():
+            seen = len(self.rows)
+            self.step()
+            n += 1
+            if on_rows is not None and len(self.rows) != seen:
+                on_rows(self.rows[seen:])
+            if after_chunk is not None:
+                after_chunk(self)
+            if progress is not None:
+                progress(self.progress())
+            if stop_after_chunks is not None and n >= stop_after_chunks:
+                break
+        return self
+
+    def progress(self) -> dict:
+        req = self.requests()
+        wall = max(self.counters["wall_s"], 1e-9)
+        done_req = float(np.minimum(req, self.config.budget).sum())
+        rate = (float(self.counters["tot_stats"][:, STAT_NAMES.index("requests")].sum()) / wall) if self.counters["chunks"] > 1 else float("nan")
+        left = self.lanes * self.config.budget - done_req
+        latest = {}
+        for r in self.rows:
+            latest[r["lane"]] = r["eval_success"]
+        return {"requests": req.tolist(), "budget": self.config.budget, "requests_per_s": rate,
+                "eta_s": left / rate if rate == rate and rate > 0 else float("nan"),
+                "eval_success": [latest.get(l) for l in range(self.lanes)], "chunks": self.counters["chunks"],
+                "updates": self.counters["updates"]}
+
+    def curves(self, metric: str = "eval_success") -> tuple[np.ndarray, np.ndarray]:
+        """(requests [L, P], metric [L, P]) at each lane's evaluation points (NaN-padded)."""
+        per = [[r for r in self.rows if r["lane"] == l] for l in range(self.lanes)]
+        p = max(len(x) for x in per)
+        req = np.full((self.lanes, p), np.nan)
+        val = np.full((self.lanes, p), np.nan)
+        for l, rows in enumerate(per):
+            for i, r in enumerate(rows):
+                req[l, i], val[l, i] = r["requests"], r[metric]
+        return req, val
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What ``train`` and ``sweep`` return: curves as arrays and a tidy table of rows."""
+
+    config: Config
+    requests: np.ndarray  # [..., P] requests at each evaluation point
+    eval_success: np.ndarray  # [..., P]
+    table: list[dict]
+    run: Run
+    costs: list | None = None
+
+    @property
+    def final_success(self) -> np.ndarray:
+        """Success at each learner's last evaluation, shape eval_success.shape[:-1]."""
+        flat = self.eval_success.reshape(-1, self.eval_success.shape[-1])
+        last = np.array([row[~np.isnan(row)][-1] for row in flat])
+        return last.reshape(self.eval_success.shape[:-1])
+
+
+def train(config: Config, key, values: Values | None = None, progress=None) -> TrainResult:
+    """Train ``config.seeds`` independent learners (one compiled program) until each has spent
+    ``config.budget`` requests.  Curves have shape [seeds, points]."""
+    run = Run(config, key, values).run(progress)
+    req, succ = run.curves()
+    return TrainResult(config=config, requests=req, eval_success=succ, table=run.rows, run=run)
+
+
+def sweep(config: Config, costs, seeds: int | None = None, key=None, values: Values | None = None,
+          progress=None) -> TrainResult:
+    """Sweep cost coefficients x seeds in one compiled program (lanes = costs x seeds).
+
+    ``costs``: a list of (cost_correct, cost_wrong, cost_evaluate) triples or dicts of Values
+    fields.  Seed s of every cost setting starts from the same key (common random numbers).
+    Curves have shape [len(costs), seeds, points]; ``table`` rows carry cost and seed columns."""
+    seeds = seeds or config.seeds
+    key = jax.random.PRNGKey(0) if key is None else key
+    if not costs:
+        raise ValueError("costs must list at least one setting")
+    base = values or config.values()
+    lane_values = []
+    for c in costs:
+        kw = dict(c) if isinstance(c, dict) else dict(zip(("cost_correct", "cost_wrong", "cost_evaluate"), c))
+        v = Values.make(**({f.name: float(getattr(base, f.name)) for f in dataclasses.fields(Values)} | kw))
+        lane_values += [v] * seeds
+    n = len(costs)
+    # lane = cost_index * seeds + seed; seed s shares its key across cost settings
+    run = Run(config, key, lane_values, keys=jnp.concatenate([Run.lane_keys(key, seeds)] * n)).run(progress)
+    req, succ = run.curves()
+    for r in run.rows:
+        ci, s = divmod(r["lane"], seeds)
+        r["cost_index"], r["seed"] = ci, s
+        r["cost_correct"], r["cost_wrong"], r["cost_evaluate"] = (float(getattr(lane_values[r["lane"]], f))
+                                                                  for f in ("cost_correct", "cost_wrong", "cost_evaluate"))
+    return TrainResult(config=config, requests=req.reshape(n, seeds, -1), eval_success=succ.reshape(n, seeds, -1),
+                       table=run.rows, run=run, costs=list(costs))

@@ -1,0 +1,205 @@
+"""The experiment runner's options: flags reach the Config, unset ones take the preset, the
+command line without arguments is the API's default Config, --set reaches every other field,
+and random command lines give a run or a one-line error and touch nothing."""
+import contextlib
+import io
+import itertools
+import json
+import os
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from ceil_jax import checkpoint as CK
+from ceil_jax import experiment as EX
+from ceil_jax import driver as DR
+from cli_helpers import snapshot_files
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_spec_6b_flags_reach_the_config_and_unset_ones_take_the_preset():
+    args = EX.parser().parse_args(["--algo", "ahil", "--intention-input", "late", "--norm", "none", "--beta", "0.5",
+                                   "--beta-end", "0", "--beta-decay", "0.5", "--td-corrected", "yes",
+                                   "--grad-clip", "3", "--batch-shares", "0.6,0.2,0.2", "--update-unit",
+                                   "micro_step", "--margin-over", "all", "--exec-cap-scale", "2.5"])
+    cfg = EX.build(args)[0]
+    assert cfg.exec_cap_scale == 2.5 and EX.build(EX.parser().parse_args([]))[0].exec_cap_scale is None
+    assert (cfg.intention_input, cfg.norm, cfg.beta, cfg.beta_end, cfg.beta_decay, cfg.td_corrected) == \
+        ("late", "none", 0.5, 0.0, 0.5, True)
+    assert (cfg.grad_clip, cfg.batch_shares, cfg.update_unit, cfg.margin_over) == \
+        (3.0, (0.6, 0.2, 0.2), "micro_step", "all")
+    plain = EX.build(EX.parser().parse_args(["--algo", "ahil"]))[0]
+    preset = EX.Config.preset_fields("default", "ahil")
+    assert preset["batch_size"] == 192 and preset["margin_over"] == "wrong"  # the per-algorithm part
+    assert all(getattr(plain, k) == v for k, v in preset.items())
+    paper = EX.build(EX.parser().parse_args(["--algo", "ahil", "--preset", "paper"]))[0]
+    assert all(getattr(paper, k) == v for k, v in EX.PRESET_TABLE["paper"]["fields"].items())
+    hil = EX.build(EX.parser().parse_args(["--algo", "hil"]))[0]
+    assert (hil.batch_size, hil.batch_shares, hil.margin_over) == (128, "uniform", "all")
+
+
+# --- property-based: random command lines give a run or a one-line error, and touch nothing ---------
+
+class _WouldTrain(Exception):
+    """Raised instead of building a Run: the command line was accepted (a run would start)."""
+
+
+def _refuse_to_train(*args, **kw):
+    raise _WouldTrain
+
+
+# Most values parse (so that bad combinations reach build and the folder checks); one branch in
+# seven or so is text argparse refuses.
+_JUNK_TEXT = st.sampled_from(["abc", "", "0x10", "1e", " 3", "None", "--quiet", "1,2"])
+_SMALL_INT = st.integers(-3, 40).map(str)
+_INT_TEXT = st.one_of(_SMALL_INT, _SMALL_INT, _SMALL_INT, st.integers(-2 ** 70, 2 ** 70).map(str),
+                      st.sampled_from(["0", "-1", "1_000", "100000"]), _JUNK_TEXT)
+_FLOAT_TEXT = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.floats(-1, 2).map(repr),
+                        st.floats(0, 1).map(repr), st.sampled_from(["nan", "inf", "-inf", "1e309", "-0", "0", "1",
+                                                                     "0.5", "1e-9"]), _JUNK_TEXT)
+_SHARES_TEXT = st.sampled_from(["uniform", "0.5,0.25,0.25", "1,0,0", "nan,0,1", "a,b,c", "", "0.5,0.5", "1e400,0,0",
+                                "0.6, 0.3, 0.1", "-1,1,1"])
+_FOLDERS = ("existing_run", "fresh", "empty_dir", "file", "under_file", "missing")
+
+
+def _flag_values():
+    """Every option of the parser with a strategy for its value text (None: a switch)."""
+    out = {}
+    for action in EX.parser()._actions:
+        if not action.option_strings or action.option_strings[0] in ("-h", "--help"):
+            continue
+        flag = action.option_strings[0]
+        if action.nargs == 0:
+            out[flag] = None
+        elif action.choices:
+            out[flag] = st.sampled_from(list(action.choices) * 3 + ["", "none", "CEIL"])
+        elif flag in ("--out", "--init"):
+            out[flag] = st.sampled_from(_FOLDERS)
+        elif flag == "--batch-shares":
+            out[flag] = _SHARES_TEXT
+        elif flag == "--set":
+            out[flag] = st.sampled_from(["exec_cap=40", "exec_cap=0", "exec_cap", "nosuch=1", "batch_size=64",
+                                         "known=('get_wood',)", "known=('chop',)", "rho_rate=2", "=", "heldout_states=x"])
+        else:
+            assert action.type in (int, float), flag  # a new kind of option: give it a strategy here
+            out[flag] = _INT_TEXT if action.type is int else _FLOAT_TEXT
+    return out
+
+
+_FLAGS = _flag_values()
+
+
+@st.composite
+def _argv(draw):
+    flags = draw(st.lists(st.sampled_from(sorted(_FLAGS)), max_size=7, unique=True))
+    argv = []
+    for flag in flags:
+        argv.append(flag)
+        if _FLAGS[flag] is not None:
+            argv.append(draw(_FLAGS[flag]))
+    return argv
+
+
+@pytest.fixture(scope="module")
+def cli_folders(tmp_path_factory):
+    """An existing run folder (its config.json is what the default command line writes), an empty
+    folder, a file, and names that do not exist yet."""
+    base = tmp_path_factory.mktemp("fuzz")
+    run = base / "existing_run"
+    (run / "checkpoints" / "state").mkdir(parents=True)
+    cfg = EX.build(EX.parser().parse_args(["--out", str(run)]))[0]
+    (run / "config.json").write_text(json.dumps({"config": CK.config_dict(cfg)}))
+    (run / "metrics.csv").write_text("seed,requests\n0,0\n")
+    (base / "empty_dir").mkdir()
+    (base / "file").write_text("not a folder\n")
+    return base
+
+
+def _paths(base, n):
+    return {"existing_run": base / "existing_run", "fresh": base / f"fresh{n}", "empty_dir": base / "empty_dir",
+            "file": base / "file", "under_file": base / "file" / "run", "missing": base / f"missing{n}"}
+
+
+def cli_outcome(argv):
+    """(exit status, or None where a run would start; stderr) of ``EX.main(argv)`` with Run
+    replaced by _refuse_to_train; any exception other than argparse's exit escapes."""
+    err = io.StringIO()
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        mp.setattr(DR, "Run", _refuse_to_train)
+        try:
+            rc = EX.main(argv)
+        except SystemExit as e:  # argparse: a bad type or choice
+            rc = e.code
+            assert rc == 2 and "error:" in err.getvalue().strip().splitlines()[-1], err.getvalue()
+            return rc, err.getvalue()
+        except _WouldTrain:
+            return None, err.getvalue()
+    lines = err.getvalue().strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and lines[0].startswith("error: "), (rc, err.getvalue())
+    return rc, err.getvalue()
+
+
+_calls = itertools.count()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(argv=_argv())
+def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(argv, cli_folders):
+    """A run that would start (Run is never built here) is fine; so is exit status 2 with one
+    line on stderr ("error: ...", or argparse's usage and error); nothing else, and no file under
+    the folders changes, whatever --out and --init name."""
+    paths = _paths(cli_folders, next(_calls))
+    argv = ["--out", "fresh"] + argv  # a later --out wins; none falls back to runs/ in the working folder
+    argv = [str(paths[a]) if prev in ("--out", "--init") and a in paths else a for prev, a in zip([None] + argv, argv)]
+    before = snapshot_files(str(cli_folders))
+    cli_outcome(argv)
+    assert snapshot_files(str(cli_folders)) == before  # nothing written, nothing created
+    assert not os.path.exists(paths["fresh"]) and not os.listdir(paths["empty_dir"])
+
+
+KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"]]
+
+
+# Found by the fuzz or next to it (fixed in experiment.py for issue #11): a --key outside 64 bits
+# escaped as OverflowError; --out naming a file, and --init naming a folder without evaluated
+# policies, were refused only after the Run was built (compiled), or not at all (a file as --out
+# ended in FileExistsError).  Each must be refused before a Run is built.
+@pytest.mark.parametrize("argv", KNOWN_BAD_CLI, ids=[" ".join(a) for a in KNOWN_BAD_CLI])
+def test_known_bad_cli_input(argv, cli_folders):
+    paths = _paths(cli_folders, next(_calls))
+    argv = [str(paths[a]) if a in paths else a for a in argv]
+    rc, _ = cli_outcome(argv)
+    assert rc == 2
+
+
+
+def test_the_command_line_without_arguments_is_the_apis_default_config():
+    """One source of defaults: ``experiments/run.py`` with no arguments trains ``Config()`` with
+    ``Config().values()``; --help names each default once."""
+    from ceil_jax import Config
+    config, values, opts = EX.build(EX.parser().parse_args([]))
+    assert config == Config()
+    assert values == Config().values()
+    assert opts["setting"] == "scratch" and config.budget == EX.DEFAULT_BUDGET["scratch"]
+    text = EX.parser().format_help()
+    assert "(default: None)" not in text and text.count("(default: {") == 0
+    assert "conversations per learner (default: 32)" in " ".join(text.split())
+
+
+def test_set_reaches_every_config_field_without_an_option_of_its_own():
+    from ceil_jax import Config
+    build = lambda *a: EX.build(EX.parser().parse_args(list(a)))  # noqa: E731
+    config = build("--set", "exec_cap=40", "known=('get_wood','make_stick')", "heldout_states=64")[0]
+    assert config.exec_cap == 40 and config.known == ("get_wood", "make_stick") and config.heldout_states == 64
+    assert config.replace(exec_cap=None, known=None, heldout_states=1024) == Config()
+    # resolved with the preset like the options: an unset preset field still takes the preset's value
+    assert build("--algo", "ceil", "--set", "replay_split=(0.6,0.3,0.1)")[0].batch_size == 192
+    for args, words in [(("--set", "batch_size=64"), "one of: "),  # it has --batch-size
+                        (("--set", "exec_cap"), "takes NAME=VALUE"),
+                        (("--set", "exec_cap=0"), "exec_cap must be a positive integer")]:
+        with pytest.raises(EX.RunError, match=words):
+            build(*args)
+    with pytest.raises(EX.RunError) as e:
+        build("--set", "nosuch=1")
+    assert "exec_cap" in str(e.value) and "batch_size" not in str(e.value).split("one of:")[1]

@@ -1,0 +1,163 @@
+"""The experiment runner's refusals: bad input and damaged or complete checkpoints are refused
+with a one-line error, and nothing in the run folder is touched."""
+import json
+import os
+
+import pytest
+
+from ceil_jax import experiment as EX
+from cli_helpers import run_cli, snapshot_files
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys):
+    before = snapshot_files(pretrained)
+    # an existing run without --resume
+    assert run_cli("--algo", "ceil", "--budget", "96", "--out", pretrained) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    # --budget 0
+    assert run_cli("--budget", "0", "--out", str(tmp_path / "b0")) == 2
+    assert "budget must be a positive integer" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "b0")
+    # --resume without a run, and with a different configuration
+    assert run_cli("--resume", "--out", str(tmp_path / "none")) == 2
+    assert "holds no run" in capsys.readouterr().err
+    assert run_cli("--algo", "hil", "--budget", "96", "--eval-every", "48", "--resume", "--out", pretrained) == 2
+    assert "arguments differ" in capsys.readouterr().err
+    # adaptation without --init, task_adapt without --task
+    assert run_cli("--setting", "env_adapt", "--out", str(tmp_path / "e")) == 2
+    assert "needs --init" in capsys.readouterr().err
+    assert run_cli("--setting", "task_adapt", "--init", pretrained, "--out", str(tmp_path / "t")) == 2
+    assert "needs --task" in capsys.readouterr().err
+    assert run_cli("--setting", "env_adapt", "--init", str(tmp_path / "nothing"), "--init-success", "0.5",
+                   "--out", str(tmp_path / "e2")) == 2
+    assert "no evaluated policies" in capsys.readouterr().err
+    # SPEC 7b: a run folder needs a target success; a start of another algorithm or teacher, or
+    # one that never succeeded, is refused unless --init-unchecked says so
+    for extra, words in [((), "choose its snapshot with --init-success"),
+                         (("--init-success", "0"), "must lie in (0, 1]"),
+                         (("--init-success", "0.5", "--teacher", "top_down", "--algo", "hil"),
+                          "the --init policy is algo 'ceil', this run is 'hil'"),
+                         (("--init-success", "0.5"), "the --init policy is teacher 'top_down', this run is 'performance'"),
+                         (("--init-success", "0.5", "--teacher", "top_down"), "unseen success 0.0: an untrained start")]:
+        assert run_cli("--setting", "env_adapt", "--init", pretrained, *extra, "--out", str(tmp_path / "e3")) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1, err
+        assert not os.path.exists(tmp_path / "e3")
+    assert run_cli("--init-lane", "0", "--out", str(tmp_path / "e4")) == 2
+    assert "pass --init" in capsys.readouterr().err
+    # --task: any task with subtasks from scratch, the two adaptation tasks for task_adapt, none for env_adapt
+    assert EX.build(EX.parser().parse_args(["--task", "make_stick"]))[0].task == "make_stick"
+    assert run_cli("--setting", "task_adapt", "--task", "make_stick", "--init", pretrained, "--out", str(tmp_path / "t2")) == 2
+    assert "must be one of bake_beef, smelt_silver" in capsys.readouterr().err
+    assert run_cli("--setting", "env_adapt", "--task", "bake_beef", "--init", pretrained, "--out", str(tmp_path / "t3")) == 2
+    assert "not for --setting env_adapt" in capsys.readouterr().err
+    # unknown choices: argparse exits 2 naming the choices
+    with pytest.raises(SystemExit) as e:
+        run_cli("--algo", "dqn")
+    assert e.value.code == 2 and "invalid choice" in capsys.readouterr().err
+    assert snapshot_files(pretrained) == before
+
+
+def _state_files(folder):
+    """The files of the Learner item of every checkpoint of a run folder (<step>/state/..., not the
+    JSON meta item), largest first."""
+    ckdir = os.path.join(folder, "checkpoints", "state")
+    found = [os.path.join(root, f) for root, _, files in os.walk(ckdir) for f in files]
+    found = [p for p in found if os.path.relpath(p, ckdir).split(os.sep)[1:2] == ["state"]]
+    return sorted(found, key=os.path.getsize, reverse=True)
+
+
+def _write_garbage(paths):
+    for p in paths:
+        with open(p, "wb") as fh:
+            fh.write(b"garbage")
+
+
+def _halve(paths):
+    for p in paths:
+        data = open(p, "rb").read()
+        with open(p, "wb") as fh:
+            fh.write(data[: len(data) // 2])
+
+
+def _flip_bytes(paths):
+    data = bytearray(open(paths[0], "rb").read())
+    for i in range(len(data) // 3, len(data) // 3 + 64):
+        data[i] ^= 0xFF
+    with open(paths[0], "wb") as fh:
+        fh.write(bytes(data))
+
+
+_DAMAGE = {
+    "garbage": lambda files: _write_garbage(files),  # every data file overwritten
+    "truncated": lambda files: _halve(files),  # every data file cut to half its length
+    # cut or edited in one array's data only: before the issue #11 fix, refused with a multi-line
+    # TensorStore dump, or restored silently (orbax keeps no checksum)
+    "largest_truncated": lambda files: _halve(files[:1]),
+    "edited": _flip_bytes,
+}
+
+
+def _resume_error(copy, capsys):
+    """--resume of the run folder ``copy``: its one-line error (asserting exit 2, one line, and
+    the folder untouched)."""
+    before = snapshot_files(copy)
+    capsys.readouterr()
+    rc = run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume", "--out", copy)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("error: --resume: checkpoint"), err
+    assert snapshot_files(copy) == before
+    return err[0]
+
+
+@pytest.mark.parametrize("damage", list(_DAMAGE.values()), ids=list(_DAMAGE))
+def test_resume_with_a_damaged_checkpoint_fails_cleanly(damage, pretrained, tmp_path, capsys):
+    """Every damage is caught by the file digests saved beside each step, before orbax reads."""
+    import shutil
+    copy = str(tmp_path / "copy")
+    shutil.copytree(pretrained, copy)
+    files = _state_files(copy)
+    assert len(files) > 3
+    damage(files)
+    assert "does not match the file digests" in _resume_error(copy, capsys)
+
+
+def test_resume_checks_the_array_digest_and_orbax_errors_without_file_digests(pretrained, tmp_path, capsys):
+    """The two later guards, on their own: a meta item whose array digest was edited (state files
+    intact) is refused by the digest of the restored arrays, and a step without its file digests
+    (an older checkpoint) whose files are garbage is refused by orbax's own error."""
+    import glob
+    import shutil
+    copy = str(tmp_path / "digest")
+    shutil.copytree(pretrained, copy)
+    metas = glob.glob(os.path.join(copy, "checkpoints", "state", "*", "meta", "metadata"))
+    assert metas
+    for path in metas:
+        with open(path) as fh:
+            meta = json.load(fh)
+        meta["digest"] = "0" * 64
+        with open(path, "w") as fh:
+            json.dump(meta, fh)
+    assert "does not match the digest saved with it" in _resume_error(copy, capsys)
+    copy = str(tmp_path / "old")
+    shutil.copytree(pretrained, copy)
+    sidecars = glob.glob(os.path.join(copy, "checkpoints", "state", "*", "files.sha256.json"))
+    assert sidecars
+    for path in sidecars:
+        os.remove(path)
+    _write_garbage(_state_files(copy))
+    assert "cannot be restored into this run" in _resume_error(copy, capsys)
+
+
+def test_resume_of_a_complete_run_is_refused(pretrained, tmp_path, capsys):
+    import shutil
+    copy = str(tmp_path / "copy")
+    shutil.copytree(pretrained, copy)
+    before = snapshot_files(copy)
+    rc = run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume", "--out", copy)
+    assert rc == 2 and "complete" in capsys.readouterr().err
+    assert snapshot_files(copy) == before
+
+

@@ -1,0 +1,226 @@
+"""The experiment runner (experiments/run.py), runs that succeed: a ceil run's outputs (every
+other algorithm's: test_train.py), exact resume, adaptation from a checkpoint or a policy file,
+the start chosen as SPEC 7b says, and what a run says while it works."""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from ceil_jax import checkpoint as CK
+from ceil_jax import experiment as EX
+from ceil_jax import driver as DR
+from cli_helpers import check_outputs, run_cli
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_scratch_run_writes_every_output(pretrained):
+    rows, cfg = check_outputs(pretrained, 96)
+    assert cfg["setting"] == "scratch" and cfg["config"]["teacher"] == "top_down"
+    # the summary splits this process's wall time into parts that leave little unaccounted
+    t = json.load(open(os.path.join(pretrained, "summary.json")))["time_this_process"]
+    assert sorted(t) == ["compile_s", "eval_s", "other_s", "outputs_s", "setup_s", "total_s", "train_s"]
+    assert all(t[k] > 0 for k in ("compile_s", "eval_s", "outputs_s", "setup_s", "total_s"))
+    assert 0 <= t["other_s"] <= 0.05 * t["total_s"] + 0.5, t
+    assert os.listdir(os.path.join(pretrained, "checkpoints", "state"))
+    assert os.path.exists(os.path.join(pretrained, "checkpoints", "evals", "index.jsonl"))
+
+
+# smelt_silver is the same code path as bake_beef with another task id (one more compiled program,
+# ~1 minute on 2 cores): slow, run with -m slow
+@pytest.mark.parametrize("setting, task", [("env_adapt", None), ("task_adapt", "bake_beef"),
+                                           pytest.param("task_adapt", "smelt_silver", marks=pytest.mark.slow)])
+def test_adaptation_settings_start_from_the_checkpoint(setting, task, pretrained, tmp_path):
+    out = str(tmp_path / setting)
+    # env_adapt with 2 seeds: the program test_load_init_loads_parameters_known_set_and_rho reuses
+    extra = ["--task", task] if task else ["--seeds", "2"]
+    # the tiny pre-training is top_down and never succeeds: --init-unchecked, in so many words
+    assert run_cli("--setting", setting, *extra, "--init", pretrained, "--init-success", "0.5", "--init-unchecked",
+                   "--budget", "64", "--out", out) == 0
+    rows, cfg = check_outputs(out, 64)
+    assert cfg["config"]["teacher"] == "performance"  # the paper's adaptation teacher
+    assert cfg["config"]["layout"] == ("shifted" if setting == "env_adapt" else "train")
+    assert cfg["config"]["task"] == (task or "bake_pork")
+    assert cfg["config"]["target_every"] == EX.DEFAULT_TARGET_EVERY[setting] == 50
+    # every success is 0: the closest to 0.5 is a tie, broken by the fewest requests
+    assert cfg["init_policy"]["requests"] == 0 and cfg["init_policy"]["lane"] == 0
+    assert cfg["init_policy"]["algo"] == "ceil" and cfg["init_policy"]["teacher"] == "top_down"
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    assert summary["requests"] == [64] * len(summary["requests"])  # each lane stops at its budget exactly
+    assert summary["start_success"]["per_seed"] == [float(r["eval_success"]) for r in rows if r["requests"] == "0"]
+    assert len(summary["start_success"]["per_seed"]) == len(summary["requests"])
+
+
+def _index(folder, entries):
+    evals = os.path.join(folder, "checkpoints", "evals")
+    os.makedirs(evals)
+    with open(os.path.join(evals, "index.jsonl"), "w") as f:
+        for lane, requests, success in entries:
+            f.write(json.dumps({"file": f"r{requests}_lane{lane}.npz", "lane": lane, "requests": requests,
+                                "eval_success": success}) + "\n")
+    return str(folder)
+
+
+def test_the_start_is_the_snapshot_closest_to_the_target_success(tmp_path):
+    from ceil_jax import snapshots as SN
+    one = _index(tmp_path / "one", [(0, 0, 0.0), (0, 100, 0.35), (0, 200, 0.62), (0, 300, 0.48), (0, 400, 0.8)])
+    # closest to 0.5 is 0.48 (at 300), not the first one above 0.5 (0.62 at 200)
+    assert SN.closest(one, 0.5)["requests"] == 300
+    assert SN.closest(one, 0.9)["requests"] == 400 and SN.closest(one, 0.6)["requests"] == 200
+    tie = _index(tmp_path / "tie", [(0, 0, 0.0), (0, 100, 0.4), (0, 200, 0.6), (0, 300, 0.4)])
+    assert SN.closest(tie, 0.5)["requests"] == 100  # equally close: the earlier one
+    two = _index(tmp_path / "two", [(0, 0, 0.0), (1, 0, 0.0), (0, 100, 0.3), (1, 100, 0.7), (0, 200, 0.52)])
+    with pytest.raises(SN.SnapshotError, match=r"lanes \[0, 1\]: name one with --init-lane"):
+        SN.closest(two, 0.5)
+    assert SN.closest(two, 0.5, lane=0)["requests"] == 200 and SN.closest(two, 0.5, lane=1)["requests"] == 100
+    with pytest.raises(SN.SnapshotError, match="--init-lane 2"):
+        SN.closest(two, 0.5, lane=2)
+
+
+def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, monkeypatch):
+    args = ["--algo", "ceil", "--budget", "160", "--eval-every", "32", "--checkpoint-every", "64"]
+    whole, part = str(tmp_path / "whole"), str(tmp_path / "part")
+    assert run_cli(*args, "--out", whole) == 0
+    real_step, calls = DR.Run.step, {"n": 0}
+    ckdir = os.path.join(part, "checkpoints", "state")
+
+    def interrupted(self):
+        calls["n"] += 1
+        if CK.steps(ckdir):  # after the first checkpoint (64 requests), before the end
+            assert int(self.requests().min()) < 160
+            raise KeyboardInterrupt
+        return real_step(self)
+
+    monkeypatch.setattr(DR.Run, "step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_cli(*args, "--out", part)
+    monkeypatch.setattr(DR.Run, "step", real_step)
+    assert not os.path.exists(os.path.join(part, "summary.json"))
+    assert run_cli(*args, "--out", part, "--resume") == 0
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    a = list(csv.DictReader(open(os.path.join(whole, "metrics.csv"))))
+    b = list(csv.DictReader(open(os.path.join(part, "metrics.csv"))))
+    assert len(a) >= 5 and strip(a) == strip(b)
+    sa, sb = (json.load(open(os.path.join(p, "summary.json"))) for p in (whole, part))
+    assert sa["final_success"] == sb["final_success"] and sa["requests"] == sb["requests"]
+    assert sa["updates"] == sb["updates"]
+
+
+
+def test_run_py_help_and_plot_py(pretrained, tmp_path):
+    env = dict(os.environ)
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "run.py"), "--help"], capture_output=True,
+                       text=True, env=env, timeout=120)
+    assert r.returncode == 0 and "--algo {ceil,ahil,hil,fil,frl}" in r.stdout and "--resume" in r.stdout
+    figs = str(tmp_path / "figs")
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "plot.py"), pretrained, "--out", figs],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert sorted(os.listdir(figs)) == ["levels_scratch_bake_pork_top_down.png", "success_scratch_bake_pork_top_down.png"]
+
+
+def test_load_init_loads_parameters_known_set_and_rho(pretrained):
+    """The last policy snapshot of the pre-trained run (after its updates, so it differs from a
+    fresh network) is what every lane of the new run starts from: parameters, target, the known
+    set and the performance teacher's rho."""
+    import jax
+    import numpy as np
+
+    from ceil_jax import Config
+    folder = os.path.join(pretrained, "checkpoints", "evals")
+    entries = [json.loads(line) for line in open(os.path.join(folder, "index.jsonl"))]
+    last = max(entries, key=lambda e: e["requests"])
+    data = dict(np.load(os.path.join(folder, last["file"])))
+    # the configuration of the env_adapt CLI run above (2 seeds): its compiled program is reused
+    cfg = Config(algo="ceil", teacher="performance", layout="shifted", n_worlds=4, chunk=8, batch_size=16,
+                 replay_capacity=4096, eval_layouts=4, seeds=2)
+    run = DR.Run(cfg, jax.random.PRNGKey(42))
+    fresh = jax.tree.map(np.array, run.learner.params)
+    # make the snapshot's known set and rho differ from a fresh learner's for sure
+    data["known"] = ~np.asarray(run.learner.proto.known[0])
+    data["rho"] = np.linspace(0.1, 0.9, data["rho"].shape[0]).astype(np.float32)
+    path = os.path.join(str(os.path.dirname(pretrained)), "edited_snapshot.npz")
+    np.savez(path, **data)
+    from ceil_jax import snapshots as SN
+    run.learner = SN.load(run.learner, path, run.trainer.place)
+    flat, _ = jax.tree_util.tree_flatten_with_path(run.learner.params)
+    differs = 0
+    for (p, leaf), old in zip(flat, jax.tree.leaves(fresh)):
+        want = data["params/" + jax.tree_util.keystr(p)]
+        for lane in range(2):
+            np.testing.assert_array_equal(np.asarray(leaf[lane]), want)
+        differs += not np.array_equal(want, old[0])
+    assert differs > 0  # the snapshot is not a fresh initialisation
+    for a, b in zip(jax.tree.leaves(run.learner.target), jax.tree.leaves(run.learner.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for lane in range(2):
+        np.testing.assert_array_equal(np.asarray(run.learner.proto.known[lane]), data["known"])
+        np.testing.assert_allclose(np.asarray(run.learner.proto.rho[lane]), data["rho"])
+
+
+
+def test_a_policy_file_is_exported_checked_and_adapted_from(pretrained, tmp_path, capsys):
+    """export_policy writes one snapshot with its meta and sha256; --init takes the file (its
+    algorithm and teacher checked like a run folder's); an edited file is refused."""
+    import numpy as np
+
+    from ceil_jax import snapshots as SN
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    import export_policy
+    dest = str(tmp_path / "policies" / "ceil.npz")
+    assert export_policy.main([pretrained, "--success", "0.5", "--out", dest]) == 0
+    meta = json.loads(capsys.readouterr().out)
+    assert meta["algo"] == "ceil" and meta["teacher"] == "top_down" and meta["lane"] == 0
+    arrays, read_meta = SN.read(dest)
+    assert read_meta == {k: v for k, v in meta.items() if k != "file"}
+    snap = dict(np.load(os.path.join(pretrained, "checkpoints", "evals", SN.closest(pretrained, 0.5)["file"])))
+    assert sorted(arrays) == sorted(snap)
+    for k in snap:
+        np.testing.assert_array_equal(arrays[k], snap[k])
+    # a policy file is refused like a run folder's snapshot: teacher differs, success 0
+    out = str(tmp_path / "adapt")
+    assert run_cli("--setting", "env_adapt", "--init", dest, "--out", out) == 2
+    assert "teacher 'top_down', this run is 'performance'" in capsys.readouterr().err
+    assert run_cli("--setting", "env_adapt", "--init", dest, "--init-success", "0.5", "--out", out) == 2
+    assert "one policy file" in capsys.readouterr().err
+    assert run_cli("--setting", "env_adapt", "--seeds", "2", "--init", dest, "--init-unchecked", "--budget", "64",
+                   "--out", out) == 0
+    cfg = json.load(open(os.path.join(out, "config.json")))
+    assert cfg["init_policy"]["file"] == os.path.abspath(dest) and cfg["init_policy"]["source"] == "scratch-ceil"
+    # one changed number and the file no longer matches its sha256
+    data = dict(np.load(dest))
+    data["rho"] = data["rho"] + np.float32(0.5)
+    np.savez(dest, **data)
+    with pytest.raises(SN.SnapshotError, match="does not match its sha256"):
+        SN.read(dest)
+
+
+def test_a_run_written_before_a_field_existed_resumes_with_the_value_it_ran_with():
+    """config.json of runs from before SPEC 7b has no rho_rule or level_rule: they ran with the
+    rules now called 'pops' and 'depth', so only those arguments resume them."""
+    from ceil_jax import Config
+    old = CK.config_dict(Config(algo="hil", rho_rule="pops", level_rule="depth"))
+    del old["rho_rule"], old["level_rule"]
+    old = json.loads(json.dumps(old))
+    assert CK.config_differences(old, Config(algo="hil", rho_rule="pops", level_rule="depth")) == {}
+    assert CK.config_differences(old, Config(algo="hil")) == {"level_rule": ("depth", "tree"),
+                                                              "rho_rule": ("pops", "executions")}
+    diff = CK.config_differences(old, Config(algo="ceil", rho_rule="pops", level_rule="depth"))
+    assert diff["algo"] == ("hil", "ceil") and "rho_rule" not in diff and "level_rule" not in diff
+
+
+def test_a_run_says_what_it_is_doing_from_its_first_second(tmp_path, capsys):
+    """Without --quiet: a line per stage before the first progress line (the same program as
+    the pre-trained run, so nothing compiles here but the stages are still announced)."""
+    assert run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--out", str(tmp_path / "loud"),
+                   quiet=False) == 0
+    err = capsys.readouterr().err
+    stages = ["building the protocol", "evaluating on 4 unseen layouts", "compiling the acting chunk",
+              "writing the last checkpoint"]
+    at = [err.find(s) for s in stages]
+    assert all(i >= 0 for i in at) and at == sorted(at), err
+    assert err.find("requests ") > at[2]  # the progress line comes after the stages
+

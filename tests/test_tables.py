@@ -1,0 +1,58 @@
+"""ceil_jax.tables and experiments/run_table.py on a hand-written run folder: every column is the
+value computed here by hand from the rows."""
+import importlib.util
+import math
+import os
+
+from ceil_jax import plotting as PL
+from ceil_jax import tables as TB
+from cli_helpers import write_run_folder
+
+def _script(name):
+    """A script of experiments/ as a module."""
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", f"{name}.py")
+    spec = importlib.util.spec_from_file_location(f"experiments_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+# two seeds, three evaluation points; seed 0 reaches 0.5 at 2,000 requests and never 0.7, seed 1
+# reaches 0.5 and 0.7 at 1,001 and then falls back
+SUCCESS = {0: (0.0, 0.2, 0.6), 1: (0.1, 0.7, 0.4)}
+
+
+def _rows():
+    rows = []
+    for i in range(3):
+        for s in (0, 1):
+            rows.append({"seed": s, "requests": 1000 * i + s, "eval_success": SUCCESS[s][i],
+                         "requests_per_episode": 50.0 + s, "cost_per_episode": 2.0 + i,
+                         "live_accuracy": 0.5 + 0.1 * s, "instructive_requests": 30 + i, "evaluative_requests": 10,
+                         "level_I": 6, "level_II": 2, "level_III": 1 + s, "level_IV": 1,
+                         "rho_bake_pork": 0.25 * i, "rho_get_wood": 0.9, "rho_get_iron": 0.3})
+    return rows
+
+
+def test_the_table_of_a_run_is_its_rows_computed_by_hand(tmp_path, capsys):
+    folder = write_run_folder(tmp_path / "run", ["--algo", "ceil", "--teacher", "performance"], _rows())
+    table = TB.run_table(PL.load(folder))
+    assert [r["seed"] for r in table] == [0, 1]
+    s0, s1 = table
+    assert (s0["requests"], s0["final_success"], s0["best_success"]) == (2000, 0.6, 0.6)
+    assert (s0["requests_to_50"], s0["requests_to_70"]) == (2000, None)
+    assert (s1["requests"], s1["final_success"], s1["best_success"]) == (2001, 0.4, 0.7)
+    assert (s1["requests_to_50"], s1["requests_to_70"]) == (1001, 1001)
+    # the last evaluation point's interval
+    assert (s0["requests_per_episode"], s0["cost_per_episode"], s1["live_accuracy"]) == (50.0, 4.0, 0.6)
+    assert math.isclose(s0["evaluative_share"], 10 / 42)
+    assert [s0[f"level_{k}"] for k in PL.LEVELS] == [0.6, 0.2, 0.1, 0.1]
+    assert [s1[f"level_{k}"] for k in PL.LEVELS] == [6 / 11, 2 / 11, 2 / 11, 1 / 11]
+    # rho of the tasks of the main task's tree only (get_iron is known, not in the tree)
+    assert s0["rho_bake_pork"] == 0.5 and s0["rho_get_wood"] == 0.9 and "rho_get_iron" not in s0
+    text = TB.markdown([PL.load(folder)])
+    assert "| ceil | 0 | 2,000 | 0.60 | 0.60 | 2,000 | never |" in text
+    assert "| ceil | mean | 2,000 | 0.50 | 0.65 |" in text  # mean of 2,000 and 2,001 rounds to 2,000
+    main = _script("run_table").main
+    assert main([folder]) == 0 and capsys.readouterr().out == text
+    assert main([str(tmp_path / "missing")]) == 2 and "not a complete run folder" in capsys.readouterr().err
