@@ -20,6 +20,13 @@ from .config import Config, Values
 from .learner import DIAG_NAMES, LOSS_NAMES
 from .training import STAT_NAMES, Trainer, make_train, stack_values
 
+def lane_keys(key, lanes):
+    """One key per lane, from the training stream of ``key`` (disjoint from the stream whose keys
+    draw the evaluation layouts)."""
+    train = W.stream(key, "train")
+    return jax.vmap(lambda i: jax.random.fold_in(train, i))(jnp.arange(lanes))
+
+
 class Run:
     """A training run: the learner state plus the Python-side counters of the driver loop.
 
@@ -65,12 +72,7 @@ class Run:
         }
         self.rows: list[dict] = []
 
-    @staticmethod
-    def lane_keys(key, lanes):
-        """One key per lane, from the training stream of ``key`` (disjoint from the stream whose
-        keys draw the evaluation layouts)."""
-        train = W.stream(key, "train")
-        return jax.vmap(lambda i: jax.random.fold_in(train, i))(jnp.arange(lanes))
+    lane_keys = staticmethod(lane_keys)  # the module function, for Run.lane_keys(key, lanes)
 
     # -- the loop ---------------------------------------------------------------------------------
     def requests(self) -> np.ndarray:

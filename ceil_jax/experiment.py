@@ -19,6 +19,7 @@ import time
 from importlib import metadata
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from . import checkpoint as CK
@@ -62,6 +63,44 @@ def parse_pairs(items, allowed, what: str) -> dict:
         except (ValueError, SyntaxError):
             out[name] = text
     return out
+
+
+def values_dict(values: Values) -> dict:
+    """{name: float} of a (scalar) Values."""
+    return {k: float(getattr(values, k)) for k in VALUE_FLAGS}
+
+
+def parse_sweep(text: str | None, values: Values) -> dict | None:
+    """``--sweep NAME=V1,V2,...`` as {"name": NAME, "values": [floats]} (each checked as a Values
+    field), or None; ValueError naming what is allowed otherwise."""
+    if text is None:
+        return None
+    name, sep, rest = text.partition("=")
+    if not sep or name not in VALUE_FLAGS:
+        raise ValueError(f"--sweep takes NAME=V1,V2,... with NAME one of: {', '.join(VALUE_FLAGS)}; got {text!r}")
+    try:
+        vals = [float(x) for x in rest.split(",")]
+    except ValueError:
+        raise ValueError(f"--sweep {name}=...: the values must be numbers separated by commas, got {rest!r}") from None
+    for v in vals:
+        Values.make(**(values_dict(values) | {name: v}))  # each checked as that field is
+    if len(set(vals)) != len(vals):
+        raise ValueError(f"--sweep {name}=...: each value once, got {rest!r}")
+    return {"name": name, "values": [float(np.float32(v)) for v in vals]}
+
+
+def lane_values(values: Values, sweep: dict | None, seeds: int) -> list[Values]:
+    """The Values of every lane: ``seeds`` lanes, or with a sweep ``seeds`` lanes per value (lane
+    = value index * seeds + seed)."""
+    if not sweep:
+        return [values] * seeds
+    base = values_dict(values)
+    return [Values.make(**(base | {sweep["name"]: v})) for v in sweep["values"] for _ in range(seeds)]
+
+
+def lane_variant(sweep: dict | None, lane: int, seeds: int) -> str:
+    """The sweep label ("NAME=V") of a lane, "" without a sweep."""
+    return f"{sweep['name']}={sweep['values'][lane // seeds]:g}" if sweep else ""
 
 
 def _per_setting(d: dict) -> str:
@@ -176,6 +215,9 @@ def parser() -> argparse.ArgumentParser:
     g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr and PRESET_VALUES: the preset's, see above)")
     for name, flag in VALUE_FLAGS.items():
         g.add_argument(f"--{flag}", dest=name, type=float, default=None)
+    g.add_argument("--sweep", default=None, metavar="NAME=V1,V2,...",
+                   help="one lane per value of a sweepable value NAME (times --seeds) in the same compiled program; "
+                        "seed s of every value starts from the same key; metrics.csv gains a 'sweep' column")
     return ap
 
 
@@ -245,8 +287,12 @@ def build(args) -> tuple[Config, Values, dict]:
         free = set(FIELDS) - set(fields) | {"learning_starts"}
         config = Config(**fields | parse_pairs(args.set, free, "--set"))
         values = config.values(**{k: getattr(args, k) for k in VALUE_FLAGS if getattr(args, k) is not None})
+        sweep = parse_sweep(args.sweep, values)
     except ValueError as e:
         raise RunError(str(e)) from None
+    if sweep and getattr(args, sweep["name"]) is not None:
+        raise RunError(f"--sweep {sweep['name']}=... and --{VALUE_FLAGS[sweep['name']]} both set {sweep['name']}; "
+                       "give one")
     cpus = len(jax.devices("cpu"))
     if args.host_devices is not None and args.host_devices != cpus:
         raise RunError(f"--host-devices {args.host_devices}: this process already has {cpus} CPU device(s); the "
@@ -263,7 +309,7 @@ def build(args) -> tuple[Config, Values, dict]:
     out = args.out or os.path.join("runs", f"{setting}-{args.algo}-{teacher}")
     return config, values, {"setting": setting, "out": out, "checkpoint_every": ckpt_every, "key": args.key,
                             "init": args.init, "init_success": args.init_success, "init_lane": args.init_lane,
-                            "init_unchecked": args.init_unchecked}
+                            "init_unchecked": args.init_unchecked, "sweep": sweep}
 
 
 def versions() -> dict:
@@ -279,19 +325,24 @@ def versions() -> dict:
 
 # --- outputs ------------------------------------------------------------------------------------
 
-def write_metrics(out: str, rows: list[dict]):
+def write_metrics(out: str, rows: list[dict], sweep: dict | None = None, seeds: int | None = None):
+    """metrics.csv: METRIC_COLUMNS (the seed is the lane), or for a sweep of ``seeds`` seeds per
+    value the seed within its value and a 'sweep' column ("NAME=V") after it."""
     path = os.path.join(out, "metrics.csv")
     tmp = path + ".tmp"
+    columns = METRIC_COLUMNS if not sweep else ("seed", "sweep") + METRIC_COLUMNS[1:]
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+        w = csv.DictWriter(f, fieldnames=columns)
         w.writeheader()
         for r in rows:
             # .get: rows of a run resumed from before a column existed leave it empty
-            w.writerow({"seed": r["lane"]} | {k: r.get(k, "") for k in METRIC_COLUMNS if k != "seed"})
+            lane = {"seed": r["lane"]} if not sweep else {"seed": r["lane"] % seeds,
+                                                          "sweep": lane_variant(sweep, r["lane"], seeds)}
+            w.writerow(lane | {k: r.get(k, "") for k in columns if k not in ("seed", "sweep")})
     os.replace(tmp, path)
 
 
-def summary(run: DR.Run, compile_s: float) -> dict:
+def summary(run: DR.Run, compile_s: float, sweep: dict | None = None) -> dict:
     lanes = run.lanes
     per = [[r for r in run.rows if r["lane"] == l] for l in range(lanes)]
     final = [p[-1]["eval_success"] for p in per if p]
@@ -318,7 +369,22 @@ def summary(run: DR.Run, compile_s: float) -> dict:
             "micro_steps_per_s": float(run.counters["tot_stats"][:, TR.STAT_NAMES.index("micro_steps")].sum()) / wall if wall > 0 else None,
             "updates": run.counters["updates"], "updates_per_seed": updates.tolist(),
             "target_copies_per_seed": (updates // run.config.target_every).tolist(),
-            "requests": np.asarray(run.learner.proto.requests).tolist()}
+            "requests": np.asarray(run.learner.proto.requests).tolist(),
+            "sweep": None if not sweep else _sweep_summary(sweep, per, run.config.seeds, stat)}
+
+
+def _sweep_summary(sweep: dict, per: list, seeds: int, stat) -> dict:
+    """Final and best success and requests to 50% / 70% of each swept value's seeds."""
+    out = {"name": sweep["name"], "values": sweep["values"], "per_value": {}}
+    for i, v in enumerate(sweep["values"]):
+        mine = [p for p in per[i * seeds:(i + 1) * seeds] if p]
+        reach = lambda rate: [next((r["requests"] for r in p if r["eval_success"] >= rate), None)  # noqa: E731
+                              for p in mine]
+        out["per_value"][f"{sweep['name']}={v:g}"] = {
+            "final_success": stat([p[-1]["eval_success"] for p in mine]),
+            "best_success": stat([max(r["eval_success"] for r in p) for p in mine]),
+            "requests_to_50": reach(0.5), "requests_to_70": reach(0.7)}
+    return out
 
 
 # --- the run --------------------------------------------------------------------------------------
@@ -358,6 +424,10 @@ def _main(args) -> int:
             raise RunError(f"--resume: {out!r} holds no run (no config.json)")
         saved = json.load(open(os.path.join(out, "config.json")))
         diff = CK.config_differences(saved["config"], config)
+        now = values_dict(values)  # the values a saved run names (a field it predates is not compared)
+        diff |= {k: (v, now.get(k)) for k, v in (saved.get("values") or {}).items() if v != now.get(k)}
+        if saved.get("sweep") != opts["sweep"]:
+            diff["sweep"] = (saved.get("sweep"), opts["sweep"])
         if diff:
             said = "; ".join(f"{k} {a!r} there, {b!r} here" for k, (a, b) in list(diff.items())[:4])
             raise RunError(f"--resume: the arguments differ from the run in {out!r} ({said}); "
@@ -381,7 +451,10 @@ def _main(args) -> int:
     key = jax.random.PRNGKey(opts["key"])
     log(f"{config.algo}, {config.teacher} teacher, {config.task}, {config.seeds} seed(s) x {config.budget:,} requests: "
         "building the protocol (the expert's T* table: computed once, then cached on disk) and the trainer")
-    run = DR.Run(config, key, values, log=log)
+    sweep = opts["sweep"]
+    lanes = lane_values(values, sweep, config.seeds)  # lane = value index * seeds + seed
+    keys = jnp.concatenate([DR.lane_keys(key, config.seeds)] * (len(lanes) // config.seeds))
+    run = DR.Run(config, key, lanes, keys=keys, log=log)
     if args.resume:
         try:
             CK.restore(ckdir, run)
@@ -400,7 +473,7 @@ def _main(args) -> int:
         os.makedirs(out, exist_ok=True)
         with open(os.path.join(out, "config.json"), "w") as f:
             json.dump({"config": CK.config_dict(config),
-                       "values": {k: float(getattr(values, k)) for k in VALUE_FLAGS},
+                       "values": values_dict(values), "sweep": sweep,
                        "setting": opts["setting"], "key": opts["key"], "checkpoint_every": opts["checkpoint_every"],
                        "init": opts["init"], "init_success": opts["init_success"], "init_lane": opts["init_lane"],
                        "init_unchecked": opts["init_unchecked"], "init_policy": init_info,
@@ -416,7 +489,7 @@ def _main(args) -> int:
         t_io = time.perf_counter()
         for r in rows:
             SN.save(out, run.learner, r["lane"], r["requests"], r["eval_success"])
-        write_metrics(out, run.rows)
+        write_metrics(out, run.rows, sweep, config.seeds)
         io["s"] += time.perf_counter() - t_io
 
     def after_chunk(_):  # a checkpoint every checkpoint_every requests of the slowest seed
@@ -438,10 +511,10 @@ def _main(args) -> int:
     log("writing the last checkpoint, metrics, summary and figures")
     t_io = time.perf_counter()
     CK.save(ckdir, run)
-    write_metrics(out, run.rows)
+    write_metrics(out, run.rows, sweep, config.seeds)
     PL.run_figures(out, f"{opts['setting']}: {config.algo}, {config.teacher} teacher, {config.task}")
     io_s += time.perf_counter() - t_io
-    summ = summary(run, run.counters["compile_s"])
+    summ = summary(run, run.counters["compile_s"], sweep)
     # this process's wall time, split so that the parts add up to it
     split = {"setup_s": setup_s} | {k: run.counters.get(k, 0.0) - before[k] for k in before} | {"outputs_s": io_s}
     split["train_s"] = split.pop("wall_s")
@@ -451,5 +524,6 @@ def _main(args) -> int:
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump(summ, f, indent=2)
     fs = summ["final_success"]
-    print(f"done: final success {fs['mean']:.3f} +/- {fs['std']:.3f} over {run.lanes} seeds; outputs in {out}")
+    print(f"done: final success {fs['mean']:.3f} +/- {fs['std']:.3f} over {run.lanes} "
+          f"{'lanes' if sweep else 'seeds'}; outputs in {out}")
     return 0

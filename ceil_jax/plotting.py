@@ -40,11 +40,27 @@ def load(folder: str) -> RunData:
         with open(os.path.join(folder, "config.json")) as f:
             cfg = json.load(f)
         with open(os.path.join(folder, "metrics.csv")) as f:
-            rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+            rows = [{k: (v if k == "sweep" else _num(v)) for k, v in r.items()} for r in csv.DictReader(f)]
         cfg["config"]["algo"], cfg["setting"]  # noqa: B018  (the keys every figure reads)
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{folder!r} is not a complete run folder ({type(e).__name__}: {e})") from None
     return RunData(folder, cfg, rows, label(cfg))
+
+
+def variants(run: RunData) -> list[RunData]:
+    """A run folder's learners as one RunData per swept value (``--sweep``: its rows carry a
+    'sweep' column "NAME=V"; each variant's label names its value), or ``[run]`` without a
+    sweep."""
+    names = list(dict.fromkeys(r.get("sweep") for r in run.rows))
+    if not any(isinstance(n, str) and n for n in names):
+        return [run]
+    out = []
+    for text in names:
+        name, _, v = str(text).partition("=")
+        cfg = dict(run.config) | {"values": dict(run.config.get("values", {})) | {name: float(v)}}
+        rows = [r for r in run.rows if r.get("sweep") == text]
+        out.append(RunData(run.folder, cfg, rows, label(cfg)))
+    return out
 
 
 def _num(v):
@@ -161,21 +177,23 @@ def run_figures(folder: str, title: str | None = None) -> list[str]:
     between evaluation points, all seeds together) of one run folder."""
     plt = _plt()
     run = load(folder)
+    runs = variants(run)
     c = run.config["config"]
     title = title or f"{run.config['setting']}: {c['algo']}, {c['teacher']} teacher, {c['task']}"
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    _success_axes(ax, [run], seeds_thin=True)
+    _success_axes(ax, runs, seeds_thin=len(runs) == 1)
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
     paths = [os.path.join(folder, "curves.png"), os.path.join(folder, "levels.png")]
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    if _levels_axes(ax, run):
-        ax.legend(loc="upper left", fontsize=8)
-    ax.set_ylabel("fraction of utterances")
-    ax.set_title(f"utterance levels: {label(run.config, levels=True)}", fontsize=9)
+    fig, axes = plt.subplots(1, len(runs), figsize=(6.5 * len(runs), 4), squeeze=False)
+    for ax, r in zip(axes[0], runs):
+        if _levels_axes(ax, r):
+            ax.legend(loc="upper left", fontsize=8)
+        ax.set_title(f"utterance levels: {label(r.config, levels=True)}", fontsize=9)
+    axes[0][0].set_ylabel("fraction of utterances")
     fig.tight_layout()
     fig.savefig(paths[1], dpi=110)
     plt.close(fig)
@@ -203,7 +221,7 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
     """success_<setting>_<task>_<teacher>.png and levels_<...>.png for each group of the run
     folders (``groups``); returns the paths written."""
     plt = _plt()
-    runs = [load(f) for f in folders]
+    runs = [v for f in folders for v in variants(load(f))]
     runs = [r for r in runs if r.rows]
     os.makedirs(out, exist_ok=True)
     written = []

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from . import tasks as T
-from .plotting import LEVELS, RunData, per_seed
+from .plotting import LEVELS, RunData, per_seed, variants
 
 THRESHOLDS = (0.5, 0.7)
 
@@ -65,7 +65,7 @@ def markdown(runs: list[RunData]) -> str:
     cols = ["requests", "final_success", "best_success", "requests_to_50", "requests_to_70", "requests_per_episode",
             "cost_per_episode", "live_accuracy", "evaluative_share"] + [f"level_{k}" for k in LEVELS]
     lines = ["| run | seed | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
-    tables = [(run, run_table(run)) for run in runs]
+    tables = [(v, run_table(v)) for run in runs for v in variants(run)]
     for run, rows in tables:
         for r in rows:
             lines.append(f"| {run.label} | {r['seed']} | " + " | ".join(_cell(r[c]) for c in cols) + " |")

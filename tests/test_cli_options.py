@@ -78,6 +78,9 @@ def _flag_values():
             out[flag] = st.sampled_from(_FOLDERS)
         elif flag == "--batch-shares":
             out[flag] = _SHARES_TEXT
+        elif flag == "--sweep":
+            out[flag] = st.sampled_from(["cost_wrong=0.05,0.5", "cost_wrong=-1,1", "lr=1e-3", "nosuch=1,2", "cost_wrong",
+                                         "cost_wrong=a,b", "eps_do=0.5,0.5", "=", "margin=1e400"])
         elif flag == "--set":
             out[flag] = st.sampled_from(["exec_cap=40", "exec_cap=0", "exec_cap", "nosuch=1", "batch_size=64",
                                          "known=('get_wood',)", "known=('chop',)", "rho_rate=2", "=", "heldout_states=x"])
@@ -203,3 +206,16 @@ def test_set_reaches_every_config_field_without_an_option_of_its_own():
     with pytest.raises(EX.RunError) as e:
         build("--set", "nosuch=1")
     assert "exec_cap" in str(e.value) and "batch_size" not in str(e.value).split("one of:")[1]
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--sweep", "nosuch=1,2"], "NAME one of: cost_correct"),
+    (["--sweep", "cost_wrong"], "NAME=V1,V2"),
+    (["--sweep", "cost_wrong=a,b"], "numbers separated by commas"),
+    (["--sweep", "cost_wrong=0.1,-1"], "cost_wrong must be >= 0"),
+    (["--sweep", "tau=0.5,0.5"], "each value once"),
+    (["--sweep", "cost_wrong=0.1,0.2", "--cost-wrong", "0.3"], "give one"),
+])
+def test_a_bad_sweep_is_refused_naming_what_is_allowed(argv, says, cli_folders):
+    rc, err = cli_outcome(["--out", str(_paths(cli_folders, next(_calls))["fresh"])] + argv)
+    assert rc == 2 and says in err, err

@@ -10,6 +10,8 @@ import sys
 import pytest
 
 from ceil_jax import checkpoint as CK
+from ceil_jax import plotting as PL
+from ceil_jax import tables as TB
 from ceil_jax import experiment as EX
 from ceil_jax import driver as DR
 from cli_helpers import check_outputs, run_cli
@@ -224,3 +226,40 @@ def test_a_run_says_what_it_is_doing_from_its_first_second(tmp_path, capsys):
     assert all(i >= 0 for i in at) and at == sorted(at), err
     assert err.find("requests ") > at[2]  # the progress line comes after the stages
 
+
+def test_a_sweep_trains_one_lane_per_value_from_common_keys_and_resumes_only_itself(pretrained, tmp_path, capsys):
+    """--sweep cost_wrong=0.05,0.5: two lanes of one program (seed 0 of each value, from the same
+    key: equal at request 0), a 'sweep' column, per-value summary and figures; --resume with
+    another sweep, or a run resumed with another value, is refused in one line."""
+    out = str(tmp_path / "sweep")
+    args = ["--algo", "ceil", "--budget", "96", "--eval-every", "48", "--sweep", "cost_wrong=0.05,0.5"]
+    assert run_cli(*args, "--out", out) == 0
+    with open(os.path.join(out, "metrics.csv")) as f:
+        reader = csv.DictReader(f)
+        assert reader.fieldnames[:2] == ["seed", "sweep"]
+        rows = list(reader)
+    assert {(r["seed"], r["sweep"]) for r in rows} == {("0", "cost_wrong=0.05"), ("0", "cost_wrong=0.5")}
+    start = [r for r in rows if float(r["requests"]) == 0]
+    assert len(start) == 2 and all(start[0][k] == start[1][k] for k in ("eval_success", "heldout_nav_accuracy",
+                                                                        "heldout_other_accuracy"))
+    cfg = json.load(open(os.path.join(out, "config.json")))
+    assert cfg["sweep"] == {"name": "cost_wrong", "values": [0.05000000074505806, 0.5]}
+    meta = CK.read_meta(os.path.join(out, "checkpoints", "state"))
+    assert meta["values"]["cost_wrong"] == [0.05000000074505806, 0.5]
+    summ = json.load(open(os.path.join(out, "summary.json")))
+    assert sorted(summ["sweep"]["per_value"]) == ["cost_wrong=0.05", "cost_wrong=0.5"]
+    assert len(summ["final_success"]["per_seed"]) == 2
+    runs = PL.variants(PL.load(out))
+    # labels: what differs from the CLI's defaults (the tiny sizes), and the swept value where it does
+    plain, swept = (r.label for r in runs)
+    assert "cost_wrong" not in plain and swept == plain[:-1] + ", cost_wrong=0.5)", (plain, swept)
+    assert all(len(r.rows) == 3 for r in runs)
+    assert f"| {swept} | 0 |" in TB.markdown([PL.load(out)])
+    # resume: another sweep, or another value than the run's, is refused before anything is built
+    capsys.readouterr()
+    other = ["--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume"]
+    assert run_cli(*other, "--sweep", "cost_wrong=0.05,0.4", "--out", out) == 2
+    assert "sweep" in capsys.readouterr().err
+    assert run_cli(*other, "--cost-wrong", "0.1", "--out", pretrained) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cost_wrong 0.05" in err[0], err

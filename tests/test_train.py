@@ -66,6 +66,9 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     # the SPEC's eps_do (0.03, not the default preset's 0.003), so that a run this short executes
     values = cfg.values(eps_do=0.03) if algo in ("ceil", "ahil") else None
     run = DR.Run(cfg, jax.random.PRNGKey(0), values, trainer=_spy_act(tr, calls)).run()
+    # programs compiled by now (the trainer may be shared with other modules' runs of this
+    # configuration, tests/conftest.py): none of the checks below may add one
+    compiled = (tr.act._cache_size(), tr.update._cache_size())
     assert run.finished() and int(run.requests()[0]) == cfg.budget  # exactly (SPEC 7b)
     assert run.counters["updates"] > 0
     rows = run.rows
@@ -119,7 +122,7 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
         assert (np.asarray(rep.size)[0, 1:] > 0).all()  # execution and outcome records are stored
     _, terms = tr.update(run.learner.replace(replay=rep), run.values, jnp.ones(1, bool))
     terms = np.asarray(terms)[0]
-    assert tr.act._cache_size() == 1 and tr.update._cache_size() == 1  # these checks compiled nothing new
+    assert (tr.act._cache_size(), tr.update._cache_size()) == compiled  # these checks compiled nothing new
     for i, (name, on) in enumerate(zip(LR.LOSS_NAMES, A.ALGORITHMS[algo].terms)):
         if on:
             assert np.isfinite(terms[i]) and terms[i] > 0, (name, terms[i])
@@ -141,6 +144,8 @@ def test_cli_smoke_every_algorithm(algo, tmp_path):
 def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
     cfg = tiny(seeds=2)
     tr = trainer(cfg, 2)
+    # the trainer may come compiled from another module's run of this configuration
+    before = (tr.act._cache_size(), tr.update._cache_size())
     a = DR.Run(cfg, jax.random.PRNGKey(1), trainer=tr).run()
     b = DR.Run(cfg, jax.random.PRNGKey(1), trainer=tr).run()
     pa, pb = (jax.tree.leaves(x.learner.params) for x in (a, b))
@@ -149,8 +154,9 @@ def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
     np.testing.assert_equal(strip(a.rows), strip(b.rows))  # NaN-aware
-    # no retracing across chunks: each jitted piece compiled once
-    assert tr.act._cache_size() == 1 and tr.update._cache_size() == 1
+    # no retracing across chunks or runs: each jitted piece compiled once, here or before
+    after = (tr.act._cache_size(), tr.update._cache_size())
+    assert all(n == max(m, 1) for m, n in zip(before, after)), (before, after)
 
 
 @pytest.mark.parametrize("lane_map,n_costs,seeds", [
