@@ -95,7 +95,10 @@ class Layout:
 
     def place(self, tree):
         """``tree`` (leading lane axis on every leaf) laid out over the mesh's lane groups (on one
-        device: on that device, as the plain programs' outputs are, so nothing retraces)."""
+        device: on that device).  On one device the arrays come back *committed* to it while the
+        plain programs' outputs are not, so the first chunk after a restore or an adaptation's
+        start traces act and update once more (measured: one extra compile of each per resume;
+        the values are the same either way)."""
         if self.devices == 1:
             return jax.device_put(tree, self.mesh.devices.flat[0])
         return jax.device_put(tree, self.lane_sharding)
