@@ -212,6 +212,12 @@ def test_a_run_written_before_a_field_existed_resumes_with_the_value_it_ran_with
                                                               "rho_rule": ("pops", "executions")}
     diff = CK.config_differences(old, Config(algo="ceil", rho_rule="pops", level_rule="depth"))
     assert diff["algo"] == ("hil", "ceil") and "rho_rule" not in diff and "level_rule" not in diff
+    # runs from before issue 21's fast kernels (no 'kernels' field) computed with flax's layers
+    older = dict(old)
+    del older["kernels"]
+    assert CK.config_differences(older, Config(algo="hil", rho_rule="pops", level_rule="depth")) == \
+        {"kernels": ("flax", "fast")}
+    assert CK.config_differences(older, Config(algo="hil", rho_rule="pops", level_rule="depth", kernels="flax")) == {}
 
 
 def test_a_run_says_what_it_is_doing_from_its_first_second(tmp_path, capsys):
