@@ -14,11 +14,15 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
 os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)
 # The suite's time is mostly XLA compiling small programs that then run for milliseconds, so the
-# tests compile without LLVM's optimisation passes (XLA_FLAGS, read when JAX's CPU backend
-# starts).  It changes code generation only, not the programs' semantics; the runs and benchmarks
-# outside the tests keep XLA's default level.  Set CEIL_JAX_TEST_XLA_OPT to keep the default.
+# tests compile without LLVM's optimisation passes and with XLA:CPU's older (non-MLIR) fusion
+# emitters (XLA_FLAGS, read when JAX's CPU backend starts): the tiny ceil trainer's act and update
+# compiled in ~0.7x and ~0.55x the time with the emitters off, and ran as fast.  Both change code
+# generation only, not the programs' semantics; the runs and benchmarks outside the tests keep
+# XLA's defaults.  Set CEIL_JAX_TEST_XLA_OPT to keep the defaults in the tests too.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
 if not os.environ.get("CEIL_JAX_TEST_XLA_OPT"):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+    _flags = os.environ.get("XLA_FLAGS", "")  # xdist's workers inherit the controller's
+    os.environ["XLA_FLAGS"] = " ".join([_flags] + [f for f in TEST_XLA_FLAGS if f.split("=")[0] not in _flags]).strip()
 
 import pytest  # noqa: E402
 
@@ -70,9 +74,44 @@ def _free_compiled_programs(request):
     _CLEARS.append((request.module.__name__, maps))
 
 
+# The suite runs in two pytest-xdist worker processes (pyproject.toml: ``-n 2 --dist loadgroup``):
+# XLA's compiler, which is most of the suite's time, kept ~1.3 of the 2 cores busy in one
+# process.  Each worker compiles its own programs, so the modules that share compiled trainers
+# (the tiny configurations of train_helpers.py and cli_helpers.py, the ``pretrained`` run folder)
+# form one group that runs in one worker; every other module is a group of its own, so the tests
+# of a module (which share their protocol's programs) stay together too.
+TRAINER_MODULES = {"test_train", "test_driver_schedule", "test_cli_runs", "test_cli_refusals", "test_cli_options",
+                   "test_plotting", "test_tables"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.module.__name__.rpartition(".")[2]
+        item.add_marker(pytest.mark.xdist_group("trainer" if module in TRAINER_MODULES else module))
+
+
+def pytest_sessionfinish(session):
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:  # an xdist worker: its clears go back to the controller
+        workeroutput["ceil_jax_clears"] = [m for m, _ in _CLEARS]
+        workeroutput["ceil_jax_maps"] = _map_count()
+
+
+_WORKER_CLEARS = {}  # in the xdist controller: worker id -> (modules cleared after, maps at its end)
+
+
+@pytest.hookimpl(optionalhook=True)  # an xdist hook (absent with -p no:xdist)
+def pytest_testnodedown(node, error):
+    out = getattr(node, "workeroutput", {})
+    if "ceil_jax_clears" in out:
+        _WORKER_CLEARS[out.get("workerid", node.gateway.id)] = (out["ceil_jax_clears"], out["ceil_jax_maps"])
+
+
 def pytest_terminal_summary(terminalreporter):
-    terminalreporter.write_line(f"compiled programs cleared after {len(_CLEARS)} module(s) (limit {_MAP_LIMIT:,} "
-                                f"memory maps; now {_map_count()}): {', '.join(m for m, _ in _CLEARS) or 'none'}")
+    processes = _WORKER_CLEARS or {"main": ([m for m, _ in _CLEARS], _map_count())}
+    for name, (modules, maps) in sorted(processes.items()):
+        terminalreporter.write_line(f"{name}: compiled programs cleared after {len(modules)} module(s) (limit "
+                                    f"{_MAP_LIMIT:,} memory maps; now {maps}): {', '.join(modules) or 'none'}")
 
 
 @pytest.fixture(scope="session")

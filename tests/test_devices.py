@@ -46,7 +46,11 @@ def test_host_device_variable_is_checked(monkeypatch):
 def device_runs(tmp_path, specs):  # noqa: D401
     """The runs of ``specs`` (tests/device_run.py) in one process with 4 host devices."""
     out = tmp_path / "runs.npz"
-    env = dict(os.environ, **{DV.ENV: "4"})
+    # the product's fusion emitters (tests/conftest.py turns them off for compile time): this
+    # test's tolerance is measured for the rounding of the product's code generation
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
+                     if not f.startswith("--xla_cpu_use_fusion_emitters"))
+    env = dict(os.environ, **{DV.ENV: "4", "XLA_FLAGS": flags})
     proc = subprocess.run([sys.executable, os.path.join(HERE, "device_run.py"), str(out), *specs], env=env,
                           capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stderr[-3000:]
