@@ -41,6 +41,10 @@ from .decisions import N_DECISIONS, NOT_DO
 from .learner import DIAG_NAMES, LOSS_NAMES, Learner, choose, lane_losses_for
 
 
+# act's per-lane chunk statistics, in the order of its stats [L, STAT_NAMES] (built from a dict of
+# these names; the driver reads them back by name): episodes ended, of them successful, their
+# requests, cost and primitive steps; requests made (instructive + evaluative + frl's rewards), of
+# them instructive and evaluative; micro-steps taken; evaluative requests the teacher judged correct.
 STAT_NAMES = ("episodes", "successes", "episode_requests", "episode_cost", "episode_steps", "requests",
               "instructive", "evaluative", "micro_steps", "accepted")
 
@@ -233,12 +237,20 @@ def _act_program(c: _Parts) -> Callable:
         ep = em.episode
         ev = ep.valid & active[:, None, None]
         f32 = lambda x: x.astype(jnp.float32)  # noqa: E731
-        stats = jnp.stack([
-            f32(ev).sum((1, 2)), f32(ev & ep.success).sum((1, 2)), jnp.where(ev, f32(ep.requests), 0).sum((1, 2)),
-            jnp.where(ev, ep.cost, 0).sum((1, 2)), jnp.where(ev, f32(ep.steps), 0).sum((1, 2)),
-            f32(em.instructive + em.evaluative + em.rewards).sum((1, 2)), f32(em.instructive).sum((1, 2)),
-            f32(em.evaluative).sum((1, 2)), f32(em.stepped).sum((1, 2)),
-            f32(em.accepted).sum((1, 2))], axis=1)
+        lane_sum = lambda x: x.sum((1, 2))  # noqa: E731  [L, chunk, B] -> [L]
+        named = {
+            "episodes": lane_sum(f32(ev)),
+            "successes": lane_sum(f32(ev & ep.success)),
+            "episode_requests": lane_sum(jnp.where(ev, f32(ep.requests), 0)),
+            "episode_cost": lane_sum(jnp.where(ev, ep.cost, 0)),
+            "episode_steps": lane_sum(jnp.where(ev, f32(ep.steps), 0)),
+            "requests": lane_sum(f32(em.instructive + em.evaluative + em.rewards)),
+            "instructive": lane_sum(f32(em.instructive)),
+            "evaluative": lane_sum(f32(em.evaluative)),
+            "micro_steps": lane_sum(f32(em.stepped)),
+            "accepted": lane_sum(f32(em.accepted)),
+        }
+        stats = jnp.stack([named[n] for n in STAT_NAMES], axis=1)  # [L, STAT_NAMES], read back by name
         stats = jnp.where(active[:, None], stats, 0.0)  # a lane past its budget adds nothing
         levels = jnp.where(active[:, None], em.levels.sum((1, 2)), 0)
         oc = em.outcome  # ended executions: per executed intention, how many and how many satisfied
