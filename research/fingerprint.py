@@ -11,6 +11,14 @@ of its metric rows (wall-clock columns left out).  Run it before and after a cha
 
 research/results/restructure_23/ holds the fingerprints of issue 23's restructure (commit
 e410269 against the restructured tree): every leaf and metric row identical.
+
+Compare fingerprints taken on one machine in one session (the old commit in a worktree): in
+session 14 the tiny ceil run of today's tree (no change to the trainer's arithmetic since)
+matched session 13's committed fingerprint in every integer leaf (the protocol state, the
+replay, the counters) but not in 153 floating-point leaves (parameters, target, optimizer) nor in
+the metric rows' losses; why (the machine's floating-point code, or something else) is not
+established.
+research/results/named_stats_23/ holds the session-14 pair (identical).
 """
 from __future__ import annotations
 
