@@ -20,29 +20,11 @@ os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)
 # generation only, not the programs' semantics; the runs and benchmarks outside the tests keep
 # XLA's defaults.  Set CEIL_JAX_TEST_XLA_OPT to keep the defaults in the tests too.
 TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
-_USER_XLA_FLAGS = os.environ.get("XLA_FLAGS", "")
 if not os.environ.get("CEIL_JAX_TEST_XLA_OPT"):
     _flags = os.environ.get("XLA_FLAGS", "")  # xdist's workers inherit the controller's
     os.environ["XLA_FLAGS"] = " ".join([_flags] + [f for f in TEST_XLA_FLAGS if f.split("=")[0] not in _flags]).strip()
 
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-
 import pytest  # noqa: E402
-
-
-def pytest_configure(config):
-    """Before the workers start, on a whole-suite run: the T* tables of the train and shifted
-    layouts (10,000 expert episodes per task each), computed once in a subprocess with XLA's
-    default flags (18 s for one table, against 45 s at the tests' flags, whose programs run
-    slower) into the session's cache folder, from which every worker loads them.  Otherwise each
-    worker that builds a protocol computed them itself.  The tables are integer step counts
-    averaged in NumPy, the same under any flags."""
-    if hasattr(config, "workerinput") or getattr(config, "args_source", None) != pytest.Config.ArgsSource.TESTPATHS:
-        return
-    env = dict(os.environ, XLA_FLAGS=_USER_XLA_FLAGS)
-    code = "from ceil_jax import oracle as O, world as W; O.t_star(); O.t_star(W.LayoutParams.shifted())"
-    subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=1800)
 
 
 def _map_count() -> int | None:
