@@ -20,13 +20,13 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
   echo "$(date -u +%FT%TZ) $name: exit $?"
 }
 
-# learn-from-scratch with the pragmatic teachers (2 seeds x 600K each)
-run scratch_perf_ceil --algo ceil --teacher performance --seeds 2
 # issue 21's two cheaper update schedules (docs/results.md), stopped at 150K / 168K in earlier
 # sessions, to the 300K the issue asks for; begun under the old rho and level rules (for ceil with
 # the top-down teacher rho is read by nothing, and levels are a metric), so they resume under them
 run ceil_rr4 --algo ceil --seeds 2 --budget 300000 --replay-ratio 4 --rho-rule pops --level-rule depth
 run ceil_b96_rr6 --algo ceil --seeds 2 --budget 300000 --batch-size 96 --replay-ratio 6 --rho-rule pops --level-rule depth
+# learn-from-scratch with the pragmatic teachers (2 seeds x 600K each)
+run scratch_perf_ceil --algo ceil --teacher performance --seeds 2
 run scratch_perf_ahil --algo ahil --teacher performance --seeds 2
 run scratch_perf_hil --algo hil --teacher performance --seeds 2
 run scratch_lang_ceil --algo ceil --teacher language --seeds 2
