@@ -47,8 +47,7 @@ def make_evaluator(proto: Protocol, policy, n_layouts: int, chunk: int = 64):
     prod = T.PRODUCT[main]
     values = Values.make()  # costs only feed records, which evaluation discards
 
-    def start(keys):
-        worlds = jax.vmap(W.reset, in_axes=(0, None, None))(keys, main, params_layout)
+    def start(worlds):
         conv = jax.vmap(proto.new_conversation)(worlds)
         return conv.replace(executing=jnp.ones(n_layouts, bool), exec_depth=jnp.ones(n_layouts, jnp.int32))
 
@@ -79,7 +78,7 @@ def make_evaluator(proto: Protocol, policy, n_layouts: int, chunk: int = 64):
     start_jit = jax.jit(start)
 
     def evaluate(params, known, layout_keys, key):
-        conv = start_jit(layout_keys)
+        conv = start_jit(W.resets(layout_keys, main, params_layout))  # the layouts: a program shared by all
         done = jnp.zeros(n_layouts, bool)
         roots = np.zeros(2, np.int64)
         for i in range(-(-proto.decision_cap // chunk)):

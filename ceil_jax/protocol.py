@@ -14,6 +14,7 @@ Where each part of SPEC 4-5 lives:
 """
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple
 
 import jax
@@ -95,6 +96,8 @@ class Protocol(NamedTuple):
     exec_cap: int
     exec_caps: np.ndarray  # int [19] primitive steps an execution of each task may take
     init: Callable  # (key) -> ProtocolState
+    banks: Callable  # (keys [L]) -> (starting layouts [L, n_worlds], layout banks [L, bank_size])
+    start: Callable  # (starting layouts [B], bank [M]) -> ProtocolState (traceable)
     legal: Callable  # (ProtocolState) -> bool [B, 30] before the gate
     micro_step: Callable  # (ProtocolState, u [B], gate [B], key, Values, limit=None) -> (ProtocolState, Emission)
     refresh_bank: Callable  # (ProtocolState, key) -> ProtocolState
@@ -266,14 +269,27 @@ def make(config: Config) -> Protocol:
     def advance_one(c: Conversation, u, gate, key, known, rho, values: Values, beta=0.0) -> Advance:
         return advance(setup, c, u, gate, key, known, rho, values, beta)
 
-    def init(key) -> ProtocolState:
-        k_bank, k_start = jax.random.split(key)
-        start = W.make_bank(k_start, main, params, config.n_worlds)
-        bank = W.make_bank(k_bank, main, params, bank_size)
+    def banks(keys):
+        """The starting layouts [L, n_worlds] and the first layout banks [L, bank_size] of L
+        protocols from their keys [L] (world.make_banks: compiled once for all protocols)."""
+        split = _split_lanes(keys, 2)
+        k_bank, k_start = split[:, 0], split[:, 1]
+        return (W.make_banks(k_start, main, params, config.n_worlds), W.make_banks(k_bank, main, params, bank_size))
+
+    def start(start: W.WorldState, bank: W.WorldState) -> ProtocolState:
+        """A fresh protocol state on these starting layouts [B] and bank [M] (traceable)."""
         conv = jax.vmap(new_conversation)(start)
         return ProtocolState(conv=conv, known=jnp.asarray(known0), rho=jnp.zeros(T.N_TASKS, jnp.float32),
                              bank=bank, cursor=jnp.int32(0), next_exec_id=jnp.int32(0), requests=jnp.int32(0),
                              episodes=jnp.int32(0), beta=jnp.float32(config.beta))
+
+    start_jit = jax.jit(start)
+
+    def init(key) -> ProtocolState:
+        """A fresh protocol state from ``key``: its layouts from the shared layout programs, the
+        rest from this protocol's own small program."""
+        first, bank = banks(key[None])
+        return start_jit(*jax.tree.map(lambda x: x[0], (first, bank)))
 
     def legal(s: ProtocolState):
         return jax.vmap(legal_one, in_axes=(0, None))(s.conv, s.known)
@@ -327,9 +343,16 @@ def make(config: Config) -> Protocol:
         return s.replace(bank=W.make_bank(key, main, params, bank_size), cursor=jnp.int32(0))
 
     return Protocol(config=config, algo=algo, t_star=t_star, episode_cap=episode_cap, decision_cap=decision_cap,
-                    exec_cap=exec_cap, exec_caps=exec_caps, init=jax.jit(init), legal=legal, micro_step=micro_step,
+                    exec_cap=exec_cap, exec_caps=exec_caps, init=init, banks=banks, start=start, legal=legal,
+                    micro_step=micro_step,
                     refresh_bank=refresh_bank, new_conversation=new_conversation, legal_one=legal_one,
                     advance=advance_one)
+
+
+@functools.partial(jax.jit, static_argnums=(1,))
+def _split_lanes(keys, n: int):
+    """``jax.random.split(k, n)`` of each key [L]: [L, n, 2] (one small program for all)."""
+    return jax.vmap(lambda k: jax.random.split(k, n))(keys)
 
 
 def _within(a: Advance, s: ProtocolState, limit) -> Advance:

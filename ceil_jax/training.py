@@ -176,21 +176,34 @@ def _parts(config: Config, lanes: int) -> _Parts:
                   local_batch=local_batch, net_lanes=net_lanes, planes=jax.vmap(jax.vmap(W.planes)), on_mesh=on_mesh)
 
 
+@functools.lru_cache(maxsize=8)
+def _net_init(net) -> Callable:
+    """``keys [L] -> params [L, ...]``: fresh parameters of ``net`` per lane, one compiled program
+    per network shared by every trainer that uses it."""
+    return jax.jit(jax.vmap(lambda k: net.init(k, *N.dummy_inputs())["params"]))
+
+
 def _init_program(c: _Parts) -> Callable:
     """``init(keys [L]) -> Learner [L]``: fresh networks (target = a copy), optimizer, protocol
-    and an empty replay per lane."""
+    and an empty replay per lane.  The network's initialisation and the layouts come from
+    programs shared by every trainer of that network and those layout shapes (``_net_init``,
+    ``Protocol.banks``); only the assembly is this trainer's own program, so a new configuration
+    compiles a few seconds less."""
     config, net, adam, proto, layout = c.config, c.net, c.adam, c.proto, c.layout
-
-    def init_one(key):
-        k_net, k_proto, k_run = jax.random.split(key, 3)
-        params = net.init(k_net, *N.dummy_inputs())["params"]
-        return Learner(params=params, target=params, opt_state=adam.init(params), proto=proto.init(k_proto),
-                       replay=RB.init(config.replay_segments), key=k_run, updates=jnp.int32(0))
+    net_init = _net_init(net)
 
     @functools.partial(jax.jit, out_shardings=layout.lane_sharding if layout.devices > 1 else None)
+    def assemble(params, start, bank, k_run):
+        def one(params, start, bank, k_run):
+            return Learner(params=params, target=jax.tree.map(jnp.copy, params), opt_state=adam.init(params),
+                           proto=proto.start(start, bank), replay=RB.init(config.replay_segments), key=k_run,
+                           updates=jnp.int32(0))
+        return jax.vmap(one)(params, start, bank, k_run)
+
     def init(keys):
-        learner = jax.vmap(init_one)(keys)
-        return learner.replace(target=jax.tree.map(jnp.copy, learner.params))
+        split = P._split_lanes(keys, 3)  # per lane: network, protocol, run keys
+        start, bank = proto.banks(split[:, 1])
+        return assemble(net_init(split[:, 0]), start, bank, split[:, 2])
 
     return init
 

@@ -6,6 +6,7 @@ vmap.  Cells are one uint8 code map [10, 10] (see ``rules``): 0 floor, 1..13 obj
 """
 from __future__ import annotations
 
+import functools
 from typing import Mapping
 
 import jax
@@ -266,6 +267,21 @@ def success(state: WorldState):
 def make_bank(key, task, params: LayoutParams, size: int) -> WorldState:
     """``size`` fresh layouts stacked on a leading axis (a batched WorldState)."""
     keys = jax.random.split(key, size)
+    return jax.vmap(reset, in_axes=(0, None, None))(keys, task, params)
+
+
+@functools.partial(jax.jit, static_argnums=(3,))
+def make_banks(keys, task, params: LayoutParams, size: int) -> WorldState:
+    """``make_bank`` for each key of ``keys`` [L]: WorldState [L, size].  One compiled program per
+    (size, L), shared by every protocol and trainer (the task and the layout parameters are
+    traced), so building a protocol or a trainer does not compile the layout generator again."""
+    return jax.vmap(lambda k: make_bank(k, task, params, size))(keys)
+
+
+@jax.jit
+def resets(keys, task, params: LayoutParams) -> WorldState:
+    """``reset`` of each key of ``keys`` [n]: WorldState [n] (one compiled program per n, shared
+    like ``make_banks``)."""
     return jax.vmap(reset, in_axes=(0, None, None))(keys, task, params)
 
 

@@ -20,11 +20,34 @@ os.environ.setdefault("CEIL_JAX_CACHE_DIR", _session_cache)
 # generation only, not the programs' semantics; the runs and benchmarks outside the tests keep
 # XLA's defaults.  Set CEIL_JAX_TEST_XLA_OPT to keep the defaults in the tests too.
 TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+_USER_XLA_FLAGS = os.environ.get("XLA_FLAGS", "")
 if not os.environ.get("CEIL_JAX_TEST_XLA_OPT"):
     _flags = os.environ.get("XLA_FLAGS", "")  # xdist's workers inherit the controller's
     os.environ["XLA_FLAGS"] = " ".join([_flags] + [f for f in TEST_XLA_FLAGS if f.split("=")[0] not in _flags]).strip()
 
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
 import pytest  # noqa: E402
+
+
+def pytest_configure(config):
+    """On a whole-suite run (``pytest`` with its configured test paths), in the controller before
+    the workers start: the T* tables of the train and shifted layouts (1,000 expert episodes per
+    task each, oracle.expert_lengths) are computed once, in two subprocesses side by side at XLA's
+    default flags, into the session's cache folder, from which every worker (and test_devices'
+    subprocess) loads them.  At the tests' flags one table took ~47 s, since its expert rollouts
+    run rather than compile; at the defaults ~15-20 s.  Without this each worker computed the
+    tables it needed itself.  The tables are step counts averaged in NumPy: the same under any
+    flags."""
+    if hasattr(config, "workerinput") or getattr(config, "args_source", None) != pytest.Config.ArgsSource.TESTPATHS:
+        return
+    env = dict(os.environ, XLA_FLAGS=_USER_XLA_FLAGS)
+    procs = [subprocess.Popen([sys.executable, "-c", f"from ceil_jax import oracle as O, world as W; O.t_star({p})"],
+                              env=env) for p in ("", "W.LayoutParams.shifted()")]
+    for proc in procs:
+        if proc.wait(timeout=1800) != 0:
+            raise RuntimeError("computing the T* tables before the test workers start failed (see above)")
 
 
 def _map_count() -> int | None:

@@ -68,3 +68,42 @@ def test_micro_step_does_not_retrace():
     # and the guard does catch a changed signature
     with pytest.raises(AssertionError, match="traced > 1"):
         step(s, jnp.zeros(n, jnp.int16), jnp.zeros(n, bool), jax.random.PRNGKey(6), VALUES)
+
+
+def test_protocols_and_trainers_share_the_layout_and_network_init_programs():
+    """A new configuration compiles only its own programs: the layout generator
+    (world.make_banks, world.resets) and the network's initialisation (training._net_init) are
+    one program per shape, shared by the protocols and trainers of other algorithms, teachers,
+    tasks and layout distributions (sizes no other test uses: 3 worlds, a bank of 5)."""
+    from ceil_jax import network as N
+    from ceil_jax import training as TR
+
+    tiny = dict(n_worlds=3, bank_size=5, chunk=4, batch_size=8, replay_capacity=64)
+    configs = [Config(algo="ceil", **tiny), Config(algo="ceil", teacher="performance", task="bake_beef", **tiny),
+               Config(algo="hil", teacher="language", task="smelt_silver", **tiny)]
+    sizes = []
+    for i, cfg in enumerate(configs[1:]):
+        s = P.make(cfg).init(jax.random.PRNGKey(i))
+        assert s.conv.world.cells.shape == (3, 10, 10) and s.bank.cells.shape == (5, 10, 10)
+        assert int(s.conv.world.task[0]) == cfg.task_id  # the traced task reaches the layouts
+        sizes.append(W.make_banks._cache_size())
+    assert sizes[1] == sizes[0]  # the first protocol compiled them; the other reuses them
+    # trainers of two lanes: the two ceil configurations' presets give one network, whose init
+    # and the layouts compile once (the layouts' programs for two lanes are new ones)
+    net = N.for_config(configs[0])
+    assert N.for_config(configs[1]) == net
+    counts = []
+    for cfg in configs[:2]:
+        learner = TR.make_train(cfg, 2).init(jax.random.split(jax.random.PRNGKey(0), 2))
+        assert learner.proto.bank.cells.shape == (2, 5, 10, 10)
+        p, t = jax.tree.leaves(learner.params)[0], jax.tree.leaves(learner.target)[0]
+        assert p.unsafe_buffer_pointer() != t.unsafe_buffer_pointer()  # the target is a copy: act donates both
+        counts.append((W.make_banks._cache_size(), TR._net_init(net)._cache_size()))
+    assert counts[1] == counts[0]
+    # the evaluation layouts: one program for every task and layout distribution
+    keys = jax.random.split(jax.random.PRNGKey(1), 7)
+    W.resets(keys, T.index("bake_pork"), W.LayoutParams.train())
+    n = W.resets._cache_size()
+    for task, params in (("bake_beef", W.LayoutParams.train()), ("smelt_silver", W.LayoutParams.shifted())):
+        assert int(W.resets(keys, T.index(task), params).task[0]) == T.index(task)
+    assert W.resets._cache_size() == n
