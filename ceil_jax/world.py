@@ -270,7 +270,15 @@ def make_bank(key, task, params: LayoutParams, size: int) -> WorldState:
     return jax.vmap(reset, in_axes=(0, None, None))(keys, task, params)
 
 
-@functools.partial(jax.jit, static_argnums=(3,))
+# The layout programs below run once per protocol, trainer or evaluation (the bank refreshed
+# every chunk is part of the trainer's act): XLA's default optimisation took ~15 s to compile
+# one and level 0 ~3 s (2-core machine, 4 lanes x 128 layouts), and the layouts are the same bit
+# for bit (integer and comparison arithmetic on random bits; compared on the train and shifted
+# distributions), so they are compiled at level 0 whatever XLA_FLAGS asks.
+_QUICK_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+@functools.partial(jax.jit, static_argnums=(3,), compiler_options=_QUICK_COMPILE)
 def make_banks(keys, task, params: LayoutParams, size: int) -> WorldState:
     """``make_bank`` for each key of ``keys`` [L]: WorldState [L, size].  One compiled program per
     (size, L), shared by every protocol and trainer (the task and the layout parameters are
@@ -278,7 +286,7 @@ def make_banks(keys, task, params: LayoutParams, size: int) -> WorldState:
     return jax.vmap(lambda k: make_bank(k, task, params, size))(keys)
 
 
-@jax.jit
+@functools.partial(jax.jit, compiler_options=_QUICK_COMPILE)
 def resets(keys, task, params: LayoutParams) -> WorldState:
     """``reset`` of each key of ``keys`` [n]: WorldState [n] (one compiled program per n, shared
     like ``make_banks``)."""
