@@ -133,6 +133,9 @@ def _number(label, value):
     return value
 
 
+MAX_LANES = 1024  # seeds (x swept values) of one run: lanes of one compiled program
+
+
 def _positive_int(label, value, allow_none=False):
     if value is None and allow_none:
         return
@@ -414,6 +417,9 @@ class Config:
         for name in ("budget", "seeds", "batch_size", "replay_capacity", "chunk", "target_every",
                      "eval_every", "eval_layouts", "heldout_states"):
             _positive_int(name, getattr(self, name))
+        if self.seeds > MAX_LANES:
+            raise ValueError(f"seeds must be at most {MAX_LANES:,} (the lanes of one program, each with its own "
+                             f"network, optimizer and replay), got {self.seeds:,}")
         if self.budget > 2 ** 31 - 1:
             raise ValueError(f"budget must be at most 2**31 - 1 requests (counted in int32), got {self.budget}")
         ls = self.learning_starts

@@ -31,7 +31,7 @@ from . import training as TR
 from . import driver as DR
 from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LEVEL_RULES, NORMS, PRESETS,
                      RHO_RULES, TEACHERS, UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, DEFAULTS, FIELDS,
-                     PRESET_TABLE)
+                     PRESET_TABLE, MAX_LANES)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
@@ -290,6 +290,9 @@ def build(args) -> tuple[Config, Values, dict]:
         sweep = parse_sweep(args.sweep, values)
     except ValueError as e:
         raise RunError(str(e)) from None
+    if sweep and len(sweep["values"]) * config.seeds > MAX_LANES:
+        raise RunError(f"--sweep with {len(sweep['values'])} values x --seeds {config.seeds} is "
+                       f"{len(sweep['values']) * config.seeds:,} lanes; at most {MAX_LANES:,} are allowed")
     if sweep and getattr(args, sweep["name"]) is not None:
         raise RunError(f"--sweep {sweep['name']}=... and --{VALUE_FLAGS[sweep['name']]} both set {sweep['name']}; "
                        "give one")

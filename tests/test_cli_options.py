@@ -161,13 +161,16 @@ def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(a
     assert not os.path.exists(paths["fresh"]) and not os.listdir(paths["empty_dir"])
 
 
-KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"]]
+KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"],
+                 ["--seeds", "4323197031"], ["--seeds", "1024", "--sweep", "lr=0.001,0.002"]]
 
 
 # Found by the fuzz or next to it (fixed in experiment.py for issue #11): a --key outside 64 bits
 # escaped as OverflowError; --out naming a file, and --init naming a folder without evaluated
 # policies, were refused only after the Run was built (compiled), or not at all (a file as --out
-# ended in FileExistsError).  Each must be refused before a Run is built.
+# ended in FileExistsError).  Each must be refused before a Run is built.  Session 15's fuzz found
+# --seeds 4323197031 accepted and a MemoryError building its lanes: seeds (x swept values) are now
+# at most config.MAX_LANES.
 @pytest.mark.parametrize("argv", KNOWN_BAD_CLI, ids=[" ".join(a) for a in KNOWN_BAD_CLI])
 def test_known_bad_cli_input(argv, cli_folders):
     paths = _paths(cli_folders, next(_calls))

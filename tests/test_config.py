@@ -58,6 +58,8 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(budget=0), ("budget", "positive integer")),
     (dict(budget=-5), ("budget", "positive integer")),
     (dict(budget=2 ** 31), ("budget", "2**31 - 1")),
+    (dict(seeds=1025), ("seeds", "at most 1,024")),
+    (dict(seeds=4323197031), ("seeds", "at most 1,024")),
     (dict(rho_rule="talking"), ("talking", "executions", "pops")),
     (dict(level_rule="stack"), ("stack", "tree", "depth")),
     (dict(batch_size=512, replay_capacity=256), ("batch_size", "larger than the replay")),
