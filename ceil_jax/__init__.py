@@ -5,6 +5,7 @@ Top-level API: ``Config``, ``Values``, ``train(config, key)``, ``sweep(config, c
 from . import devices  # first: CEIL_JAX_HOST_DEVICES CPU devices, before JAX's backend starts (devices.py)
 
 devices.configure_host_devices()
+devices.configure_processes()  # CEIL_JAX_COORDINATOR etc.: jax.distributed over several processes
 
 from . import rules, tasks, world, oracle, config, protocol, policies  # noqa: F401,E402
 from .config import Config, Values  # noqa: F401,E402

@@ -25,6 +25,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from . import devices as DV
 from .config import Config
 
 
@@ -60,7 +61,7 @@ def _digest(state, meta: dict) -> str:
     """sha256 of every array of ``state`` and of ``meta`` (without its own digest)."""
     h = hashlib.sha256(json.dumps({k: v for k, v in meta.items() if k != "digest"}, sort_keys=True).encode())
     for leaf in jax.tree.leaves(state):
-        a = np.asarray(leaf)
+        a = DV.host(leaf)  # (several processes: gathered, so that every process writes the same digest)
         h.update(f"{a.dtype}{a.shape}".encode())
         h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
@@ -104,7 +105,7 @@ def config_differences(saved: dict, config: Config) -> dict:
 
 def save(directory: str, run, max_to_keep: int | None = 2) -> int:
     """Save ``run`` as a step named by its total requests; returns the step."""
-    step = int(np.asarray(run.learner.proto.requests).sum())
+    step = int(DV.host(run.learner.proto.requests).sum())
     meta = {"counters": _jsonable(run.counters), "rows": _jsonable(run.rows), "config": config_dict(run.config),
             "values": {f.name: np.asarray(getattr(run.values, f.name)).tolist()
                        for f in dataclasses.fields(run.values)}}
@@ -115,8 +116,10 @@ def save(directory: str, run, max_to_keep: int | None = 2) -> int:
                                                 meta=ocp.args.JsonSave(meta)), force=True)
         mngr.wait_until_finished()
     step_dir = os.path.join(os.path.abspath(directory), str(step))
-    with open(os.path.join(step_dir, FILE_DIGESTS), "w") as fh:
-        json.dump(_file_digests(step_dir), fh, indent=0)
+    if DV.writes():  # (several processes: orbax has written every process's shards by now)
+        with open(os.path.join(step_dir, FILE_DIGESTS), "w") as fh:
+            json.dump(_file_digests(step_dir), fh, indent=0)
+    DV.barrier(f"ceil_jax checkpoint {step}")
     return step
 
 

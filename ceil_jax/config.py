@@ -307,7 +307,8 @@ class PlacementConfig:
     many of the local devices the lanes spread over (None: all of them; on CPU the host device
     count is set before JAX starts, see ``ceil_jax.devices``).  Lanes are split over a (lane, batch)
     device mesh: gcd(lanes, devices) groups of lanes, and the rest of the devices split each
-    update's batch, their gradients summed."""
+    update's batch, their gradients summed.  Over several processes (``jax.distributed``, started
+    by ``ceil_jax.devices``) the mesh spans every process's devices and devices must be None."""
 
     lane_map: str = "unroll"
     devices: int | None = None

@@ -13,10 +13,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import devices as DV
 from . import replay as RB
 from . import tasks as T
 from . import world as W
-from .config import Config, Values
+from .config import MAX_LANES, Config, Values
 from .learner import DIAG_NAMES, LOSS_NAMES
 from .training import STAT_NAMES, Trainer, make_train, stack_values
 
@@ -49,6 +50,9 @@ class Run:
                  trainer: Trainer | None = None, keys=None, log: Callable[[str], None] | None = None):
         self.config = config
         self.log = log or (lambda message: None)  # told what the run is doing (``experiments/run.py``)
+        n = len(values) if isinstance(values, list) else lanes
+        if n is not None and n > MAX_LANES:
+            raise ValueError(f"{n:,} lanes asked for; at most {MAX_LANES:,} (the lanes of one compiled program)")
         if values is None:
             values = [config.values()] * (lanes or config.seeds)
         if isinstance(values, Values) and jnp.ndim(values.lr) == 0:
@@ -76,7 +80,7 @@ class Run:
 
     # -- the loop ---------------------------------------------------------------------------------
     def requests(self) -> np.ndarray:
-        return np.asarray(self.learner.proto.requests)
+        return DV.host(self.learner.proto.requests)
 
     def active(self) -> np.ndarray:
         return ~np.asarray(self.counters["done"])
@@ -135,16 +139,16 @@ class Run:
         self.learner, (stats, levels, execs) = self.trainer.act(
             self.learner, self.values, self.frl_eps()[:, None], jnp.asarray(self.beta()), jnp.asarray(self.active()),
             jnp.full(self.lanes, self.config.budget, jnp.int32))
-        stats = np.asarray(stats)
+        stats = DV.host(stats)
         self.counters["acc_stats"] += stats
         self.counters["tot_stats"] += stats
-        self.counters["acc_levels"] += np.asarray(levels)
-        self.counters["acc_execs"] += np.asarray(execs)
+        self.counters["acc_levels"] += DV.host(levels)
+        self.counters["acc_execs"] += DV.host(execs)
         return stats
 
     def learning_started(self) -> bool:
         """Every lane's replay holds at least ``learning_starts`` records (and one at least)."""
-        return int(np.min(np.asarray(RB.total(self.learner.replay)))) >= max(self.config.learning_starts, 1)
+        return int(np.min(DV.host(RB.total(self.learner.replay)))) >= max(self.config.learning_starts, 1)
 
     def _learn(self, due: np.ndarray):
         """``due`` [L] updates per lane (the lanes with fewer due are masked out of the later
@@ -152,7 +156,7 @@ class Run:
         schedule is computed on the host from the update counts at the chunk's start, so nothing
         waits for the device between updates; the loss terms come back once, after the chunk."""
         tr, every = self.trainer, self.config.target_every
-        before = np.asarray(self.learner.updates)
+        before = DV.host(self.learner.updates)
         terms, masks = [], []
         for i in range(int(due.max(initial=0))):
             mask = due > i  # lanes that still have an update due in this chunk
@@ -163,8 +167,8 @@ class Run:
             if sync.any():
                 self.learner = tr.sync_target(self.learner, jnp.asarray(sync))
         self.counters["updates"] += len(terms)
-        for lterms, mask in zip(jax.device_get(terms), masks):
-            self.counters["acc_losses"] += np.asarray(lterms) * mask[:, None]
+        for lterms, mask in zip(terms, masks):
+            self.counters["acc_losses"] += DV.host(lterms) * mask[:, None]
             self.counters["acc_updates"] += mask
 
     def _evaluate_due(self, final=False):
@@ -177,43 +181,59 @@ class Run:
     def _evaluate_due_lanes(self, final):
         c = self.config
         req = self.requests()
+        due = []
         for lane in range(self.lanes):
             at_end = self.counters["done"][lane] and self.counters["next_eval"][lane] is not None
             if (self.counters["next_eval"][lane] is not None and req[lane] >= self.counters["next_eval"][lane]) or \
                     (final and at_end):
-                self._record(lane)
-                if self.counters["done"][lane]:
-                    self.counters["next_eval"][lane] = None
-                else:
-                    self.counters["next_eval"][lane] = (int(req[lane]) // c.eval_every + 1) * c.eval_every
-
-    def _record(self, lane):
+                due.append(lane)
+        if not due:
+            return
         if not self.rows:
             self.log(f"evaluating on {self.config.eval_layouts} unseen layouts and {self.config.heldout_states} "
                      "held-out states (the first time compiles the evaluator and builds the held-out set)")
-        ev = self.trainer.evaluate(self.learner, self.values, lane)
-        rate = ev.rate
+        host = {name: DV.host(x) for name, x in (("updates", self.learner.updates), ("rho", self.learner.proto.rho),
+                                                  ("steps", self.learner.proto.conv.world.steps))}
+        for lane, measured in zip(due, self._evaluations(due)):
+            self._record(lane, measured, req, host)
+            if self.counters["done"][lane]:
+                self.counters["next_eval"][lane] = None
+            else:
+                self.counters["next_eval"][lane] = (int(req[lane]) // c.eval_every + 1) * c.eval_every
+
+    def _evaluations(self, lanes: list[int]) -> np.ndarray:
+        """[len(lanes), 4]: unseen success, root primitive share, held-out navigation and other
+        accuracy of each lane, each computed by the process that holds the lane and shared."""
+        out = np.full((len(lanes), 4), np.nan)
+        for i, lane in enumerate(lanes):
+            ev = self.trainer.evaluate(self.learner, self.values, lane)
+            if ev is not None:
+                out[i] = (ev.rate, ev.root_primitive_share, *self.trainer.heldout(self.learner, lane))
+        return DV.share(out, [self.trainer.layout.lane_process(lane) for lane in lanes])
+
+    def _record(self, lane, measured, req, host):
+        rate = float(measured[0])
         acc = dict(zip(STAT_NAMES, self.counters["acc_stats"][lane]))  # since the previous point
         tot = dict(zip(STAT_NAMES, self.counters["tot_stats"][lane]))  # since the start
         ep = max(acc["episodes"], 1.0)
         nupd = self.counters["acc_updates"][lane]
-        row = {"lane": lane, "requests": int(self.requests()[lane]), "episodes": int(tot["episodes"]),
-               "primitive_steps": int(np.asarray(self.learner.proto.conv.world.steps[lane]).sum() + tot["episode_steps"]),
-               "micro_steps": int(tot["micro_steps"]), "updates": int(np.asarray(self.learner.updates)[lane]),
-               "eval_success": rate, "eval_root_primitive_share": ev.root_primitive_share,
+        row = {"lane": lane, "requests": int(req[lane]), "episodes": int(tot["episodes"]),
+               "primitive_steps": int(host["steps"][lane].sum() + tot["episode_steps"]),
+               "micro_steps": int(tot["micro_steps"]), "updates": int(host["updates"][lane]),
+               "eval_success": rate, "eval_root_primitive_share": float(measured[1]),
                "train_success": acc["successes"] / ep if acc["episodes"] else float("nan"),
                "requests_per_episode": acc["episode_requests"] / ep if acc["episodes"] else float("nan"),
                "cost_per_episode": acc["episode_cost"] / ep if acc["episodes"] else float("nan"),
                "live_accuracy": acc["accepted"] / acc["instructive"] if acc["instructive"] else float("nan"),
                "instructive_requests": int(acc["instructive"]), "evaluative_requests": int(acc["evaluative"]),
                "beta": float(self.beta()[lane])}
-        row["heldout_nav_accuracy"], row["heldout_other_accuracy"] = self.trainer.heldout(self.learner, lane)
+        row["heldout_nav_accuracy"], row["heldout_other_accuracy"] = float(measured[2]), float(measured[3])
         lv = self.counters["acc_levels"][lane]
         for i, name in enumerate(("I", "II", "III", "IV")):
             row[f"level_{name}"] = int(lv[i])
         for i, name in enumerate(tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES):
             row[name] = self.counters["acc_losses"][lane, i] / nupd if nupd else float("nan")
-        rho = np.asarray(self.learner.proto.rho[lane])
+        rho = host["rho"][lane]
         for i, name in enumerate(T.NAMES):
             row[f"rho_{name}"] = float(rho[i])
         n_exec, n_ok = self.counters["acc_execs"][lane]
@@ -317,6 +337,9 @@ def sweep(config: Config, costs, seeds: int | None = None, key=None, values: Val
     key = jax.random.PRNGKey(0) if key is None else key
     if not costs:
         raise ValueError("costs must list at least one setting")
+    if len(costs) * seeds > MAX_LANES:
+        raise ValueError(f"{len(costs)} cost settings x {seeds} seeds is {len(costs) * seeds:,} lanes; at most "
+                         f"{MAX_LANES:,} are allowed (the lanes of one compiled program)")
     base = values or config.values()
     lane_values = []
     for c in costs:

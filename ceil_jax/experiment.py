@@ -166,6 +166,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--host-devices", type=int, default=None,
                     help="CPU devices JAX starts with (default: JAX's one; applied by experiments/run.py "
                     "before JAX starts, or set CEIL_JAX_HOST_DEVICES)")
+    ap.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                    help="several processes (hosts) training one run: the address of process 0's coordinator; "
+                    "with --num-processes and --process-id, applied by experiments/run.py before JAX starts "
+                    "(docs/performance.md 'Multi-host')")
+    ap.add_argument("--num-processes", type=int, default=None, help="processes of the run (with --coordinator)")
+    ap.add_argument("--process-id", type=int, default=None, help="this process's index, 0-N-1 (with --coordinator)")
     ap.add_argument("--kernels", choices=KERNELS, default=_D["kernels"],
                     help="how the network's layers are computed (the same function either way)")
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
@@ -301,7 +307,23 @@ def build(args) -> tuple[Config, Values, dict]:
         raise RunError(f"--host-devices {args.host_devices}: this process already has {cpus} CPU device(s); the "
                        "count is fixed when JAX starts (experiments/run.py applies it first; in Python set "
                        f"{DV.ENV} before importing ceil_jax)")
-    if args.devices is not None and args.devices > len(jax.local_devices()):
+    wanted = tuple(x is not None for x in (args.coordinator, args.num_processes, args.process_id))
+    if any(wanted) and not all(wanted):
+        raise RunError("--coordinator, --num-processes and --process-id go together (several processes)")
+    if all(wanted):
+        try:
+            DV.check_processes(args.coordinator, args.num_processes, args.process_id)
+        except ValueError as e:
+            raise RunError(str(e)) from None
+    if all(wanted) and args.num_processes > 1 and jax.process_count() != args.num_processes:
+        raise RunError(f"--num-processes {args.num_processes}: this process runs alone; experiments/run.py starts "
+                       f"jax.distributed before JAX does (in Python set {DV.COORDINATOR_ENV}, {DV.PROCESSES_ENV} "
+                       f"and {DV.PROCESS_ID_ENV} before importing ceil_jax)")
+    if jax.process_count() > 1:
+        if args.devices not in (None, len(jax.devices())):
+            raise RunError(f"--devices {args.devices}: with {jax.process_count()} processes the seeds spread over all "
+                           f"{len(jax.devices())} devices of the processes; leave --devices out")
+    elif args.devices is not None and args.devices > len(jax.local_devices()):
         raise RunError(f"--devices {args.devices}: this process has {len(jax.local_devices())} local device(s); "
                        f"allowed: 1-{len(jax.local_devices())} (on CPU pass --host-devices {args.devices})")
     if not -2 ** 63 <= args.key < 2 ** 63:
@@ -359,10 +381,11 @@ def summary(run: DR.Run, compile_s: float, sweep: dict | None = None) -> dict:
         return out
 
     wall = run.counters["wall_s"]
-    total_req = float(np.asarray(run.learner.proto.requests).sum())
+    requests = DV.host(run.learner.proto.requests)
+    total_req = float(requests.sum())
     stat = lambda xs: {"mean": float(np.mean(xs)), "std": float(np.std(xs)), "min": float(np.min(xs)),  # noqa: E731
                        "max": float(np.max(xs)), "per_seed": [float(x) for x in xs]} if xs else None
-    updates = np.asarray(run.learner.updates).astype(int)
+    updates = DV.host(run.learner.updates).astype(int)
     return {"final_success": stat(final), "best_success": stat(best),
             # success at request 0: for an adaptation run, how well its start transfers
             "start_success": stat([p[0]["eval_success"] for p in per if p and p[0]["requests"] == 0]),
@@ -372,7 +395,7 @@ def summary(run: DR.Run, compile_s: float, sweep: dict | None = None) -> dict:
             "micro_steps_per_s": float(run.counters["tot_stats"][:, TR.STAT_NAMES.index("micro_steps")].sum()) / wall if wall > 0 else None,
             "updates": run.counters["updates"], "updates_per_seed": updates.tolist(),
             "target_copies_per_seed": (updates // run.config.target_every).tolist(),
-            "requests": np.asarray(run.learner.proto.requests).tolist(),
+            "requests": requests.tolist(),
             "sweep": None if not sweep else _sweep_summary(sweep, per, run.config.seeds, stat)}
 
 
@@ -415,8 +438,10 @@ def _main(args) -> int:
     t_start = time.perf_counter()
     config, values, opts = build(args)
 
+    quiet = args.quiet or not DV.writes()  # (several processes: process 0 speaks and writes)
+
     def log(message: str):
-        if not args.quiet:
+        if not quiet:
             print(f"\r[{time.perf_counter() - t_start:7.1f} s] {message}", file=sys.stderr, flush=True)
 
     out = opts["out"]
@@ -444,6 +469,7 @@ def _main(args) -> int:
         first = os.path.dirname(first)
     if not os.path.isdir(first):
         raise RunError(f"--out {out!r}: {first!r} is a file, not a folder")
+    DV.barrier("ceil_jax: --out checked")  # (several processes: each has checked --out before process 0 writes)
     init_path = init_info = None
     if opts["init"] and not args.resume:  # before building (compiling) anything
         try:
@@ -466,13 +492,15 @@ def _main(args) -> int:
         if run.finished():
             raise RunError(f"--resume: the run in {out!r} is complete (requests {run.requests().tolist()}); "
                            "nothing to resume")
-        print(f"resumed {out} at requests {run.requests().tolist()}", file=sys.stderr)
+        if DV.writes():
+            print(f"resumed {out} at requests {run.requests().tolist()}", file=sys.stderr)
     else:
         if init_path:
             try:
                 run.learner = SN.load(run.learner, init_path, run.trainer.place)
             except SN.SnapshotError as e:
                 raise RunError(str(e)) from None
+    if not args.resume and DV.writes():
         os.makedirs(out, exist_ok=True)
         with open(os.path.join(out, "config.json"), "w") as f:
             json.dump({"config": CK.config_dict(config),
@@ -492,7 +520,8 @@ def _main(args) -> int:
         t_io = time.perf_counter()
         for r in rows:
             SN.save(out, run.learner, r["lane"], r["requests"], r["eval_success"])
-        write_metrics(out, run.rows, sweep, config.seeds)
+        if DV.writes():
+            write_metrics(out, run.rows, sweep, config.seeds)
         io["s"] += time.perf_counter() - t_io
 
     def after_chunk(_):  # a checkpoint every checkpoint_every requests of the slowest seed
@@ -504,20 +533,22 @@ def _main(args) -> int:
             io["s"] += time.perf_counter() - t_io
 
     def progress(p):
-        if not args.quiet:
+        if not quiet:
             print(_progress_line(p, t0), end="", file=sys.stderr, flush=True)
 
     run.run(progress=progress, on_rows=on_rows, after_chunk=after_chunk)
     io_s = io["s"]
-    if not args.quiet:
+    if not quiet:
         print(file=sys.stderr)
     log("writing the last checkpoint, metrics, summary and figures")
     t_io = time.perf_counter()
     CK.save(ckdir, run)
+    summ = summary(run, run.counters["compile_s"], sweep)
+    if not DV.writes():
+        return 0
     write_metrics(out, run.rows, sweep, config.seeds)
     PL.run_figures(out, f"{opts['setting']}: {config.algo}, {config.teacher} teacher, {config.task}")
     io_s += time.perf_counter() - t_io
-    summ = summary(run, run.counters["compile_s"], sweep)
     # this process's wall time, split so that the parts add up to it
     split = {"setup_s": setup_s} | {k: run.counters.get(k, 0.0) - before[k] for k in before} | {"outputs_s": io_s}
     split["train_s"] = split.pop("wall_s")

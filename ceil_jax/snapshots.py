@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import devices as DV
 from .config import Config
 
 FOLDER = os.path.join("checkpoints", "evals")
@@ -40,18 +41,22 @@ class SnapshotError(ValueError):
 
 def save(out: str, learner, lane: int, requests: int, success: float):
     """Append lane ``lane`` of ``learner`` (params, known set, rho) to the snapshots of run folder
-    ``out``, with its unseen success."""
+    ``out``, with its unseen success (several processes: every one calls it, process 0 writes)."""
+    arrays = arrays_of(learner, lane)
+    if not DV.writes():
+        return
     folder = os.path.join(out, FOLDER)
     os.makedirs(folder, exist_ok=True)
     name = f"r{requests:012d}_lane{lane}.npz"
-    np.savez(os.path.join(folder, name), **arrays_of(learner, lane))
+    np.savez(os.path.join(folder, name), **arrays)
     with open(os.path.join(folder, INDEX), "a") as f:
         f.write(json.dumps({"file": name, "lane": lane, "requests": requests, "eval_success": success}) + "\n")
 
 
 def arrays_of(learner, lane: int) -> dict:
-    """{'known', 'rho', 'params/<path>'...} of one lane, as numpy arrays."""
-    pick = lambda x: np.asarray(x[lane])  # noqa: E731
+    """{'known', 'rho', 'params/<path>'...} of one lane, as numpy arrays (several processes: a
+    collective, the lane gathered to every process)."""
+    pick = lambda x: np.asarray(x[lane]) if DV.processes() == 1 else DV.host(x)[lane]  # noqa: E731
     arrays = {"known": pick(learner.proto.known), "rho": pick(learner.proto.rho)}
     for path, leaf in jax.tree_util.tree_flatten_with_path(learner.params)[0]:
         arrays["params/" + jax.tree_util.keystr(path)] = pick(leaf)

@@ -203,7 +203,8 @@ def _init_program(c: _Parts) -> Callable:
     def init(keys):
         split = P._split_lanes(keys, 3)  # per lane: network, protocol, run keys
         start, bank = proto.banks(split[:, 1])
-        return assemble(net_init(split[:, 0]), start, bank, split[:, 2])
+        # (several processes: each computes every lane's parts, and the assembly keeps its own)
+        return assemble(*layout.host_args((net_init(split[:, 0]), start, bank, split[:, 2])))
 
     return init
 
@@ -353,18 +354,26 @@ def _build(config: Config, lanes: int) -> Trainer:
 
     evaluate_one, heldout_one = _evaluation(evaluation_config(config))
 
-    def lane_of(tree, lane):
-        """One lane's slice of ``tree``, on the first device (evaluation runs on one device)."""
-        return jax.device_put(jax.tree.map(lambda x: x[lane], tree), layout.mesh.devices.flat[0])
-
     def evaluate(learner: Learner, values: Values, lane: int):
-        return evaluate_one(lane_of(learner.params, lane), lane_of(values, lane), lane_of(learner.proto.known, lane))
+        """One lane's evaluation, on one device (None on a process that does not hold the lane)."""
+        mine = layout.lane_local((learner.params, values, learner.proto.known), lane)
+        return None if mine is None else evaluate_one(*mine)
 
     def heldout(learner: Learner, lane: int):
-        return heldout_one(lane_of(learner.params, lane))
+        mine = layout.lane_local(learner.params, lane)
+        return None if mine is None else heldout_one(mine)
 
+    if layout.processes > 1:  # the host-made arguments as host values (Layout.host_args)
+        act, update, sync_target = (_with_host_args(f, layout) for f in (act, update, sync_target))
     return Trainer(config=config, proto=proto, terms=proto.algo.terms, lanes=lanes, init=init, act=act, update=update,
                    sync_target=sync_target, evaluate=evaluate, heldout=heldout, layout=layout, place=layout.place)
+
+
+def _with_host_args(program, layout: DV.Layout) -> Callable:
+    """``program(learner, *args)`` with ``args`` passed as host values (several processes)."""
+    def call(learner, *args):
+        return program(learner, *layout.host_args(args))
+    return call
 
 
 def stack_values(values: list[Values]) -> Values:

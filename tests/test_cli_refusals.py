@@ -53,6 +53,16 @@ def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys)
     assert "must be one of bake_beef, smelt_silver" in capsys.readouterr().err
     assert run_cli("--setting", "env_adapt", "--task", "bake_beef", "--init", pretrained, "--out", str(tmp_path / "t3")) == 2
     assert "not for --setting env_adapt" in capsys.readouterr().err
+    # several processes: the three options together, checked, and only where jax.distributed started
+    assert run_cli("--coordinator", "localhost:1234", "--out", str(tmp_path / "p1")) == 2
+    assert "go together" in capsys.readouterr().err
+    assert run_cli("--coordinator", "localhost:1234", "--num-processes", "2", "--process-id", "2",
+                   "--out", str(tmp_path / "p2")) == 2
+    assert "--process-id must be an integer in 0-1 (--num-processes 2), got 2" in capsys.readouterr().err
+    assert run_cli("--coordinator", "localhost:1234", "--num-processes", "2", "--process-id", "1",
+                   "--out", str(tmp_path / "p3")) == 2
+    assert "this process runs alone; experiments/run.py starts jax.distributed" in capsys.readouterr().err
+    assert not any(os.path.exists(tmp_path / p) for p in ("p1", "p2", "p3"))
     # unknown choices: argparse exits 2 naming the choices
     with pytest.raises(SystemExit) as e:
         run_cli("--algo", "dqn")

@@ -76,6 +76,18 @@ def test_bad_config_is_rejected_naming_what_is_allowed(kwargs, names):
         assert name in msg, f"{name!r} not named in {msg!r}"
 
 
+def test_the_api_refuses_more_lanes_than_one_program_holds_before_building_anything():
+    import jax
+
+    from ceil_jax import driver as DR
+    with pytest.raises(ValueError, match="2 cost settings x 513 seeds is 1,026 lanes; at most 1,024"):
+        DR.sweep(Config(), [(0.1, 0.2, 0.3), (0.2, 0.2, 0.3)], seeds=513)
+    with pytest.raises(ValueError, match="1,025 lanes asked for; at most 1,024"):
+        DR.Run(Config(), jax.random.PRNGKey(0), values=[Config().values()] * 1025)
+    with pytest.raises(ValueError, match="1,025 lanes asked for; at most 1,024"):
+        DR.Run(Config(), jax.random.PRNGKey(0), lanes=1025)
+
+
 def test_a_main_task_without_a_tree_is_not_offered_as_allowed():
     with pytest.raises(ValueError) as err:
         Config(task="get_wood")

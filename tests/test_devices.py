@@ -1,7 +1,8 @@
 """Lanes over devices (ceil_jax.devices, Config.devices): the mesh's rules by hand, the errors, and
 that a lane's training does not depend on the device count: the same tiny runs over 1, 2 and 4
-forced host devices (one subprocess: the count is fixed when JAX starts), and a checkpoint
-written and restored on 2 devices."""
+forced host devices (one subprocess: the count is fixed when JAX starts) and over two processes of
+one run (jax.distributed on localhost), and checkpoints written and restored on 4 devices and on
+the two processes."""
 import os
 import subprocess
 import sys
@@ -41,6 +42,30 @@ def test_host_device_variable_is_checked(monkeypatch):
         DV.host_devices_wanted()
     monkeypatch.setenv(DV.ENV, "3")
     assert DV.host_devices_wanted() == 3
+
+
+def test_process_variables_are_checked(monkeypatch):
+    for k in (DV.COORDINATOR_ENV, DV.PROCESSES_ENV, DV.PROCESS_ID_ENV):
+        monkeypatch.delenv(k, raising=False)
+    assert DV.processes_wanted() is None
+    monkeypatch.setenv(DV.COORDINATOR_ENV, "localhost:1234")
+    with pytest.raises(ValueError, match="missing: CEIL_JAX_NUM_PROCESSES, CEIL_JAX_PROCESS_ID"):
+        DV.processes_wanted()
+    monkeypatch.setenv(DV.PROCESSES_ENV, "2")
+    monkeypatch.setenv(DV.PROCESS_ID_ENV, "1")
+    assert DV.processes_wanted() == ("localhost:1234", 2, 1)
+    for k, v, match in [(DV.PROCESS_ID_ENV, "2", r"CEIL_JAX_PROCESS_ID must be an integer in 0-1 \(CEIL_JAX_NUM_PROCESSES 2\)"),
+                        (DV.PROCESS_ID_ENV, "-1", "CEIL_JAX_PROCESS_ID must be an integer in 0-1"),
+                        (DV.PROCESSES_ENV, "0", "CEIL_JAX_NUM_PROCESSES must be a positive integer"),
+                        (DV.COORDINATOR_ENV, "localhost", r"CEIL_JAX_COORDINATOR must be host:port \(port 1-65535\)"),
+                        (DV.COORDINATOR_ENV, "localhost:70000", "must be host:port")]:
+        with monkeypatch.context() as m:
+            m.setenv(k, v)
+            with pytest.raises(ValueError, match=match):
+                DV.processes_wanted()
+    monkeypatch.setenv(DV.PROCESSES_ENV, "1")
+    monkeypatch.setenv(DV.PROCESS_ID_ENV, "0")
+    assert DV.configure_processes() is None and jax.process_count() == 1  # one process starts nothing
 
 
 def device_runs(tmp_path, specs):  # noqa: D401
@@ -91,13 +116,20 @@ def _same_training(a, b, what, strict=True):
 
 def test_two_lanes_over_four_devices_train_as_on_one(tmp_path):
     """2 lanes over 4 devices: 2 lane groups, each splitting its update batch over 2 devices (the
-    gradients summed); a checkpoint written and restored on that mesh continues exactly; and
+    gradients summed); 2 lanes over two processes of one run (tests/process_run.py); a checkpoint written and restored on that mesh continues exactly; and
     kernels='flax' (XLA's convolution and flax's LayerNorm, every record through the whole
     network) trains as 'fast' does (patch products, the written-out LayerNorm gradient, the
     target pass on transitions only, no backward pass of outcome records through the shared
     layers)."""
-    runs = device_runs(tmp_path, ["2x1", "2x4", "resume-2x4", "2x1-flax"])
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(1) as pool:  # the two processes of one run (below), beside the 4-device process
+        two = pool.submit(process_runs, tmp_path / "processes", "train")
+        runs = device_runs(tmp_path, ["2x1", "2x4", "resume-2x4", "2x1-flax"])
+        processes, _ = two.result()
     _same_training(runs["2x1"], runs["2x4"], "2 lanes on 4 devices")
+    # two processes of one run, one lane each, checkpointed and restored there (orbax, each its
+    # own shards) one chunk before the end: as on one device
+    _same_training(runs["2x1"], processes, "2 lanes on 2 processes")
     _same_training(runs["2x1-flax"], runs["2x1"], "kernels fast against flax", strict=False)
     for k, v in runs["2x4"].items():
         np.testing.assert_array_equal(runs["resume-2x4"][k], v, err_msg=f"resumed: {k}")
@@ -110,3 +142,97 @@ def test_lanes_and_batches_over_1_2_4_devices_train_the_same(tmp_path):
     for lanes in (4, 1):
         for d in (2, 4):
             _same_training(runs[f"{lanes}x1"], runs[f"{lanes}x{d}"], f"{lanes} lanes on {d} devices")
+
+
+def process_runs(tmp_path, mode):
+    """tests/process_run.py MODE as two processes of one run (jax.distributed on localhost);
+    returns (the arrays process 0 wrote, each process's output)."""
+    import socket
+    with socket.socket() as s:  # a free port for the coordinator
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
+                     if not f.startswith("--xla_cpu_use_fusion_emitters"))
+    env = {k: v for k, v in os.environ.items() if k != DV.ENV} | {"XLA_FLAGS": flags}
+    tmp_path.mkdir(exist_ok=True)
+    out, ckpt = tmp_path / "processes.npz", tmp_path / "ckpt"
+    procs = [subprocess.Popen([sys.executable, os.path.join(HERE, "process_run.py"), mode, str(out), str(ckpt),
+                               str(i), str(port)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for i in range(2)]
+    try:
+        logs = [p.communicate(timeout=1200)[0] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert all(p.returncode == 0 for p in procs), "\n".join(log[-3000:] for log in logs)
+    if not out.exists():
+        return None, logs
+    with np.load(out) as f:
+        return dict(f), logs
+
+
+def test_two_processes_lay_lanes_over_both_and_share_what_each_holds(tmp_path):
+    """ceil_jax.devices across two processes of one run (jax.distributed, gloo): the mesh spans both
+    processes' devices (lane 0 on process 0, lane 1 on 1; 1 lane splits its batch over both), a
+    device count other than all of them and a layout that leaves a process idle are refused, a
+    host tree placed on the mesh gives each process its own lane's row, ``host`` gathers it back,
+    ``lane_local`` returns the lane a process holds (None for the other's), and ``share`` gives
+    every process each row as its owner computed it (tests/process_run.py checks each by hand)."""
+    _, logs = process_runs(tmp_path, "units")
+    assert all("units ok" in log for log in logs), logs
+
+
+@pytest.mark.slow
+def test_two_processes_run_the_command_line_as_one_process(tmp_path):
+    """``experiments/run.py --coordinator --num-processes 2 --process-id i`` (two processes, one
+    lane each, checkpointing mid-run) writes the run folder that one process writes: the same
+    metric rows (the loss terms to float32 rounding: other programs), the same evaluated
+    snapshots (parameters to ATOL), process 0 alone writing."""
+    import csv
+    import socket
+
+    from ceil_jax.learner import DIAG_NAMES, LOSS_NAMES
+    from cli_helpers import TINY, run_cli
+    args = ["--algo", "ceil", "--seeds", "2", "--budget", "96", "--eval-every", "48", "--checkpoint-every", "48"]
+    assert run_cli(*args, "--out", str(tmp_path / "one")) == 0
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
+                     if not f.startswith("--xla_cpu_use_fusion_emitters"))
+    env = {k: v for k, v in os.environ.items() if k != DV.ENV} | {"XLA_FLAGS": flags}
+    tiny = [a for a in TINY if a not in ("--seeds", "1")]
+    procs = [subprocess.Popen([sys.executable, os.path.join(os.path.dirname(HERE), "experiments", "run.py"), *args, *tiny,
+                               "--out", str(tmp_path / "two"), "--coordinator", f"localhost:{port}",
+                               "--num-processes", "2", "--process-id", str(i)], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for i in range(2)]
+    try:
+        logs = [p.communicate(timeout=1800)[0] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert all(p.returncode == 0 for p in procs), "\n".join(log[-3000:] for log in logs)
+    assert "done: final success" in logs[0] and "done" not in logs[1]  # process 0 speaks
+    rows = {}
+    for name in ("one", "two"):
+        with open(tmp_path / name / "metrics.csv") as f:
+            rows[name] = list(csv.DictReader(f))
+    assert len(rows["one"]) == len(rows["two"]) == 6  # 2 lanes x requests 0, 48, 96
+    rounded = {f"loss_{n}" for n in LOSS_NAMES} | set(DIAG_NAMES)
+    for a, b in zip(rows["one"], rows["two"]):
+        for k in a:
+            if k in rounded:
+                np.testing.assert_allclose(float(b[k]), float(a[k]), rtol=1e-3, atol=1e-6, err_msg=k)
+            elif k != "wall_s":
+                assert a[k] == b[k], (k, a[k], b[k])
+    snaps = [sorted(os.listdir(tmp_path / name / "checkpoints" / "evals")) for name in ("one", "two")]
+    assert snaps[0] == snaps[1] and len(snaps[0]) == 7  # 6 snapshots and the index
+    index = [open(tmp_path / name / "checkpoints" / "evals" / "index.jsonl").read() for name in ("one", "two")]
+    assert index[0] == index[1] and index[0].count("\n") == 6
+    for f in snaps[0]:
+        if f.endswith(".npz"):
+            with np.load(tmp_path / "one" / "checkpoints" / "evals" / f) as x, \
+                    np.load(tmp_path / "two" / "checkpoints" / "evals" / f) as y:
+                assert set(x) == set(y)
+                for k in x:
+                    np.testing.assert_allclose(y[k], x[k], rtol=0, atol=ATOL, err_msg=f"{f} {k}")
