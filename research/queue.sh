@@ -2,7 +2,7 @@
 # The long learning runs of issue 22 (SPEC 7b), one after the other on the 2 cores, each resumed
 # where an earlier session's was cut off.  Start it in the background and let it run across
 # sessions:  nohup bash research/queue.sh > runs/queue.log 2>&1 &
-# A finished run is skipped (its summary.json exists); copy finished folders' outputs (not
+# A finished run is skipped (its summary.json exists under runs/ or research/runs/); copy finished folders' outputs (not
 # checkpoints) into research/runs/ to commit them.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -12,7 +12,7 @@ COMMON=(--budget 600000 --eval-every 30000 --checkpoint-every 30000 --quiet)
 run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a checkpoint
   local name=$1; shift
   local out=runs/$name
-  if [ -f "$out/summary.json" ]; then echo "$(date -u +%FT%TZ) $name: done"; return 0; fi
+  if [ -f "$out/summary.json" ] || [ -f "research/$out/summary.json" ]; then echo "$(date -u +%FT%TZ) $name: done"; return 0; fi
   local resume=()
   if [ -d "$out/checkpoints/state" ] && [ -n "$(ls -A "$out/checkpoints/state" 2>/dev/null)" ]; then resume=(--resume); fi
   echo "$(date -u +%FT%TZ) $name: start ${resume[*]}"
@@ -20,20 +20,16 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
   echo "$(date -u +%FT%TZ) $name: exit $?"
 }
 
-# issue 21's two cheaper update schedules (docs/results.md), stopped at 150K / 168K in earlier
-# sessions, to the 300K the issue asks for; begun under the old rho and level rules (for ceil with
-# the top-down teacher rho is read by nothing, and levels are a metric), so they resume under them
-run ceil_rr4 --algo ceil --seeds 2 --budget 300000 --replay-ratio 4 --rho-rule pops --level-rule depth
-run ceil_b96_rr6 --algo ceil --seeds 2 --budget 300000 --batch-size 96 --replay-ratio 6 --rho-rule pops --level-rule depth
+# fil and frl do not depend on the teacher: 1 seed each to 600K; first, since each fits in one
+# session (a checkout that is not kept between sessions loses the checkpoints under runs/)
+run scratch_fil --algo fil --seeds 1
+run scratch_frl --algo frl --seeds 1
 # learn-from-scratch with the pragmatic teachers (2 seeds x 600K each)
 run scratch_perf_ceil --algo ceil --teacher performance --seeds 2
 run scratch_perf_ahil --algo ahil --teacher performance --seeds 2
 run scratch_perf_hil --algo hil --teacher performance --seeds 2
 run scratch_lang_ceil --algo ceil --teacher language --seeds 2
 run scratch_lang_hil --algo hil --teacher language --seeds 2
-# fil and frl do not depend on the teacher: 1 seed each to 600K
-run scratch_fil --algo fil --seeds 1
-run scratch_frl --algo frl --seeds 1
 # the controlled experiment of docs/reproduction.md (claim 2b): beta 1 -> 0 over half the budget
 run scratch_hil_beta_decay --algo hil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
 run scratch_ceil_beta_decay --algo ceil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
