@@ -24,12 +24,14 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
 # session (a checkout that is not kept between sessions loses the checkpoints under runs/)
 run scratch_fil --algo fil --seeds 1
 run scratch_frl --algo frl --seeds 1
-# learn-from-scratch with the pragmatic teachers (2 seeds x 600K each)
+# learn-from-scratch with the pragmatic teachers (2 seeds x 600K each); hil first (~80 minutes
+# for 2 seeds alone, so it fits in a session), ceil and ahil after (several hours each)
+run scratch_perf_hil --algo hil --teacher performance --seeds 2
+run scratch_lang_hil --algo hil --teacher language --seeds 2
+run scratch_hil_beta_decay --algo hil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
 run scratch_perf_ceil --algo ceil --teacher performance --seeds 2
 run scratch_perf_ahil --algo ahil --teacher performance --seeds 2
-run scratch_perf_hil --algo hil --teacher performance --seeds 2
 run scratch_lang_ceil --algo ceil --teacher language --seeds 2
-run scratch_lang_hil --algo hil --teacher language --seeds 2
-# the controlled experiment of docs/reproduction.md (claim 2b): beta 1 -> 0 over half the budget
-run scratch_hil_beta_decay --algo hil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
+# the controlled experiment of docs/reproduction.md (claim 2b), beta 1 -> 0 over half the budget:
+# hil's above, ceil's here
 run scratch_ceil_beta_decay --algo ceil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
