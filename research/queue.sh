@@ -20,13 +20,13 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
   echo "$(date -u +%FT%TZ) $name: exit $?"
 }
 
-# fil and frl do not depend on the teacher: 1 seed each to 600K; first, since each fits in one
+# fil and frl do not depend on the teacher: 1 seed each to 600K (frl below), each fits in one
 # session (a checkout that is not kept between sessions loses the checkpoints under runs/)
 run scratch_fil --algo fil --seeds 1
-run scratch_frl --algo frl --seeds 1
 # learn-from-scratch with the pragmatic teachers (2 seeds x 600K each); hil first (~80 minutes
 # for 2 seeds alone, so it fits in a session), ceil and ahil after (several hours each)
 run scratch_perf_hil --algo hil --teacher performance --seeds 2
+run scratch_frl --algo frl --seeds 1
 run scratch_lang_hil --algo hil --teacher language --seeds 2
 run scratch_hil_beta_decay --algo hil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
 run scratch_perf_ceil --algo ceil --teacher performance --seeds 2
