@@ -2,7 +2,7 @@
 hil; ``research/queue.sh`` writes them under runs/), the evaluated snapshot closest to one common
 unseen success, over all its lanes, written as a policy file under policies/:
 
-    python research/ship_policies.py --success 0.5
+    python research/ship_policies.py --success 0.5 [--algos hil,ceil]
 
 One JSON line per policy (its file, source, lane, requests and success; the gap to the target).
 """
@@ -27,9 +27,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--success", type=float, required=True, help="the common unseen success, in (0, 1]")
     ap.add_argument("--out", default="policies", help="folder of the policy files")
+    ap.add_argument("--algos", default=",".join(RUNS), help=f"comma-separated, of {', '.join(RUNS)} (default: all)")
     args = ap.parse_args(argv)
+    algos = args.algos.split(",")
+    if not algos or set(algos) - set(RUNS):
+        ap.error(f"--algos takes a comma-separated list of {', '.join(RUNS)}, got {args.algos!r}")
     os.makedirs(args.out, exist_ok=True)
-    for algo, run in RUNS.items():
+    for algo in algos:
+        run = RUNS[algo]
         try:
             cfg = json.load(open(os.path.join(run, "config.json")))["config"]
             if (cfg["algo"], cfg["teacher"]) != (algo, "performance"):
