@@ -492,8 +492,9 @@ def _main(args) -> int:
         if run.finished():
             raise RunError(f"--resume: the run in {out!r} is complete (requests {run.requests().tolist()}); "
                            "nothing to resume")
+        at = run.requests().tolist()  # (several processes: a gather, so every process makes it)
         if DV.writes():
-            print(f"resumed {out} at requests {run.requests().tolist()}", file=sys.stderr)
+            print(f"resumed {out} at requests {at}", file=sys.stderr)
     else:
         if init_path:
             try:

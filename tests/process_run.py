@@ -8,7 +8,12 @@ MODE ``train``: both processes train device_run.py's tiny 2-lane ceil run (same 
 checkpoint it into CKPT_DIR (orbax, every process its own lane's shards), restore it into a fresh
 run and train one more chunk.  Process 0 writes the parameters and counters (gathered) to
 OUT.npz as device_run.py does.  (Evaluation over processes: test_devices.py's slow command-line
-test, whose metric rows must equal one process's.)"""
+test, whose metric rows must equal one process's.)
+
+MODE ``interrupt``: ``process_run.py interrupt AT - PROCESS_ID PORT ARGS...`` runs experiments/run.py's
+main on ARGS in both processes and stops it (KeyboardInterrupt, exit 3, printing ``interrupted at
+R``) at the first chunk where every lane has AT requests or more: the same chunk in both
+processes, since their host counters are the same.  The slow command-line test resumes it."""
 import os
 import sys
 
@@ -81,5 +86,28 @@ def main(out, ckpt):
     DV.barrier("process_run: written")
 
 
+def interrupted(at, argv):
+    from ceil_jax import experiment as EX
+    real = DR.Run.step
+
+    def step(self):
+        if int(self.requests().min()) >= at:
+            raise KeyboardInterrupt
+        return real(self)
+
+    DR.Run.step = step
+    try:
+        EX.main(argv)
+    except KeyboardInterrupt:
+        print(f"interrupted at {at}", flush=True)
+        sys.exit(3)
+    raise AssertionError(f"the run ended before {at} requests per lane")
+
+
 if __name__ == "__main__":
-    units() if sys.argv[1] == "units" else main(sys.argv[2], sys.argv[3])
+    if sys.argv[1] == "units":
+        units()
+    elif sys.argv[1] == "interrupt":
+        interrupted(int(sys.argv[2]), sys.argv[6:])
+    else:
+        main(sys.argv[2], sys.argv[3])

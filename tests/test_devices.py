@@ -144,9 +144,10 @@ def test_lanes_and_batches_over_1_2_4_devices_train_the_same(tmp_path):
             _same_training(runs[f"{lanes}x1"], runs[f"{lanes}x{d}"], f"{lanes} lanes on {d} devices")
 
 
-def process_runs(tmp_path, mode):
-    """tests/process_run.py MODE as two processes of one run (jax.distributed on localhost);
-    returns (the arrays process 0 wrote, each process's output)."""
+def two_processes(argv_of, timeout=1200):
+    """Start ``argv_of(process_id, port)`` as the two processes of one run (a free localhost port
+    for the coordinator; the XLA flags less the fusion-emitter one, no forced host device count);
+    returns [(exit code, output)] of each once both have ended."""
     import socket
     with socket.socket() as s:  # a free port for the coordinator
         s.bind(("localhost", 0))
@@ -154,17 +155,28 @@ def process_runs(tmp_path, mode):
     flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
                      if not f.startswith("--xla_cpu_use_fusion_emitters"))
     env = {k: v for k, v in os.environ.items() if k != DV.ENV} | {"XLA_FLAGS": flags}
-    tmp_path.mkdir(exist_ok=True)
-    out, ckpt = tmp_path / "processes.npz", tmp_path / "ckpt"
-    procs = [subprocess.Popen([sys.executable, os.path.join(HERE, "process_run.py"), mode, str(out), str(ckpt),
-                               str(i), str(port)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, *argv_of(i, port)], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for i in range(2)]
     try:
-        logs = [p.communicate(timeout=1200)[0] for p in procs]
+        logs = [p.communicate(timeout=timeout)[0] for p in procs]
     finally:
         for p in procs:
             p.kill()
-    assert all(p.returncode == 0 for p in procs), "\n".join(log[-3000:] for log in logs)
+    return [(p.returncode, log) for p, log in zip(procs, logs)]
+
+
+def _ok(ended):
+    assert all(rc == 0 for rc, _ in ended), "\n".join(log[-3000:] for _, log in ended)
+    return [log for _, log in ended]
+
+
+def process_runs(tmp_path, mode):
+    """tests/process_run.py MODE as two processes of one run (jax.distributed on localhost);
+    returns (the arrays process 0 wrote, each process's output)."""
+    tmp_path.mkdir(exist_ok=True)
+    out, ckpt = tmp_path / "processes.npz", tmp_path / "ckpt"
+    logs = _ok(two_processes(lambda i, port: [os.path.join(HERE, "process_run.py"), mode, str(out), str(ckpt), str(i),
+                                              str(port)]))
     if not out.exists():
         return None, logs
     with np.load(out) as f:
@@ -182,57 +194,70 @@ def test_two_processes_lay_lanes_over_both_and_share_what_each_holds(tmp_path):
     assert all("units ok" in log for log in logs), logs
 
 
-@pytest.mark.slow
-def test_two_processes_run_the_command_line_as_one_process(tmp_path):
-    """``experiments/run.py --coordinator --num-processes 2 --process-id i`` (two processes, one
-    lane each, checkpointing mid-run) writes the run folder that one process writes: the same
-    metric rows (the loss terms to float32 rounding: other programs), the same evaluated
-    snapshots (parameters to ATOL), process 0 alone writing."""
+def _same_run_folder(one, two, points):
+    """Run folders ``one`` (one process) and ``two`` (two): the same metric rows (2 lanes x
+    ``points`` evaluations; the loss terms to float32 rounding, since they come from other
+    programs), the same snapshot index and snapshots (parameters to ATOL)."""
     import csv
-    import socket
 
     from ceil_jax.learner import DIAG_NAMES, LOSS_NAMES
-    from cli_helpers import TINY, run_cli
-    args = ["--algo", "ceil", "--seeds", "2", "--budget", "96", "--eval-every", "48", "--checkpoint-every", "48"]
-    assert run_cli(*args, "--out", str(tmp_path / "one")) == 0
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        port = s.getsockname()[1]
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
-                     if not f.startswith("--xla_cpu_use_fusion_emitters"))
-    env = {k: v for k, v in os.environ.items() if k != DV.ENV} | {"XLA_FLAGS": flags}
-    tiny = [a for a in TINY if a not in ("--seeds", "1")]
-    procs = [subprocess.Popen([sys.executable, os.path.join(os.path.dirname(HERE), "experiments", "run.py"), *args, *tiny,
-                               "--out", str(tmp_path / "two"), "--coordinator", f"localhost:{port}",
-                               "--num-processes", "2", "--process-id", str(i)], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True) for i in range(2)]
-    try:
-        logs = [p.communicate(timeout=1800)[0] for p in procs]
-    finally:
-        for p in procs:
-            p.kill()
-    assert all(p.returncode == 0 for p in procs), "\n".join(log[-3000:] for log in logs)
-    assert "done: final success" in logs[0] and "done" not in logs[1]  # process 0 speaks
     rows = {}
-    for name in ("one", "two"):
-        with open(tmp_path / name / "metrics.csv") as f:
+    for name in (one, two):
+        with open(name / "metrics.csv") as f:
             rows[name] = list(csv.DictReader(f))
-    assert len(rows["one"]) == len(rows["two"]) == 6  # 2 lanes x requests 0, 48, 96
+    assert len(rows[one]) == len(rows[two]) == 2 * points
     rounded = {f"loss_{n}" for n in LOSS_NAMES} | set(DIAG_NAMES)
-    for a, b in zip(rows["one"], rows["two"]):
+    for a, b in zip(rows[one], rows[two]):
         for k in a:
             if k in rounded:
                 np.testing.assert_allclose(float(b[k]), float(a[k]), rtol=1e-3, atol=1e-6, err_msg=k)
             elif k != "wall_s":
                 assert a[k] == b[k], (k, a[k], b[k])
-    snaps = [sorted(os.listdir(tmp_path / name / "checkpoints" / "evals")) for name in ("one", "two")]
-    assert snaps[0] == snaps[1] and len(snaps[0]) == 7  # 6 snapshots and the index
-    index = [open(tmp_path / name / "checkpoints" / "evals" / "index.jsonl").read() for name in ("one", "two")]
-    assert index[0] == index[1] and index[0].count("\n") == 6
+    snaps = [sorted(os.listdir(name / "checkpoints" / "evals")) for name in (one, two)]
+    assert snaps[0] == snaps[1] and len(snaps[0]) == 2 * points + 1  # the snapshots and the index
+    index = [open(name / "checkpoints" / "evals" / "index.jsonl").read() for name in (one, two)]
+    assert index[0] == index[1] and index[0].count("\n") == 2 * points
     for f in snaps[0]:
         if f.endswith(".npz"):
-            with np.load(tmp_path / "one" / "checkpoints" / "evals" / f) as x, \
-                    np.load(tmp_path / "two" / "checkpoints" / "evals" / f) as y:
+            with np.load(one / "checkpoints" / "evals" / f) as x, np.load(two / "checkpoints" / "evals" / f) as y:
                 assert set(x) == set(y)
                 for k in x:
                     np.testing.assert_allclose(y[k], x[k], rtol=0, atol=ATOL, err_msg=f"{f} {k}")
+
+
+@pytest.mark.slow
+def test_two_processes_run_the_command_line_as_one_process(tmp_path):
+    """``experiments/run.py --coordinator --num-processes 2 --process-id i`` (two processes, one
+    lane each, checkpointing mid-run) writes the run folder that one process writes, process 0
+    alone writing (``_same_run_folder``); so does the same run interrupted in both processes after
+    its first checkpoint and continued with ``--resume``; and so does an adaptation (env_adapt)
+    started with ``--init`` from that run folder's snapshot."""
+    from ceil_jax import checkpoint as CK
+    from cli_helpers import TINY, run_cli
+    args = ["--algo", "ceil", "--seeds", "2", "--budget", "96", "--eval-every", "48", "--checkpoint-every", "48"]
+    tiny = [a for a in TINY if a not in ("--seeds", "1")]
+    run_py = os.path.join(os.path.dirname(HERE), "experiments", "run.py")
+
+    def cli(argv, out):
+        return lambda i, port: [run_py, *argv, *tiny, "--out", str(out), "--coordinator", f"localhost:{port}",
+                                "--num-processes", "2", "--process-id", str(i)]
+
+    one, two, part = tmp_path / "one", tmp_path / "two", tmp_path / "part"
+    assert run_cli(*args, "--out", str(one)) == 0
+    logs = _ok(two_processes(cli(args, two), timeout=1800))
+    assert "done: final success" in logs[0] and "done" not in logs[1]  # process 0 speaks
+    _same_run_folder(one, two, points=3)  # requests 0, 48, 96
+    # interrupted in both processes at the first chunk after the checkpoint at 48 requests, resumed
+    ended = two_processes(lambda i, port: [os.path.join(HERE, "process_run.py"), "interrupt", "48", "-", str(i),
+                                           str(port), *args, *tiny, "--out", str(part)], timeout=1800)
+    assert [rc for rc, _ in ended] == [3, 3], "\n".join(log[-3000:] for _, log in ended)
+    assert not (part / "summary.json").exists() and CK.steps(str(part / "checkpoints" / "state"))
+    logs = _ok(two_processes(cli([*args, "--resume"], part), timeout=1800))
+    assert "resumed" in logs[0] and "resumed" not in logs[1]
+    _same_run_folder(one, part, points=3)
+    # an adaptation from the run folder's lane-0 snapshot closest to 0.5 (all are at 0: --init-unchecked)
+    adapt = ["--algo", "ceil", "--seeds", "2", "--setting", "env_adapt", "--budget", "48", "--eval-every", "48",
+             "--init", str(one), "--init-success", "0.5", "--init-lane", "0", "--init-unchecked"]
+    assert run_cli(*adapt, "--out", str(tmp_path / "adapt_one")) == 0
+    _ok(two_processes(cli(adapt, tmp_path / "adapt_two"), timeout=1800))
+    _same_run_folder(tmp_path / "adapt_one", tmp_path / "adapt_two", points=2)
