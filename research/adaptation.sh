@@ -3,7 +3,8 @@
 # policies/<algo>_performance.npz), performance teacher, 10K requests, 4 seeds each; env_adapt,
 # task_adapt bake_beef and task_adapt smelt_silver for ceil, ahil and hil.  Each run folder's
 # summary.json holds the request-0 transfer point (start_success) beside the final success.
-# Resumable like research/queue.sh:  nohup bash research/adaptation.sh > runs/adaptation.log 2>&1 &
+# Resumable like research/queue.sh:  nohup bash research/adaptation.sh [ALGO...] > runs/adaptation.log 2>&1 &
+# (default: ceil ahil hil; name some to adapt from the policies shipped so far)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
@@ -11,7 +12,7 @@ PY=.venv/bin/python
 run() {  # run NAME ARGS...
   local name=$1; shift
   local out=runs/$name
-  if [ -f "$out/summary.json" ]; then echo "$(date -u +%FT%TZ) $name: done"; return 0; fi
+  if [ -f "$out/summary.json" ] || [ -f "research/$out/summary.json" ]; then echo "$(date -u +%FT%TZ) $name: done"; return 0; fi
   local resume=()
   if [ -d "$out/checkpoints/state" ] && [ -n "$(ls -A "$out/checkpoints/state" 2>/dev/null)" ]; then resume=(--resume); fi
   echo "$(date -u +%FT%TZ) $name: start ${resume[*]}"
@@ -19,7 +20,9 @@ run() {  # run NAME ARGS...
   echo "$(date -u +%FT%TZ) $name: exit $?"
 }
 
-for algo in ceil ahil hil; do
+algos=("$@")
+[ ${#algos[@]} -gt 0 ] || algos=(ceil ahil hil)
+for algo in "${algos[@]}"; do
   policy=policies/${algo}_performance.npz
   [ -f "$policy" ] || { echo "missing $policy: run research/ship_policies.py first"; exit 2; }
   run adapt_env_$algo --algo "$algo" --setting env_adapt --init "$policy"
