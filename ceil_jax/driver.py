@@ -21,11 +21,11 @@ from .config import MAX_LANES, Config, Values
 from .learner import DIAG_NAMES, LOSS_NAMES
 from .training import STAT_NAMES, Trainer, make_train, stack_values
 
-def lane_keys(key, lanes):
-    """One key per lane, from the training stream of ``key`` (disjoint from the stream whose keys
-    draw the evaluation layouts)."""
+def lane_keys(key, lanes, first=0):
+    """One key per lane, seeds ``first`` .. ``first + lanes - 1`` of the training stream of ``key``
+    (disjoint from the stream whose keys draw the evaluation layouts)."""
     train = W.stream(key, "train")
-    return jax.vmap(lambda i: jax.random.fold_in(train, i))(jnp.arange(lanes))
+    return jax.vmap(lambda i: jax.random.fold_in(train, i))(first + jnp.arange(lanes, dtype=jnp.uint32))
 
 
 class Run:

@@ -153,6 +153,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", default=None, help="run folder (default: runs/<setting>-<algo>-<teacher>)")
     ap.add_argument("--resume", action="store_true", help="continue the interrupted run in --out")
     ap.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="the index of this run's first seed in --key's stream: seeds N .. N + --seeds - 1, "
+                         "so that the seeds of one experiment can run as separate run folders (metrics.csv "
+                         "numbers them so; the evaluation layouts are --key's whatever N)")
     ap.add_argument("--worlds", type=int, default=_D["n_worlds"], help="conversations per learner")
     ap.add_argument("--chunk", type=int, default=_D["chunk"], help="micro-steps per jitted chunk")
     ap.add_argument("--batch-size", type=int, default=None, help="records per update (default: the preset's)")
@@ -328,11 +332,15 @@ def build(args) -> tuple[Config, Values, dict]:
                        f"allowed: 1-{len(jax.local_devices())} (on CPU pass --host-devices {args.devices})")
     if not -2 ** 63 <= args.key < 2 ** 63:
         raise RunError(f"--key must be a 64-bit integer, got {args.key}")
+    if not 0 <= args.first_seed <= 2 ** 31 - config.seeds:
+        raise RunError(f"--first-seed must be an integer in 0-{2 ** 31 - config.seeds:,} (with --seeds "
+                       f"{config.seeds}), got {args.first_seed}")
     ckpt_every = args.checkpoint_every or 5 * eval_every
     if ckpt_every <= 0:
         raise RunError("--checkpoint-every must be positive")
     out = args.out or os.path.join("runs", f"{setting}-{args.algo}-{teacher}")
     return config, values, {"setting": setting, "out": out, "checkpoint_every": ckpt_every, "key": args.key,
+                            "first_seed": args.first_seed,
                             "init": args.init, "init_success": args.init_success, "init_lane": args.init_lane,
                             "init_unchecked": args.init_unchecked, "sweep": sweep}
 
@@ -350,9 +358,10 @@ def versions() -> dict:
 
 # --- outputs ------------------------------------------------------------------------------------
 
-def write_metrics(out: str, rows: list[dict], sweep: dict | None = None, seeds: int | None = None):
-    """metrics.csv: METRIC_COLUMNS (the seed is the lane), or for a sweep of ``seeds`` seeds per
-    value the seed within its value and a 'sweep' column ("NAME=V") after it."""
+def write_metrics(out: str, rows: list[dict], sweep: dict | None = None, seeds: int | None = None,
+                  first_seed: int = 0):
+    """metrics.csv: METRIC_COLUMNS (the seed is ``first_seed`` + the lane), or for a sweep of
+    ``seeds`` seeds per value the seed within its value and a 'sweep' column ("NAME=V") after it."""
     path = os.path.join(out, "metrics.csv")
     tmp = path + ".tmp"
     columns = METRIC_COLUMNS if not sweep else ("seed", "sweep") + METRIC_COLUMNS[1:]
@@ -361,7 +370,7 @@ def write_metrics(out: str, rows: list[dict], sweep: dict | None = None, seeds: 
         w.writeheader()
         for r in rows:
             # .get: rows of a run resumed from before a column existed leave it empty
-            lane = {"seed": r["lane"]} if not sweep else {"seed": r["lane"] % seeds,
+            lane = {"seed": first_seed + r["lane"]} if not sweep else {"seed": first_seed + r["lane"] % seeds,
                                                           "sweep": lane_variant(sweep, r["lane"], seeds)}
             w.writerow(lane | {k: r.get(k, "") for k in columns if k not in ("seed", "sweep")})
     os.replace(tmp, path)
@@ -454,8 +463,9 @@ def _main(args) -> int:
         diff = CK.config_differences(saved["config"], config)
         now = values_dict(values)  # the values a saved run names (a field it predates is not compared)
         diff |= {k: (v, now.get(k)) for k, v in (saved.get("values") or {}).items() if v != now.get(k)}
-        if saved.get("sweep") != opts["sweep"]:
-            diff["sweep"] = (saved.get("sweep"), opts["sweep"])
+        for k, default in (("sweep", None), ("key", 0), ("first_seed", 0)):  # (a run from before a field: its default)
+            if saved.get(k, default) != opts[k]:
+                diff[k] = (saved.get(k, default), opts[k])
         if diff:
             said = "; ".join(f"{k} {a!r} there, {b!r} here" for k, (a, b) in list(diff.items())[:4])
             raise RunError(f"--resume: the arguments differ from the run in {out!r} ({said}); "
@@ -482,7 +492,8 @@ def _main(args) -> int:
         "building the protocol (the expert's T* table: computed once, then cached on disk) and the trainer")
     sweep = opts["sweep"]
     lanes = lane_values(values, sweep, config.seeds)  # lane = value index * seeds + seed
-    keys = jnp.concatenate([DR.lane_keys(key, config.seeds)] * (len(lanes) // config.seeds))
+    seed_keys = DR.lane_keys(key, config.seeds, opts["first_seed"])
+    keys = jnp.concatenate([seed_keys] * (len(lanes) // config.seeds))
     run = DR.Run(config, key, lanes, keys=keys, log=log)
     if args.resume:
         try:
@@ -506,7 +517,8 @@ def _main(args) -> int:
         with open(os.path.join(out, "config.json"), "w") as f:
             json.dump({"config": CK.config_dict(config),
                        "values": values_dict(values), "sweep": sweep,
-                       "setting": opts["setting"], "key": opts["key"], "checkpoint_every": opts["checkpoint_every"],
+                       "setting": opts["setting"], "key": opts["key"], "first_seed": opts["first_seed"],
+                       "checkpoint_every": opts["checkpoint_every"],
                        "init": opts["init"], "init_success": opts["init_success"], "init_lane": opts["init_lane"],
                        "init_unchecked": opts["init_unchecked"], "init_policy": init_info,
                        "versions": versions(), "argv": sys.argv}, f, indent=2)
@@ -522,7 +534,7 @@ def _main(args) -> int:
         for r in rows:
             SN.save(out, run.learner, r["lane"], r["requests"], r["eval_success"])
         if DV.writes():
-            write_metrics(out, run.rows, sweep, config.seeds)
+            write_metrics(out, run.rows, sweep, config.seeds, opts["first_seed"])
         io["s"] += time.perf_counter() - t_io
 
     def after_chunk(_):  # a checkpoint every checkpoint_every requests of the slowest seed
@@ -547,7 +559,7 @@ def _main(args) -> int:
     summ = summary(run, run.counters["compile_s"], sweep)
     if not DV.writes():
         return 0
-    write_metrics(out, run.rows, sweep, config.seeds)
+    write_metrics(out, run.rows, sweep, config.seeds, opts["first_seed"])
     PL.run_figures(out, f"{opts['setting']}: {config.algo}, {config.teacher} teacher, {config.task}")
     io_s += time.perf_counter() - t_io
     # this process's wall time, split so that the parts add up to it

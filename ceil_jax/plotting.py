@@ -5,7 +5,8 @@ only those, so every figure can be regenerated from committed folders.
 
   ``run_figures(folder)``          curves.png and levels.png of one run (written at its end)
   ``comparison_figures(folders)``  per (setting, task, teacher): success vs requests of every
-                                   run in it, and its utterance levels per run; fil and frl (whose
+                                   run in it (the seeds of one experiment, run as separate
+                                   folders, as one run), and its utterance levels per run; fil and frl (whose
                                    curves do not depend on the teacher, SPEC 7b) are drawn in
                                    every teacher's panel of their setting and task
   ``label(config_json)``           "algo" plus the CLI choices that differ from its defaults
@@ -217,11 +218,38 @@ def groups(runs: list[RunData]) -> dict:
     return dict(sorted(out.items()))
 
 
+def _experiment(run: RunData) -> tuple:
+    """What makes two run folders seeds of one experiment: the learner (its label), setting,
+    task, teacher, budget, evaluation schedule and --key (so the same evaluation layouts)."""
+    c = run.config["config"]
+    return (run.config["setting"], c["task"], c["teacher"], run.label, c["budget"], c["eval_every"],
+            c["eval_layouts"], run.config.get("key", 0))
+
+
+def merge_seeds(runs: list[RunData]) -> list[RunData]:
+    """Runs of one experiment (``_experiment``) whose seeds were trained in separate folders
+    (``experiments/run.py --first-seed``) as one RunData with all their rows, in the order of
+    the first; ValueError if two of them hold the same seed."""
+    out: dict = {}
+    for r in runs:
+        k = _experiment(r)
+        if k not in out:
+            out[k] = r
+            continue
+        have, new = {int(x["seed"]) for x in out[k].rows}, {int(x["seed"]) for x in r.rows}
+        if have & new:
+            raise ValueError(f"{out[k].folder!r} and {r.folder!r} are one experiment ({r.label}) and both hold "
+                             f"seed(s) {sorted(have & new)}: give one of them another --first-seed, or leave one out")
+        out[k] = out[k]._replace(folder=f"{out[k].folder}+{r.folder}", rows=out[k].rows + r.rows)
+    return list(out.values())
+
+
 def comparison_figures(folders: list[str], out: str) -> list[str]:
     """success_<setting>_<task>_<teacher>.png and levels_<...>.png for each group of the run
-    folders (``groups``); returns the paths written."""
+    folders (``groups``; the seeds of one experiment in several folders drawn as one run,
+    ``merge_seeds``); returns the paths written."""
     plt = _plt()
-    runs = [v for f in folders for v in variants(load(f))]
+    runs = merge_seeds([v for f in folders for v in variants(load(f))])
     runs = [r for r in runs if r.rows]
     os.makedirs(out, exist_ok=True)
     written = []

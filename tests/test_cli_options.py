@@ -164,7 +164,8 @@ def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(a
 
 
 KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"],
-                 ["--seeds", "4323197031"], ["--seeds", "1024", "--sweep", "lr=0.001,0.002"]]
+                 ["--seeds", "4323197031"], ["--seeds", "1024", "--sweep", "lr=0.001,0.002"],
+                 ["--first-seed", "-1"], ["--first-seed", str(2 ** 31 - 1), "--seeds", "2"]]
 
 
 # Found by the fuzz or next to it (fixed in experiment.py for issue #11): a --key outside 64 bits

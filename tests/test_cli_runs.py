@@ -14,7 +14,7 @@ from ceil_jax import plotting as PL
 from ceil_jax import tables as TB
 from ceil_jax import experiment as EX
 from ceil_jax import driver as DR
-from cli_helpers import check_outputs, run_cli
+from cli_helpers import TINY, check_outputs, run_cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -198,6 +198,37 @@ def test_a_policy_file_is_exported_checked_and_adapted_from(pretrained, tmp_path
     np.savez(dest, **data)
     with pytest.raises(SN.SnapshotError, match="does not match its sha256"):
         SN.read(dest)
+
+
+def test_first_seed_trains_that_seed_of_the_key_and_numbers_it(pretrained, tmp_path, capsys):
+    """``--first-seed 1`` (1 seed) trains seed 1 of --key's stream, the second lane of a 2-seed
+    run: its request-0 snapshot holds the initial parameters drawn from that lane's key;
+    metrics.csv calls it seed 1; config.json records it; --resume with another first seed or
+    key is refused, naming both."""
+    import jax
+    import numpy as np
+
+    from ceil_jax import snapshots as SN
+    key = jax.random.PRNGKey(0)
+    np.testing.assert_array_equal(DR.lane_keys(key, 2, first=1), DR.lane_keys(key, 3)[1:])
+    out = str(tmp_path / "seed1")
+    args = ["--algo", "ceil", "--budget", "64", "--eval-every", "32", "--first-seed", "1"]
+    assert run_cli(*args, "--out", out) == 0
+    rows, cfg = check_outputs(out, 64)
+    assert {r["seed"] for r in rows} == {"1"} and cfg["first_seed"] == 1
+    config = EX.build(EX.parser().parse_args([*args, *TINY]))[0]
+    expected = DR.Run(config, key, keys=DR.lane_keys(key, 2)[1:]).learner.params
+    first, = [e for e in SN.entries(out) if e["requests"] == 0]
+    with np.load(os.path.join(out, "checkpoints", "evals", first["file"])) as snap:
+        leaves = jax.tree_util.tree_flatten_with_path(expected)[0]
+        assert len(leaves) == 34
+        for p, leaf in leaves:
+            np.testing.assert_array_equal(snap["params/" + jax.tree_util.keystr(p)], np.asarray(leaf)[0])
+    capsys.readouterr()
+    for other, said in ((["--first-seed", "0"], "first_seed 1 there, 0 here"), (["--key", "5"], "key 0 there, 5 here")):
+        argv = [a for a in args if a not in ("--first-seed", "1")] + (["--first-seed", "1"] if "--key" in other else [])
+        assert run_cli(*argv, *other, "--resume", "--out", out) == 2
+        assert said in capsys.readouterr().err
 
 
 def test_a_run_written_before_a_field_existed_resumes_with_the_value_it_ran_with():

@@ -73,3 +73,24 @@ def test_a_run_without_utterances_draws_its_levels_without_a_warning(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         PL.run_figures(folder)
+
+
+def test_the_seeds_of_one_experiment_in_separate_folders_are_one_run(tmp_path):
+    """Folders of one experiment (``--first-seed``: seed 0 in one, seed 1 in another) merge into
+    one run of both seeds; another budget or algorithm stays apart; a seed held twice is refused."""
+    def seeded(s, success):
+        return [r | {"seed": s} for r in _rows(1, 3, success=lambda _, i: success * i)]
+    a = PL.load(_folder(tmp_path / "s0", ["--algo", "ceil"], seeded(0, 0.1)))
+    b = PL.load(_folder(tmp_path / "s1", ["--algo", "ceil"], seeded(1, 0.3)))
+    longer = PL.load(_folder(tmp_path / "long", ["--algo", "ceil", "--budget", "300000"], seeded(1, 0.2)))
+    other = PL.load(_folder(tmp_path / "ahil", ["--algo", "ahil"], seeded(1, 0.2)))
+    runs = PL.merge_seeds([a, longer, b, other])
+    assert [r.folder for r in runs] == [f"{a.folder}+{b.folder}", longer.folder, other.folder]
+    req, val = PL.mean_curve(runs[0].rows, "eval_success")
+    np.testing.assert_allclose(val, [[0, 0.1, 0.2], [0, 0.3, 0.6]])
+    np.testing.assert_allclose(req, [0, 1000, 2000])
+    again = PL.load(_folder(tmp_path / "s0_again", ["--algo", "ceil"], seeded(0, 0.5)))
+    with pytest.raises(ValueError, match=r"both hold seed\(s\) \[0\]"):
+        PL.merge_seeds([a, b, again])
+    written = PL.comparison_figures([a.folder, b.folder], str(tmp_path / "figs"))
+    assert len(written) == 2 and all(os.path.getsize(p) > 1000 for p in written)
