@@ -23,15 +23,25 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
 # fil and frl do not depend on the teacher: 1 seed each to 600K (frl below), each fits in one
 # session (a checkout that is not kept between sessions loses the checkpoints under runs/)
 run scratch_fil --algo fil --seeds 1
-# learn-from-scratch with the pragmatic teachers (2 seeds x 600K each); hil first (~80 minutes
-# for 2 seeds alone, so it fits in a session), ceil and ahil after (several hours each)
+# learn-from-scratch with the pragmatic teachers (2 seeds x 600K each); hil first (~90 minutes
+# for 2 seeds alone, so it fits in a session)
 run scratch_perf_hil --algo hil --teacher performance --seeds 2
 run scratch_frl --algo frl --seeds 1
 run scratch_lang_hil --algo hil --teacher language --seeds 2
 run scratch_hil_beta_decay --algo hil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
-run scratch_perf_ceil --algo ceil --teacher performance --seeds 2
-run scratch_perf_ahil --algo ahil --teacher performance --seeds 2
-run scratch_lang_ceil --algo ceil --teacher language --seeds 2
+# ceil and ahil take 3-4 hours for 2 seeds, more than a session: one seed per run folder
+# (--first-seed), each ~1.5-2 hours alone, drawn as one experiment by experiments/plot.py
+for seed in 0 1; do
+  run scratch_perf_ceil_s$seed --algo ceil --teacher performance --seeds 1 --first-seed $seed
+done
+for seed in 0 1; do
+  run scratch_perf_ahil_s$seed --algo ahil --teacher performance --seeds 1 --first-seed $seed
+done
+for seed in 0 1; do
+  run scratch_lang_ceil_s$seed --algo ceil --teacher language --seeds 1 --first-seed $seed
+done
 # the controlled experiment of docs/reproduction.md (claim 2b), beta 1 -> 0 over half the budget:
 # hil's above, ceil's here
-run scratch_ceil_beta_decay --algo ceil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
+for seed in 0 1; do
+  run scratch_ceil_beta_decay_s$seed --algo ceil --seeds 1 --first-seed $seed --beta 1 --beta-end 0 --beta-decay 0.5
+done

@@ -4,23 +4,28 @@ unseen success, over all its lanes, written as a policy file under policies/:
 
     python research/ship_policies.py --success 0.5 [--algos hil,ceil]
 
-One JSON line per policy (its file, source, lane, requests and success; the gap to the target).
+One JSON line per policy (its file, source, lane, requests and success; the gap to the target);
+``SHA256SUMS`` in that folder is rewritten over every policy file in it (``sha256sum -c
+SHA256SUMS`` checks them; each file also holds a digest of its own arrays and meta).
 """
 import argparse
+import hashlib
 import json
 import os
 import sys
 
 from ceil_jax import snapshots as SN
 
-RUNS = {"ceil": "runs/scratch_perf_ceil", "ahil": "runs/scratch_perf_ahil", "hil": "runs/scratch_perf_hil"}
+RUNS = {"ceil": ("runs/scratch_perf_ceil_s0", "runs/scratch_perf_ceil_s1"),  # one seed per folder (--first-seed)
+        "ahil": ("runs/scratch_perf_ahil_s0", "runs/scratch_perf_ahil_s1"),
+        "hil": ("runs/scratch_perf_hil",)}
 
 
-def closest_over_lanes(run: str, target: float) -> dict:
-    """The snapshot of any lane whose success is closest to ``target`` (ties: the earlier)."""
-    lanes = sorted({e["lane"] for e in SN.entries(run)})
-    picks = [SN.closest(run, target, lane) for lane in lanes]
-    return min(picks, key=lambda e: (abs(e["eval_success"] - target), e["requests"]))
+def closest_over_lanes(runs: list[str], target: float) -> tuple[str, dict]:
+    """(folder, snapshot) of any lane of ``runs`` whose success is closest to ``target`` (ties:
+    the earlier, then the first folder)."""
+    picks = [(run, SN.closest(run, target, lane)) for run in runs for lane in sorted({e["lane"] for e in SN.entries(run)})]
+    return min(picks, key=lambda p: (abs(p[1]["eval_success"] - target), p[1]["requests"]))
 
 
 def main(argv=None) -> int:
@@ -34,19 +39,31 @@ def main(argv=None) -> int:
         ap.error(f"--algos takes a comma-separated list of {', '.join(RUNS)}, got {args.algos!r}")
     os.makedirs(args.out, exist_ok=True)
     for algo in algos:
-        run = RUNS[algo]
+        runs = [r for r in RUNS[algo] if os.path.exists(r)]
         try:
-            cfg = json.load(open(os.path.join(run, "config.json")))["config"]
-            if (cfg["algo"], cfg["teacher"]) != (algo, "performance"):
-                raise SN.SnapshotError(f"{run} is {cfg['algo']} with the {cfg['teacher']} teacher, not {algo} with "
-                                       "the performance teacher")
-            entry = closest_over_lanes(run, args.success)
+            if not runs:
+                raise SN.SnapshotError(f"none of {', '.join(RUNS[algo])} exists yet")
+            for run in runs:
+                cfg = json.load(open(os.path.join(run, "config.json")))["config"]
+                if (cfg["algo"], cfg["teacher"]) != (algo, "performance"):
+                    raise SN.SnapshotError(f"{run} is {cfg['algo']} with the {cfg['teacher']} teacher, not {algo} "
+                                           "with the performance teacher")
+            run, entry = closest_over_lanes(runs, args.success)
             meta = SN.export(run, entry, os.path.join(args.out, f"{algo}_performance.npz"))
         except (SN.SnapshotError, OSError, KeyError) as e:
             print(f"error: {algo}: {e}", file=sys.stderr)
             return 2
         print(json.dumps({"algo": algo, "gap": round(entry["eval_success"] - args.success, 4)} | meta), flush=True)
+    write_sums(args.out)
     return 0
+
+
+def write_sums(folder: str):
+    """SHA256SUMS (the format of ``sha256sum``) over every .npz file in ``folder``."""
+    lines = [f"{hashlib.sha256(open(os.path.join(folder, f), 'rb').read()).hexdigest()}  {f}\n"
+             for f in sorted(os.listdir(folder)) if f.endswith(".npz")]
+    with open(os.path.join(folder, "SHA256SUMS"), "w") as fh:
+        fh.writelines(lines)
 
 
 if __name__ == "__main__":
