@@ -231,6 +231,41 @@ def test_first_seed_trains_that_seed_of_the_key_and_numbers_it(pretrained, tmp_p
         assert said in capsys.readouterr().err
 
 
+SHIPPED = os.path.join(ROOT, "policies")
+
+
+def test_a_shipped_policy_adapts_on_a_fresh_clone(tmp_path):
+    """Each committed policy file (policies/, SHA256SUMS) holds its checksum, comes from a
+    bake_pork run with the performance teacher that solved unseen layouts, and starts a
+    task_adapt smelt_silver run of its algorithm with a tiny budget: the run's request-0
+    snapshot is the file's parameters, known set and rho, bit for bit."""
+    import hashlib
+
+    import numpy as np
+
+    from ceil_jax import snapshots as SN
+    files = sorted(f for f in os.listdir(SHIPPED) if f.endswith(".npz"))
+    assert "hil_performance.npz" in files, files
+    sums = dict(line.split()[::-1] for line in open(os.path.join(SHIPPED, "SHA256SUMS")))
+    assert sorted(sums) == files
+    for f in files:
+        assert hashlib.sha256(open(os.path.join(SHIPPED, f), "rb").read()).hexdigest() == sums[f], f
+    path = os.path.join(SHIPPED, "hil_performance.npz")
+    arrays, meta = SN.read(path)
+    assert (meta["algo"], meta["teacher"], meta["task"]) == ("hil", "performance", "bake_pork")
+    assert meta["eval_success"] > 0
+    out = str(tmp_path / "adapt")
+    assert run_cli("--algo", "hil", "--setting", "task_adapt", "--task", "smelt_silver", "--init", path,
+                   "--budget", "32", "--eval-every", "32", "--out", out) == 0
+    rows, cfg = check_outputs(out, 32)
+    assert cfg["init_policy"]["file"] == path and cfg["init_policy"]["eval_success"] == meta["eval_success"]
+    first, = [e for e in SN.entries(out) if e["requests"] == 0]
+    with np.load(os.path.join(out, "checkpoints", "evals", first["file"])) as snap:
+        assert sorted(snap) == sorted(arrays)
+        for k in arrays:
+            np.testing.assert_array_equal(snap[k], arrays[k], err_msg=k)
+
+
 def test_a_run_written_before_a_field_existed_resumes_with_the_value_it_ran_with():
     """config.json of runs from before SPEC 7b has no rho_rule or level_rule: they ran with the
     rules now called 'pops' and 'depth', so only those arguments resume them."""
