@@ -40,6 +40,8 @@ def test_the_table_of_a_run_is_its_rows_computed_by_hand(tmp_path, capsys):
     assert [r["seed"] for r in table] == [0, 1]
     s0, s1 = table
     assert (s0["requests"], s0["final_success"], s0["best_success"]) == (2000, 0.6, 0.6)
+    # the first point is at request 0 only for seed 0 (seed s's rows sit at 1,000 i + s)
+    assert s0["start_success"] == 0.0 and math.isnan(s1["start_success"])
     assert (s0["requests_to_50"], s0["requests_to_70"]) == (2000, None)
     assert (s1["requests"], s1["final_success"], s1["best_success"]) == (2001, 0.4, 0.7)
     assert (s1["requests_to_50"], s1["requests_to_70"]) == (1001, 1001)
@@ -51,8 +53,10 @@ def test_the_table_of_a_run_is_its_rows_computed_by_hand(tmp_path, capsys):
     # rho of the tasks of the main task's tree only (get_iron is known, not in the tree)
     assert s0["rho_bake_pork"] == 0.5 and s0["rho_get_wood"] == 0.9 and "rho_get_iron" not in s0
     text = TB.markdown([PL.load(folder)])
-    assert "| ceil | 0 | 2,000 | 0.60 | 0.60 | 2,000 | never |" in text
-    assert "| ceil | mean | 2,000 | 0.50 | 0.65 |" in text  # mean of 2,000 and 2,001 rounds to 2,000
+    assert "| ceil | scratch bake_pork | 0 | 2,000 | 0.00 | 0.60 | 0.60 | 2,000 | never |" in text
+    assert "| ceil | scratch bake_pork | 1 | 2,001 | - | 0.40 | 0.70 | 1,001 | 1,001 |" in text
+    # mean of 2,000 and 2,001 rounds to 2,000; seed 1 has no request-0 point, so no mean start
+    assert "| ceil | scratch bake_pork | mean | 2,000 | - | 0.50 | 0.65 |" in text
     main = _script("run_table").main
     assert main([folder]) == 0 and capsys.readouterr().out == text
     assert main([str(tmp_path / "missing")]) == 2 and "not a complete run folder" in capsys.readouterr().err
