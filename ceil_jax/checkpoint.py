@@ -138,8 +138,9 @@ def read_meta(directory: str, step: int | None = None) -> dict:
         return json.loads(json.dumps(mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]))
 
 
-def restore(directory: str, run, step: int | None = None):
-    """Load a checkpoint into ``run`` (built with the same config and lanes); returns ``run``.
+def restore(directory: str, run, step: int | None = None, other_budget: bool = False):
+    """Load a checkpoint into ``run`` (built with the same config and lanes; ``other_budget``: the
+    same but for ``budget``, to extend a finished run); returns ``run``.
 
     Raises FileNotFoundError when there is none and ValueError when it does not fit the run."""
     with _manager(directory, read_only=True) as mngr:
@@ -168,7 +169,10 @@ def restore(directory: str, run, step: int | None = None):
     if "digest" in meta and meta["digest"] != _digest(out["state"], meta):
         raise ValueError(f"checkpoint {step} in {directory} does not match the digest saved with it "
                          "(edited or corrupt files)")
-    if config_differences(meta["config"], run.config):
+    differ = config_differences(meta["config"], run.config)
+    if other_budget:
+        differ.pop("budget", None)
+    if differ:
         raise ValueError(f"checkpoint {step} in {directory} was written by another configuration")
     run.learner = run.trainer.place(out["state"])
     run.counters = run.counters | _unjson(meta["counters"])  # counters added since keep their fresh start

@@ -88,6 +88,16 @@ class Run:
     def finished(self) -> bool:
         return all(self.counters["done"])
 
+    def reopen(self):
+        """After a finished run was restored into this one, built with a larger budget: every
+        lane below the budget is active again and is next evaluated at the next multiple of
+        eval_every past its requests (``experiments/run.py --extend``)."""
+        req, every = self.requests(), self.config.eval_every
+        for lane in range(self.lanes):
+            if req[lane] < self.config.budget:
+                self.counters["done"][lane] = False
+                self.counters["next_eval"][lane] = (int(req[lane]) // every + 1) * every
+
     def frl_eps(self) -> jax.Array:
         c = self.config
         frac = np.clip(self.requests() / (c.frl_eps_fraction * c.budget), 0.0, 1.0)

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import os
 import platform
+import shutil
 import sys
 import time
 from importlib import metadata
@@ -152,6 +153,10 @@ def parser() -> argparse.ArgumentParser:
                     help="requests per seed between resumable checkpoints (default: 5 x --eval-every)")
     ap.add_argument("--out", default=None, help="run folder (default: runs/<setting>-<algo>-<teacher>)")
     ap.add_argument("--resume", action="store_true", help="continue the interrupted run in --out")
+    ap.add_argument("--extend", default=None, metavar="RUN_FOLDER",
+                    help="continue a finished scratch run folder to a larger --budget in a new --out, with its "
+                         "arguments otherwise (its metrics, snapshots and final state are carried over; the "
+                         "folder itself is left as it is)")
     ap.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
     ap.add_argument("--first-seed", type=int, default=0,
                     help="the index of this run's first seed in --key's stream: seeds N .. N + --seeds - 1, "
@@ -270,6 +275,8 @@ def build(args) -> tuple[Config, Values, dict]:
         raise RunError(f"--setting {setting} needs --init, a bake_pork run folder to adapt from")
     if setting == "scratch" and args.init:
         raise RunError("--init is only for the adaptation settings (env_adapt, task_adapt)")
+    if args.extend is not None and setting != "scratch":
+        raise RunError("--extend continues a finished scratch run; an adaptation run cannot be extended")
     if args.init_success is not None and not 0.0 < args.init_success <= 1.0:
         raise RunError(f"--init-success must lie in (0, 1] (the unseen success to match), got {args.init_success}")
     if not args.init and (args.init_success is not None or args.init_lane is not None or args.init_unchecked):
@@ -340,9 +347,50 @@ def build(args) -> tuple[Config, Values, dict]:
         raise RunError("--checkpoint-every must be positive")
     out = args.out or os.path.join("runs", f"{setting}-{args.algo}-{teacher}")
     return config, values, {"setting": setting, "out": out, "checkpoint_every": ckpt_every, "key": args.key,
-                            "first_seed": args.first_seed,
+                            "first_seed": args.first_seed, "extend": args.extend,
                             "init": args.init, "init_success": args.init_success, "init_lane": args.init_lane,
                             "init_unchecked": args.init_unchecked, "sweep": sweep}
+
+
+def extension(src: str, config: Config, values: Values, opts: dict) -> dict:
+    """What ``--extend SRC`` continues: {'folder', 'budget'} of a finished scratch run folder whose
+    arguments are this run's but for a smaller budget; RunError otherwise (before anything is
+    built).  Only a schedule that does not depend on the budget can be extended: beta constant
+    (``beta_decay`` is a fraction of the budget), frl's epsilon constant."""
+    if not os.path.exists(os.path.join(src, "config.json")):
+        raise RunError(f"--extend: {src!r} holds no run (no config.json)")
+    if not os.path.exists(os.path.join(src, "summary.json")):
+        raise RunError(f"--extend: the run in {src!r} has not finished (no summary.json); finish it with --resume")
+    try:
+        with open(os.path.join(src, "config.json")) as f:
+            saved = json.load(f)
+        old = saved["config"]["budget"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise RunError(f"--extend: {src!r}: config.json is unreadable ({type(e).__name__}: {e})") from None
+    diff = CK.config_differences(saved["config"], config)
+    diff.pop("budget", None)
+    now = values_dict(values)
+    diff |= {k: (v, now.get(k)) for k, v in (saved.get("values") or {}).items() if v != now.get(k)}
+    for k, default in (("setting", "scratch"), ("sweep", None), ("key", 0), ("first_seed", 0)):
+        if saved.get(k, default) != opts[k]:
+            diff[k] = (saved.get(k, default), opts[k])
+    if diff:
+        said = "; ".join(f"{k} {a!r} there, {b!r} here" for k, (a, b) in list(diff.items())[:4])
+        raise RunError(f"--extend: the arguments differ from the run in {src!r} ({said}); give its arguments "
+                       "(see its config.json) with a larger --budget")
+    if not isinstance(old, int) or config.budget <= old:
+        raise RunError(f"--extend: --budget {config.budget:,} must exceed the budget of the run in {src!r} "
+                       f"({old:,} requests)")
+    if config.beta_end != config.beta:
+        raise RunError(f"--extend: beta decays from {config.beta} to {config.beta_end} over a fraction of the "
+                       "budget, so a larger budget changes the schedule the run already followed; only a "
+                       "constant beta can be extended")
+    if config.algo == "frl" and config.frl_eps_end != config.frl_eps_start:
+        raise RunError("--extend: frl's epsilon decays over a fraction of the budget, so a larger budget changes "
+                       "the schedule the run already followed; frl cannot be extended")
+    if os.path.abspath(src) == os.path.abspath(opts["out"]):
+        raise RunError("--extend: --out must be a new folder (the extended run is left as it is)")
+    return {"folder": src, "budget": old}
 
 
 def versions() -> dict:
@@ -463,7 +511,7 @@ def _main(args) -> int:
         diff = CK.config_differences(saved["config"], config)
         now = values_dict(values)  # the values a saved run names (a field it predates is not compared)
         diff |= {k: (v, now.get(k)) for k, v in (saved.get("values") or {}).items() if v != now.get(k)}
-        for k, default in (("sweep", None), ("key", 0), ("first_seed", 0)):  # (a run from before a field: its default)
+        for k, default in (("sweep", None), ("key", 0), ("first_seed", 0), ("extend", None)):  # (a run from before a field: its default)
             if saved.get(k, default) != opts[k]:
                 diff[k] = (saved.get(k, default), opts[k])
         if diff:
@@ -480,6 +528,9 @@ def _main(args) -> int:
     if not os.path.isdir(first):
         raise RunError(f"--out {out!r}: {first!r} is a file, not a folder")
     DV.barrier("ceil_jax: --out checked")  # (several processes: each has checked --out before process 0 writes)
+    extend = None
+    if opts["extend"] and not args.resume:  # before building (compiling) anything
+        extend = extension(opts["extend"], config, values, opts)
     init_path = init_info = None
     if opts["init"] and not args.resume:  # before building (compiling) anything
         try:
@@ -506,6 +557,15 @@ def _main(args) -> int:
         at = run.requests().tolist()  # (several processes: a gather, so every process makes it)
         if DV.writes():
             print(f"resumed {out} at requests {at}", file=sys.stderr)
+    elif extend:
+        try:
+            CK.restore(os.path.join(opts["extend"], "checkpoints", "state"), run, other_budget=True)
+        except (ValueError, FileNotFoundError) as e:
+            raise RunError(f"--extend: {e}") from None
+        if run.requests().tolist() != [extend["budget"]] * run.lanes:
+            raise RunError(f"--extend: the last checkpoint of {opts['extend']!r} is at requests "
+                           f"{run.requests().tolist()}, not at its budget {extend['budget']:,}")
+        run.reopen()
     else:
         if init_path:
             try:
@@ -521,7 +581,13 @@ def _main(args) -> int:
                        "checkpoint_every": opts["checkpoint_every"],
                        "init": opts["init"], "init_success": opts["init_success"], "init_lane": opts["init_lane"],
                        "init_unchecked": opts["init_unchecked"], "init_policy": init_info,
+                       "extend": opts["extend"], "extended_from": extend,
                        "versions": versions(), "argv": sys.argv}, f, indent=2)
+    if extend:  # the source's policy snapshots, and a checkpoint to --resume from at once
+        if DV.writes():
+            shutil.copytree(os.path.join(opts["extend"], SN.FOLDER), os.path.join(out, SN.FOLDER))
+            write_metrics(out, run.rows, sweep, config.seeds, opts["first_seed"])
+        CK.save(ckdir, run)
     t0 = time.perf_counter()
     setup_s = t0 - t_start
     before = {k: run.counters.get(k, 0.0) for k in ("compile_s", "wall_s", "eval_s")}

@@ -74,7 +74,7 @@ def _flag_values():
             out[flag] = None
         elif action.choices:
             out[flag] = st.sampled_from(list(action.choices) * 3 + ["", "none", "CEIL"])
-        elif flag in ("--out", "--init"):
+        elif flag in ("--out", "--init", "--extend"):
             out[flag] = st.sampled_from(_FOLDERS)
         elif flag == "--batch-shares":
             out[flag] = _SHARES_TEXT
@@ -153,10 +153,11 @@ _calls = itertools.count()
 def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(argv, cli_folders):
     """A run that would start (Run is never built here) is fine; so is exit status 2 with one
     line on stderr ("error: ...", or argparse's usage and error); nothing else, and no file under
-    the folders changes, whatever --out and --init name."""
+    the folders changes, whatever --out, --init and --extend name."""
     paths = _paths(cli_folders, next(_calls))
     argv = ["--out", "fresh"] + argv  # a later --out wins; none falls back to runs/ in the working folder
-    argv = [str(paths[a]) if prev in ("--out", "--init") and a in paths else a for prev, a in zip([None] + argv, argv)]
+    argv = [str(paths[a]) if prev in ("--out", "--init", "--extend") and a in paths else a
+            for prev, a in zip([None] + argv, argv)]
     before = snapshot_files(str(cli_folders))
     cli_outcome(argv)
     assert snapshot_files(str(cli_folders)) == before  # nothing written, nothing created
@@ -165,7 +166,8 @@ def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(a
 
 KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"],
                  ["--seeds", "4323197031"], ["--seeds", "1024", "--sweep", "lr=0.001,0.002"],
-                 ["--first-seed", "-1"], ["--first-seed", str(2 ** 31 - 1), "--seeds", "2"]]
+                 ["--first-seed", "-1"], ["--first-seed", str(2 ** 31 - 1), "--seeds", "2"],
+                 ["--extend", "existing_run", "--budget", "600000"], ["--extend", "file"]]
 
 
 # Found by the fuzz or next to it (fixed in experiment.py for issue #11): a --key outside 64 bits

@@ -70,6 +70,37 @@ def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys)
     assert snapshot_files(pretrained) == before
 
 
+def test_extend_refuses_what_it_cannot_continue_exactly(pretrained, tmp_path, capsys):
+    """--extend needs a finished scratch run of the same arguments, a larger budget and a schedule
+    that does not depend on the budget; each refusal is one line, before anything is built."""
+    from cli_helpers import TINY, write_run_folder
+    before = snapshot_files(pretrained)
+    same = ["--algo", "ceil", "--eval-every", "48"]
+    decay = write_run_folder(tmp_path / "decay", [*same, "--budget", "96", "--beta-end", "0", "--beta-decay", "0.5", *TINY], [])
+    frl = write_run_folder(tmp_path / "frl", ["--algo", "frl", "--eval-every", "48", "--budget", "96", *TINY], [])
+    for folder in (decay, frl):
+        open(os.path.join(folder, "summary.json"), "w").write("{}")
+    unfinished = write_run_folder(tmp_path / "unfinished", [*same, "--budget", "96", *TINY], [])
+    cases = [([*same, "--budget", "96", "--extend", pretrained], "must exceed the budget of the run"),
+             ([*same, "--budget", "64", "--extend", pretrained], "must exceed the budget of the run"),
+             ([*same, "--budget", "160", "--lr", "0.0003", "--extend", pretrained], "the arguments differ"),
+             (["--algo", "hil", "--eval-every", "48", "--budget", "160", "--extend", pretrained], "algo 'ceil' there"),
+             ([*same, "--budget", "160", "--key", "3", "--extend", pretrained], "key 0 there, 3 here"),
+             ([*same, "--budget", "160", "--beta-end", "0", "--beta-decay", "0.5", "--extend", decay],
+              "only a constant beta can be extended"),
+             (["--algo", "frl", "--eval-every", "48", "--budget", "160", "--extend", frl], "frl cannot be extended"),
+             ([*same, "--budget", "160", "--extend", unfinished], "has not finished"),
+             ([*same, "--budget", "160", "--extend", str(tmp_path / "nothing")], "holds no run"),
+             (["--setting", "env_adapt", "--init", pretrained, "--extend", pretrained], "cannot be extended")]
+    for n, (argv, words) in enumerate(cases):
+        out = str(tmp_path / f"out{n}")
+        assert run_cli(*argv, "--out", out) == 2, argv
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1, (argv, err)
+        assert not os.path.exists(out)
+    assert snapshot_files(pretrained) == before
+
+
 def _state_files(folder):
     """The files of the Learner item of every checkpoint of a run folder (<step>/state/..., not the
     JSON meta item), largest first."""

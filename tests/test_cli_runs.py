@@ -14,7 +14,7 @@ from ceil_jax import plotting as PL
 from ceil_jax import tables as TB
 from ceil_jax import experiment as EX
 from ceil_jax import driver as DR
-from cli_helpers import TINY, check_outputs, run_cli
+from cli_helpers import TINY, check_outputs, run_cli, snapshot_files
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -229,6 +229,52 @@ def test_first_seed_trains_that_seed_of_the_key_and_numbers_it(pretrained, tmp_p
         argv = [a for a in args if a not in ("--first-seed", "1")] + (["--first-seed", "1"] if "--key" in other else [])
         assert run_cli(*argv, *other, "--resume", "--out", out) == 2
         assert said in capsys.readouterr().err
+
+
+def test_extend_continues_a_finished_run_to_a_larger_budget_in_a_new_folder(pretrained, tmp_path, capsys):
+    """``--extend`` (the 2M level runs from the 600K ones): the new folder starts from the
+    finished run's final checkpoint, state for state; keeps its rows and snapshots; evaluates on
+    past the next multiples of --eval-every; ends at the new budget exactly; the source is
+    untouched."""
+    import jax
+    import numpy as np
+
+    from ceil_jax import snapshots as SN
+    before = snapshot_files(pretrained)
+    out = str(tmp_path / "extended")
+    args = ["--algo", "ceil", "--eval-every", "48", "--budget", "160"]
+    assert run_cli(*args, "--extend", pretrained, "--out", out) == 0
+    assert snapshot_files(pretrained) == before
+    rows, cfg = check_outputs(out, 160)
+    assert cfg["extended_from"] == {"folder": pretrained, "budget": 96} and cfg["extend"] == pretrained
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
+    old = list(csv.DictReader(open(os.path.join(pretrained, "metrics.csv"))))
+    assert strip(rows[:len(old)]) == strip(old)  # the source's rows, as they were
+    # evaluations fall at the first chunk boundary past each multiple of 48 (a chunk is up to 4
+    # worlds x 8 micro-steps = 32 requests): the one due at 144 is the chunk that ends at 160
+    assert [int(r["requests"]) for r in old] == [0, 64, 96]
+    assert [int(r["requests"]) for r in rows] == [0, 64, 96, 160]
+    assert int(rows[-1]["micro_steps"]) > int(rows[2]["micro_steps"]) > 0  # (no updates: the tiny replay never fills)
+    assert SN.entries(out)[:3] == SN.entries(pretrained)  # its snapshots carried over, then the new one
+    assert [e["requests"] for e in SN.entries(out)] == [0, 64, 96, 160]
+    # the extension's first checkpoint (at 96) is the source's last one, every array of the state
+    ckdir = os.path.join(out, "checkpoints", "state")
+    assert CK.steps(ckdir)[0] == 96
+    config = EX.build(EX.parser().parse_args([*args, *TINY]))[0]
+    key = jax.random.PRNGKey(0)
+    src = CK.restore(os.path.join(pretrained, "checkpoints", "state"), DR.Run(config, key), other_budget=True)
+    ext = CK.restore(ckdir, DR.Run(config, key), step=96)
+    a, b = jax.tree.leaves(src.learner), jax.tree.leaves(ext.learner)
+    assert len(a) == len(b) > 30
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert src.rows == ext.rows and src.counters["done"] == [True]
+    # resumed with its arguments it is complete; without --extend they differ
+    capsys.readouterr()
+    assert run_cli(*args, "--extend", pretrained, "--resume", "--out", out) == 2
+    assert "is complete" in capsys.readouterr().err
+    assert run_cli(*args, "--resume", "--out", out) == 2
+    assert "extend" in capsys.readouterr().err
 
 
 SHIPPED = os.path.join(ROOT, "policies")
