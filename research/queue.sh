@@ -45,3 +45,16 @@ done
 for seed in 0 1; do
   run scratch_ceil_beta_decay_s$seed --algo ceil --seeds 1 --first-seed $seed --beta 1 --beta-end 0 --beta-decay 0.5
 done
+# the level claim (SPEC 7, claim 5): one ceil and one ahil seed of the performance teacher to 2M
+# requests, each continued from its finished 600K folder (--extend: ~1.4M requests, ~3 hours
+# alone, resumed across sessions); skipped while the 600K run's checkpoints are not here
+extend() {  # extend NAME SOURCE ARGS...
+  local name=$1 src=$2; shift 2
+  if [ ! -f "runs/$name/summary.json" ] && [ ! -f "research/runs/$name/summary.json" ] && \
+     [ ! -d "runs/$name/checkpoints/state" ] && [ ! -d "$src/checkpoints/state" ]; then
+    echo "$(date -u +%FT%TZ) $name: skipped ($src has no checkpoints here)"; return 0
+  fi
+  run "$name" "$@" --budget 2000000 --extend "$src"
+}
+extend levels_perf_ceil_s0 runs/scratch_perf_ceil_s0 --algo ceil --teacher performance --seeds 1 --first-seed 0
+extend levels_perf_ahil_s0 runs/scratch_perf_ahil_s0 --algo ahil --teacher performance --seeds 1 --first-seed 0
