@@ -244,6 +244,40 @@ def merge_seeds(runs: list[RunData]) -> list[RunData]:
     return list(out.values())
 
 
+def _requests_text(n) -> str:
+    return f"{n / 1e6:g}M" if n >= 1e6 else f"{n / 1e3:g}K" if n >= 1e3 else f"{n:g}"
+
+
+def _join(text: str, extra: list[str]) -> str:
+    """A label with more parts: "ceil" + ["2M budget"] -> "ceil (2M budget)", "ceil (x=1)" ->
+    "ceil (x=1, 2M budget)"."""
+    if not extra:
+        return text
+    if text.endswith(")"):
+        return f"{text[:-1]}, {', '.join(extra)})"
+    return f"{text} ({', '.join(extra)})"
+
+
+def distinct_parts(runs: list[RunData]) -> list[list[str]]:
+    """What to add to each run's label so that no two runs of the list share one: runs of one
+    learner that are different experiments (``_experiment``: e.g. a 600K run and its
+    ``--extend`` to 2M) are told apart by their budget, then by their evaluation schedule, then
+    by their key, each added only where labels still collide and it tells them apart."""
+    parts = [[] for _ in runs]
+    for part in (lambda c, r: f"{_requests_text(c['budget'])} budget",
+                 lambda c, r: f"eval every {c['eval_every']:,} on {c['eval_layouts']}",
+                 lambda c, r: f"key {r.config.get('key', 0)}"):
+        same = defaultdict(list)
+        for i, (r, p) in enumerate(zip(runs, parts)):
+            same[_join(r.label, p)].append(i)
+        for group in same.values():
+            texts = [part(runs[i].config["config"], runs[i]) for i in group]
+            if len(set(texts)) > 1:  # added only where it tells the colliding runs apart
+                for i, t in zip(group, texts):
+                    parts[i].append(t)
+    return parts
+
+
 def comparison_figures(folders: list[str], out: str) -> list[str]:
     """success_<setting>_<task>_<teacher>.png and levels_<...>.png for each group of the run
     folders (``groups``; the seeds of one experiment in several folders drawn as one run,
@@ -255,6 +289,8 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
     written = []
     for (setting, task, teacher), rs in groups(runs).items():
         rs = sorted(rs, key=lambda r: (r.config["config"]["algo"], r.label))
+        parts = distinct_parts(rs)
+        rs = [r._replace(label=_join(r.label, p)) for r, p in zip(rs, parts)]
         tag = f"{setting}_{task}_{teacher}"
         fig, ax = plt.subplots(figsize=(7.5, 4.5))
         _success_axes(ax, rs, seeds_thin=False)
@@ -269,8 +305,8 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
             continue
         fig, axes = plt.subplots(1, len(talkers), figsize=(3.3 * len(talkers), 3.4), squeeze=False)
         drawn = [_levels_axes(ax, r) for ax, r in zip(axes[0], talkers)]
-        for ax, r in zip(axes[0], talkers):
-            ax.set_title(label(r.config, levels=True), fontsize=7)
+        for ax, (r, p) in zip(axes[0], [(r, p) for r, p in zip(rs, parts) if r.config["config"]["algo"] != "frl"]):
+            ax.set_title(_join(label(r.config, levels=True), p), fontsize=7)
         axes[0][0].set_ylabel("fraction of utterances")
         if drawn[-1]:
             axes[0][-1].legend(loc="upper right", fontsize=7)

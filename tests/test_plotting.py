@@ -94,3 +94,21 @@ def test_the_seeds_of_one_experiment_in_separate_folders_are_one_run(tmp_path):
         PL.merge_seeds([a, b, again])
     written = PL.comparison_figures([a.folder, b.folder], str(tmp_path / "figs"))
     assert len(written) == 2 and all(os.path.getsize(p) > 1000 for p in written)
+
+
+def test_runs_of_one_learner_that_are_different_experiments_get_distinct_labels(tmp_path):
+    """A 600K run and its extension to 2M (one label, two experiments) are told apart by budget
+    in the legend; another eval schedule by that; the same label with nothing else differing
+    (a key) by the key; a label no other run has stays as it is."""
+    runs = [PL.load(_folder(tmp_path / n, argv, _rows(1, 2))) for n, argv in [
+        ("short", ["--algo", "ceil", "--budget", "600000"]),
+        ("long", ["--algo", "ceil", "--budget", "2000000"]),
+        ("odd", ["--algo", "ceil", "--budget", "2000000", "--eval-every", "50000", "--cost-wrong", "0.1"]),
+        ("odd_k", ["--algo", "ceil", "--budget", "2000000", "--eval-every", "50000", "--cost-wrong", "0.1"]),
+        ("hil", ["--algo", "hil", "--budget", "600000"])]]
+    runs[3].config["key"] = 3  # (config.json's key, which write_run_folder leaves out: 0)
+    labels = [PL._join(r.label, p) for r, p in zip(runs, PL.distinct_parts(runs))]
+    assert labels == ["ceil (600K budget)", "ceil (2M budget)", "ceil (cost_wrong=0.1, key 0)",
+                      "ceil (cost_wrong=0.1, key 3)", "hil"]
+    written = PL.comparison_figures([r.folder for r in runs[:2]], str(tmp_path / "figs"))
+    assert len(written) == 2
