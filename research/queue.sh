@@ -23,14 +23,19 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
 # fil and frl do not depend on the teacher: 1 seed each to 600K (frl below), each fits in one
 # session (a checkout that is not kept between sessions loses the checkpoints under runs/)
 run scratch_fil --algo fil --seeds 1
-# learn-from-scratch with the pragmatic teachers (2 seeds x 600K each); hil first (~90 minutes
-# for 2 seeds alone, so it fits in a session)
+# learn-from-scratch with the pragmatic teachers (2 seeds x 600K each); hil first
 run scratch_perf_hil --algo hil --teacher performance --seeds 2
 run scratch_frl --algo frl --seeds 1
-run scratch_lang_hil --algo hil --teacher language --seeds 2
-run scratch_hil_beta_decay --algo hil --seeds 2 --beta 1 --beta-end 0 --beta-decay 0.5
-# ceil and ahil take 3-4 hours for 2 seeds, more than a session: one seed per run folder
-# (--first-seed), each ~1.5-2 hours alone, drawn as one experiment by experiments/plot.py
+# from here one seed per run folder (--first-seed), drawn as one experiment by experiments/plot.py:
+# on the 2 cores one lane runs as many requests/s as several together (docs/performance.md: 177/s
+# in all for 1 lane and for 4; fil 1 seed 210/s, hil 2 seeds 197/s in all), and a folder of one
+# seed finishes inside a session (hil ~50 minutes, ceil and ahil ~1.5-2 hours alone)
+for seed in 0 1; do
+  run scratch_lang_hil_s$seed --algo hil --teacher language --seeds 1 --first-seed $seed
+done
+for seed in 0 1; do
+  run scratch_hil_beta_decay_s$seed --algo hil --seeds 1 --first-seed $seed --beta 1 --beta-end 0 --beta-decay 0.5
+done
 for seed in 0 1; do
   run scratch_perf_ceil_s$seed --algo ceil --teacher performance --seeds 1 --first-seed $seed
 done
