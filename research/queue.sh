@@ -33,20 +33,31 @@ run scratch_frl --algo frl --seeds 1
 for seed in 0 1; do
   run scratch_lang_hil_s$seed --algo hil --teacher language --seeds 1 --first-seed $seed
 done
-for seed in 0 1; do
-  run scratch_hil_beta_decay_s$seed --algo hil --seeds 1 --first-seed $seed --beta 1 --beta-end 0 --beta-decay 0.5
+# hil's half of the controlled experiment of docs/reproduction.md (claim 2b): beta 1 -> 0 over
+# half the budget; seed 0 first, seed 1 after the adaptation below
+run scratch_hil_beta_decay_s0 --algo hil --seeds 1 --first-seed 0 --beta 1 --beta-end 0 --beta-decay 0.5
+# seed 0 of ceil and ahil with the performance teacher first: their policies unlock the
+# adaptation table (claim 4, ~1 hour for all six folders), the rest of the seeds come after
+run scratch_perf_ceil_s0 --algo ceil --teacher performance --seeds 1 --first-seed 0
+run scratch_perf_ahil_s0 --algo ahil --teacher performance --seeds 1 --first-seed 0
+# ship each policy once (from the folders finished so far; never overwritten here, so every
+# adaptation run of one algorithm starts from the same file), then adapt from it
+for algo in ceil ahil; do
+  if [ ! -f policies/${algo}_performance.npz ] && [ -f runs/scratch_perf_${algo}_s0/summary.json ]; then
+    echo "$(date -u +%FT%TZ) ship $algo"
+    "$PY" research/ship_policies.py --success 0.5 --algos $algo
+  fi
 done
-for seed in 0 1; do
-  run scratch_perf_ceil_s$seed --algo ceil --teacher performance --seeds 1 --first-seed $seed
+for algo in ceil ahil; do
+  [ -f policies/${algo}_performance.npz ] && bash research/adaptation.sh $algo
 done
-for seed in 0 1; do
-  run scratch_perf_ahil_s$seed --algo ahil --teacher performance --seeds 1 --first-seed $seed
-done
+run scratch_hil_beta_decay_s1 --algo hil --seeds 1 --first-seed 1 --beta 1 --beta-end 0 --beta-decay 0.5
+run scratch_perf_ceil_s1 --algo ceil --teacher performance --seeds 1 --first-seed 1
+run scratch_perf_ahil_s1 --algo ahil --teacher performance --seeds 1 --first-seed 1
 for seed in 0 1; do
   run scratch_lang_ceil_s$seed --algo ceil --teacher language --seeds 1 --first-seed $seed
 done
-# the controlled experiment of docs/reproduction.md (claim 2b), beta 1 -> 0 over half the budget:
-# hil's above, ceil's here
+# ceil's half of the controlled experiment (claim 2b)
 for seed in 0 1; do
   run scratch_ceil_beta_decay_s$seed --algo ceil --seeds 1 --first-seed $seed --beta 1 --beta-end 0 --beta-decay 0.5
 done
