@@ -13,7 +13,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughput", "train_throughput",
                                           "learning_throughput", "update_throughput")]
 RESEARCH = ["research.learning_curve", "research.navigation_probe"] + [
-    f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown")]
+    f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS + RESEARCH)
@@ -30,6 +30,35 @@ def test_each_script_imports_and_answers_help(name, monkeypatch, capsys):
 def test_eval_trace_is_importable_from_the_probes_package(monkeypatch):
     monkeypatch.syspath_prepend(ROOT)
     assert callable(importlib.import_module("research.probes.eval_trace").trace_greedy)
+
+
+def _fake_run(folder, algo):
+    from ceil_jax import Config
+    os.makedirs(os.path.join(folder, "checkpoints", "evals"))
+    with open(os.path.join(folder, "config.json"), "w") as f:
+        json.dump({"config": Config(algo=algo).as_dict()}, f)
+    with open(os.path.join(folder, "checkpoints", "evals", "index.jsonl"), "w") as f:
+        for r in (0, 30720):
+            f.write(json.dumps({"file": f"r{r:012d}_lane0.npz", "lane": 0, "requests": r, "eval_success": 0.0}) + "\n")
+
+
+def test_eval_trace_refuses_a_snapshot_the_run_does_not_have_and_a_flat_learner(monkeypatch, tmp_path, capsys):
+    """Before anything is traced: a request count with no snapshot is named beside the ones the run
+    has; a flat learner's run is refused (the trace reads the intention stack)."""
+    monkeypatch.syspath_prepend(ROOT)
+    trace = importlib.import_module("research.probes.eval_trace")
+    _fake_run(str(tmp_path / "hil"), "hil")
+    out = str(tmp_path / "trace.jsonl")
+    assert trace.main([str(tmp_path / "hil"), "30720", "60000", "--out", out]) == 2
+    assert "has no snapshot at [60000]; it has [0, 30720]" in capsys.readouterr().err
+    assert trace.main([str(tmp_path / "hil"), "0", "--lane", "1", "--out", out]) == 2
+    assert "lane 1 has no snapshot at [0]; it has []" in capsys.readouterr().err
+    _fake_run(str(tmp_path / "fil"), "fil")
+    assert trace.main([str(tmp_path / "fil"), "0", "--out", out]) == 2
+    assert "hierarchical learners (ceil, ahil, hil), " in capsys.readouterr().err
+    assert trace.main([str(tmp_path / "nothing"), "0", "--out", out]) == 2
+    assert "error: " in capsys.readouterr().err
+    assert not os.path.exists(out)
 
 
 def test_every_committed_measurement_line_names_its_run():

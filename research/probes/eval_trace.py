@@ -1,36 +1,51 @@
 """Where test-time evaluation fails: runs the greedy test-time evaluation (SPEC 4: [do] at the
 root, the learner's own decisions, no exploration) of a Q-network on unseen layouts, asks the
 oracle at every decision what the top-down teacher would have accepted, and summarises how the
-episodes went.  Imported by ``--trace`` of ``learning_curve.py``, ``expert_cloning.py`` and ``margin_probe.py``; returns one dict (a JSON line)."""
+episodes went.  Imported by ``--trace`` of ``learning_curve.py``, ``expert_cloning.py`` and ``margin_probe.py``; returns one dict (a JSON line).
+
+Run alone, it traces the evaluated snapshots of a run folder (``checkpoints/evals``, written by
+``experiments/run.py``) at the named request counts, one JSON line each, appended to --out:
+
+    python research/probes/eval_trace.py runs/scratch_hil_beta_decay_s0 210944 390144 --layouts 50
+"""
 from __future__ import annotations
 
+import argparse
 import collections
+import json
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ceil_jax import Config
-from ceil_jax import conversation as CV
-from ceil_jax import evaluation as EV
-from ceil_jax import network as N
-from ceil_jax import protocol as P
-from ceil_jax import tasks as T
-from ceil_jax import teachers as TE
-from ceil_jax import trees
-from ceil_jax import world as W
-from ceil_jax.config import Values
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
+
+from ceil_jax import Config  # noqa: E402
+from ceil_jax import conversation as CV  # noqa: E402
+from ceil_jax import evaluation as EV  # noqa: E402
+from ceil_jax import network as N  # noqa: E402
+from ceil_jax import protocol as P  # noqa: E402
+from ceil_jax import snapshots as SN  # noqa: E402
+from ceil_jax import tasks as T  # noqa: E402
+from ceil_jax import teachers as TE  # noqa: E402
+from ceil_jax import trees  # noqa: E402
+from ceil_jax import world as W  # noqa: E402
+from ceil_jax.config import Values  # noqa: E402
 
 _REVERSE = {P.PRIM0 + 0: P.PRIM0 + 1, P.PRIM0 + 1: P.PRIM0 + 0, P.PRIM0 + 2: P.PRIM0 + 3, P.PRIM0 + 3: P.PRIM0 + 2}
 
 
-def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: int | None = None) -> dict:
+def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: int | None = None, known=None) -> dict:
     """Greedy evaluation of ``params`` (hierarchical learners, no gate) on the first ``n_layouts``
     evaluation layouts.  Returns success rate, the share of decisions the teacher would accept,
     the share of episodes that ran into the primitive cap, the share of moves that undo the
     previous move, the share of the decisions taken with the main task on top that are primitives
     (a flat walk under the main task instead of a push of its subtasks), and the most frequent
-    wrong (intention, decision) pairs."""
+    wrong (intention, decision) pairs.  ``known``: the learner's known set ([N_TASKS] bool; default
+    the configuration's initial one).
+    """
     proto = P.make(config)
     net = N.for_config(config)
     n = n_layouts
@@ -38,7 +53,7 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
     worlds = jax.vmap(W.reset, in_axes=(0, None, None))(keys, config.task_id, config.layout_params)
     conv = jax.vmap(proto.new_conversation)(worlds)
     conv = conv.replace(executing=jnp.ones(n, bool), exec_depth=jnp.ones(n, jnp.int32))
-    known = proto.init(jax.random.PRNGKey(0)).known
+    known = proto.init(jax.random.PRNGKey(0)).known if known is None else jnp.asarray(known, bool)  # the learner's known set
     values = Values.make()
 
     @jax.jit
@@ -85,3 +100,55 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
             "moves_undoing_previous_move": round(reversals / max(moves, 1), 4),
             "root_decisions": at_root, "root_primitive_share": round(root_primitives / max(at_root, 1), 4),
             "top_wrong": [[i, d, c] for (i, d), c in wrong.most_common(8)]}
+
+
+def snapshot(run: str, entry: dict, config: Config):
+    """(Q-network parameters, known set) of one snapshot entry of ``run`` (``snapshots.entries``)."""
+    arrays, _ = SN.read(os.path.join(run, SN.FOLDER, entry["file"]))
+    tmpl = N.init_params(jax.random.PRNGKey(0), N.for_config(config))
+    flat, treedef = jax.tree_util.tree_flatten_with_path(tmpl)
+    params = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(arrays["params/" + jax.tree_util.keystr(p)]) for p, _ in flat])
+    return params, arrays["known"]
+
+
+def trace(run: str, entry: dict, config: Config, n_layouts: int) -> dict:
+    params, known = snapshot(run, entry, config)
+    return trace_greedy(params, config, n_layouts=n_layouts, known=known)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="Trace the greedy evaluation of a run folder's evaluated snapshots.")
+    ap.add_argument("run", help="a run folder of experiments/run.py (config.json, checkpoints/evals)")
+    ap.add_argument("requests", nargs="+", type=int, help="request counts of its snapshots (see checkpoints/evals/index.jsonl)")
+    ap.add_argument("--lane", type=int, default=0)
+    ap.add_argument("--layouts", type=int, default=100, help="the first N evaluation layouts (default 100)")
+    ap.add_argument("--out", default="research/results/probes/eval_trace.jsonl", help="JSONL file appended to")
+    args = ap.parse_args(argv)
+    try:
+        with open(os.path.join(args.run, "config.json")) as f:
+            config = Config(**json.load(f)["config"])
+        es = {(e["lane"], e["requests"]): e for e in SN.entries(args.run)}
+    except (OSError, ValueError, KeyError, TypeError, SN.SnapshotError) as e:
+        print(f"error: {args.run}: {e}", file=sys.stderr)
+        return 2
+    missing = [r for r in args.requests if (args.lane, r) not in es]
+    if missing:
+        have = sorted(r for (lane, r) in es if lane == args.lane)
+        print(f"error: {args.run} lane {args.lane} has no snapshot at {missing}; it has {have}", file=sys.stderr)
+        return 2
+    if config.algo not in ("ceil", "ahil", "hil"):
+        print(f"error: the trace is for the hierarchical learners (ceil, ahil, hil), {args.run} is {config.algo}", file=sys.stderr)
+        return 2
+    for r in args.requests:
+        e = es[(args.lane, r)]
+        line = {"run": os.path.basename(os.path.normpath(args.run)), "probe": "eval_trace", "lane": args.lane, "requests": r,
+                "eval_success": e["eval_success"], "layouts": args.layouts,
+                **trace(args.run, e, config, args.layouts)}
+        print(json.dumps(line), flush=True)
+        with open(args.out, "a") as f:
+            f.write(json.dumps(line) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
