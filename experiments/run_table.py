@@ -1,6 +1,6 @@
 """What each run reached, per seed, as markdown tables (read from the run folders' metrics.csv):
 
-    python experiments/run_table.py research/runs/scratch_perf_ceil research/runs/bake_pork_hil
+    python experiments/run_table.py research/runs/scratch_perf_ceil_s0 research/runs/scratch_perf_hil
 
 final and best unseen success, requests to 50% and 70%, and at the last evaluation point the
 requests and cost per episode, live accuracy, evaluative share, utterance-level fractions and rho

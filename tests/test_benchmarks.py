@@ -13,7 +13,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughput", "train_throughput",
                                           "learning_throughput", "update_throughput")]
 RESEARCH = ["research.learning_curve", "research.navigation_probe"] + [
-    f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace")]
+    f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS + RESEARCH)
@@ -61,6 +61,19 @@ def test_eval_trace_refuses_a_snapshot_the_run_does_not_have_and_a_flat_learner(
     assert not os.path.exists(out)
 
 
+def test_greedy_loop_refuses_a_snapshot_the_run_does_not_have_and_a_flat_learner(monkeypatch, tmp_path, capsys):
+    monkeypatch.syspath_prepend(ROOT)
+    loop = importlib.import_module("research.probes.greedy_loop")
+    _fake_run(str(tmp_path / "ceil"), "ceil")
+    out = str(tmp_path / "loop.jsonl")
+    assert loop.main([str(tmp_path / "ceil"), "30720", "--compare", "0", "5", "--out", out]) == 2
+    assert "has no snapshot at [5]; it has [0, 30720]" in capsys.readouterr().err
+    _fake_run(str(tmp_path / "frl"), "frl")
+    assert loop.main([str(tmp_path / "frl"), "0", "--out", out]) == 2
+    assert "hierarchical learners (ceil, ahil, hil), " in capsys.readouterr().err
+    assert not os.path.exists(out)
+
+
 def test_every_committed_measurement_line_names_its_run():
     """The probes' and the navigation probe's JSON lines carry the ``run`` that produced them."""
     paths = [os.path.join(ROOT, "research", "results", "navigation_probe.jsonl")] + sorted(
@@ -69,3 +82,28 @@ def test_every_committed_measurement_line_names_its_run():
     for path in paths:
         lines = [json.loads(line) for line in open(path)]
         assert lines and all(isinstance(x.get("run"), str) and x["run"] for x in lines), path
+
+
+def test_greedy_loop_sees_a_decision_that_changes_nothing(monkeypatch):
+    """``_unchanged`` on hand-built worlds (executing bake_pork at the root): PICKUP on an empty
+    cell changes nothing; PICKUP on a tree (the inventory) and a move (the agent) change the state."""
+    monkeypatch.syspath_prepend(ROOT)
+    monkeypatch.syspath_prepend(os.path.join(ROOT, "tests"))
+    import jax
+    import jax.numpy as jnp
+    import hand_built as HB
+    from ceil_jax import Config
+    from ceil_jax import protocol as P
+    from ceil_jax import tasks as T
+    from ceil_jax.config import Values
+    loop = importlib.import_module("research.probes.greedy_loop")
+    proto = P.make(Config(algo="ceil"))
+    worlds = HB.stack([HB.pork_world(), HB.tree_world(), HB.pork_world()])
+    conv = jax.vmap(proto.new_conversation)(worlds)
+    conv = conv.replace(executing=jnp.ones(3, bool), exec_depth=jnp.ones(3, jnp.int32))
+    name = {n: i for i, n in enumerate(P.DECISION_NAMES)}
+    u = jnp.array([name["PICKUP"], name["PICKUP"], name["UP"]], jnp.int32)
+    known = proto.init(jax.random.PRNGKey(0)).known
+    a = jax.vmap(proto.advance, in_axes=(0, 0, None, 0, None, None, None))(
+        conv, u, jnp.array(False), jax.random.split(jax.random.PRNGKey(1), 3), known, jnp.zeros(T.N_TASKS), Values.make())
+    assert loop._unchanged(conv, a.conv).tolist() == [True, False, False]
