@@ -13,7 +13,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughput", "train_throughput",
                                           "learning_throughput", "update_throughput")]
 RESEARCH = ["research.learning_curve", "research.navigation_probe"] + [
-    f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop")]
+    f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop", "replay_loops")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS + RESEARCH)
@@ -107,3 +107,28 @@ def test_greedy_loop_sees_a_decision_that_changes_nothing(monkeypatch):
     a = jax.vmap(proto.advance, in_axes=(0, 0, None, 0, None, None, None))(
         conv, u, jnp.array(False), jax.random.split(jax.random.PRNGKey(1), 3), known, jnp.zeros(T.N_TASKS), Values.make())
     assert loop._unchanged(conv, a.conv).tolist() == [True, False, False]
+
+
+def test_replay_loops_counts_pickups_that_change_nothing_by_hand(monkeypatch):
+    """Four hand-made records: an execution's PICKUP on an empty cell (the no-op, its execution
+    satisfied), its PICKUP on a tree and a move (not no-ops), and a talking transition's PICKUP on
+    an empty cell (not an EXEC record); another intention's no-op is not counted."""
+    monkeypatch.syspath_prepend(ROOT)
+    import numpy as np
+    from ceil_jax import protocol as P
+    from ceil_jax import replay as RB
+    from ceil_jax import rules as R
+    from ceil_jax import tasks as T
+    loops = importlib.import_module("research.probes.replay_loops")
+    n = 5
+    cells = np.full((n, R.SIZE, R.SIZE), R.EMPTY, np.uint8)
+    cells[1, 2, 2] = R.OBJECT_ID["tree"]
+    wood, stone = T.index("get_wood"), T.index("get_stone")
+    recs = {"kind": np.array([RB.EXEC, RB.EXEC, RB.EXEC, RB.TRANSITION, RB.EXEC], np.uint8),
+            "intention": np.array([wood, wood, wood, wood, stone], np.int32),
+            "decision": np.array([P.PRIM0 + R.PICKUP, P.PRIM0 + R.PICKUP, P.PRIM0, P.PRIM0 + R.PICKUP, P.PRIM0 + R.PICKUP], np.int32),
+            "exec_id": np.array([7, 7, 8, -1, 9], np.int32), "agent": np.full((n, 2), 2, np.uint8), "cells": cells}
+    got = loops.count(recs, np.array([7, 8, 9, -1], np.int32), np.array([1.0, 0.0, 1.0, 0.0], np.float32), wood)
+    assert got["exec_records"] == 4 and got["records_of_intention"] == 3 and got["noop_pickups"] == 1
+    assert got["noop_share"] == round(1 / 3, 4) and got["executions"] == 2 and got["executions_with_noop"] == 1
+    assert got["noop_score_mean"] == 1.0 and got["noop_pickups_in_satisfied_executions"] == 1

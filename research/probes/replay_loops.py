@@ -1,0 +1,83 @@
+"""How much of a run's replay is a no-op PICKUP loop: reads the replay of a run folder's saved
+checkpoints (``checkpoints/state/<requests>``, raw, without building the trainer) and counts,
+among the EXEC records (a ceil / ahil execution's own decisions, imitated with its score as the
+weight) of one intention, the PICKUPs taken where nothing can be picked up (the cell under the
+agent is empty: the decision changes nothing), with the score their executions got.  One JSON
+line per checkpoint and lane, appended to --out:
+
+    python research/probes/replay_loops.py runs/scratch_perf_ceil_s0 570059 600000 --intention get_wood
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
+
+from ceil_jax import protocol as P  # noqa: E402
+from ceil_jax import replay as RB  # noqa: E402
+from ceil_jax import rules as R  # noqa: E402
+from ceil_jax import tasks as T  # noqa: E402
+
+
+def count(records: dict, outcome_id: np.ndarray, outcome_score: np.ndarray, intention: int) -> dict:
+    """The counts of one lane's replay (numpy arrays of ``replay.Records`` fields, [capacity, ...];
+    the outcome ring's ids and scores)."""
+    kind, inten, dec = records["kind"], records["intention"], records["decision"]
+    eid, agent, cells = records["exec_id"], records["agent"].astype(np.int64), records["cells"]
+    score_of = dict(zip(outcome_id[outcome_id >= 0].tolist(), outcome_score[outcome_id >= 0].tolist()))
+    mine = (kind == RB.EXEC) & (inten == intention)
+    under = cells[np.arange(len(cells)), agent[:, 0], agent[:, 1]]
+    noop = mine & (dec == P.PRIM0 + R.PICKUP) & (under == R.EMPTY)
+    ids = eid[mine]
+    newest = ids >= np.quantile(ids, 0.9) if ids.size else ids.astype(bool)
+    loop_execs = np.unique(eid[noop])
+    scores = np.array([score_of.get(int(e), np.nan) for e in eid[noop]])
+    return {"exec_records": int((kind == RB.EXEC).sum()), "records_of_intention": int(mine.sum()),
+            "noop_pickups": int(noop.sum()),
+            "noop_share": round(float(noop[mine].mean()), 4) if mine.any() else None,
+            "noop_share_newest_tenth_of_executions": round(float(noop[mine][newest].mean()), 4) if mine.any() else None,
+            "executions": int(np.unique(ids).size), "executions_with_noop": int(loop_execs.size),
+            "noop_score_mean": round(float(np.nanmean(scores)), 4) if np.isfinite(scores).any() else None,
+            "noop_pickups_in_satisfied_executions": int(np.nansum(scores > 0))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="No-op PICKUP loops in the replay of a run folder's checkpoints.")
+    ap.add_argument("run", help="a run folder of experiments/run.py (checkpoints/state)")
+    ap.add_argument("requests", type=int, nargs="+", help="checkpoint steps (the folder names under checkpoints/state)")
+    ap.add_argument("--intention", default="get_wood", help=f"one of {', '.join(T.NAMES)}")
+    ap.add_argument("--out", default="research/results/probes/replay_loops.jsonl", help="JSONL file appended to")
+    args = ap.parse_args(argv)
+    if args.intention not in T.NAMES:
+        ap.error(f"--intention must be one of {', '.join(T.NAMES)}, got {args.intention!r}")
+    root = os.path.join(args.run, "checkpoints", "state")
+    have = sorted(int(d) for d in os.listdir(root) if d.isdigit()) if os.path.isdir(root) else []
+    missing = [r for r in args.requests if r not in have]
+    if missing:
+        print(f"error: {args.run} has no checkpoint at {missing}; it has {have}", file=sys.stderr)
+        return 2
+    import orbax.checkpoint as ocp
+    for r in args.requests:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            replay = ocp.PyTreeCheckpointer().restore(os.path.abspath(os.path.join(root, str(r), "state")))["replay"]
+        recs = {k: np.asarray(v) for k, v in replay["records"].items()}
+        for lane in range(recs["kind"].shape[0]):
+            line = {"run": os.path.basename(os.path.normpath(args.run)), "probe": "replay_loops", "requests": r,
+                    "lane": lane, "intention": args.intention,
+                    **count({k: v[lane] for k, v in recs.items()}, np.asarray(replay["outcome_id"])[lane],
+                            np.asarray(replay["outcome_score"])[lane], T.index(args.intention))}
+            print(json.dumps(line), flush=True)
+            with open(args.out, "a") as f:
+                f.write(json.dumps(line) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
