@@ -33,11 +33,14 @@ def main(argv=None) -> int:
     ap.add_argument("--success", type=float, required=True, help="the common unseen success, in (0, 1]")
     ap.add_argument("--out", default="policies", help="folder of the policy files")
     ap.add_argument("--algos", default=",".join(RUNS), help=f"comma-separated, of {', '.join(RUNS)} (default: all)")
+    ap.add_argument("--max-gap", type=float, default=0.1,
+                    help="refuse a learner whose closest snapshot is further than this from --success (default 0.1)")
     args = ap.parse_args(argv)
     algos = args.algos.split(",")
     if not algos or set(algos) - set(RUNS):
         ap.error(f"--algos takes a comma-separated list of {', '.join(RUNS)}, got {args.algos!r}")
     os.makedirs(args.out, exist_ok=True)
+    failed = False
     for algo in algos:
         runs = [r for r in RUNS[algo] if os.path.exists(r)]
         try:
@@ -49,13 +52,18 @@ def main(argv=None) -> int:
                     raise SN.SnapshotError(f"{run} is {cfg['algo']} with the {cfg['teacher']} teacher, not {algo} "
                                            "with the performance teacher")
             run, entry = closest_over_lanes(runs, args.success)
+            if not entry["eval_success"] > 0 or abs(entry["eval_success"] - args.success) > args.max_gap:
+                best = max((e["eval_success"] for r in runs for e in SN.entries(r)), default=0.0)
+                raise SN.SnapshotError(f"no snapshot of {', '.join(runs)} is within {args.max_gap} of success "
+                                       f"{args.success} (closest {entry['eval_success']}, best {best}); nothing shipped")
             meta = SN.export(run, entry, os.path.join(args.out, f"{algo}_performance.npz"))
         except (SN.SnapshotError, OSError, KeyError) as e:
             print(f"error: {algo}: {e}", file=sys.stderr)
-            return 2
+            failed = True
+            continue
         print(json.dumps({"algo": algo, "gap": round(entry["eval_success"] - args.success, 4)} | meta), flush=True)
     write_sums(args.out)
-    return 0
+    return 2 if failed else 0
 
 
 def write_sums(folder: str):
