@@ -296,10 +296,12 @@ def test_a_shipped_policy_adapts_on_a_fresh_clone(tmp_path):
     assert sorted(sums) == files
     for f in files:
         assert hashlib.sha256(open(os.path.join(SHIPPED, f), "rb").read()).hexdigest() == sums[f], f
+    for f in files:  # every file: its name says its algorithm, and it solved unseen layouts
+        _, meta = SN.read(os.path.join(SHIPPED, f))
+        assert (meta["algo"] + "_performance.npz", meta["teacher"], meta["task"]) == (f, "performance", "bake_pork")
+        assert abs(meta["eval_success"] - 0.5) <= 0.1, (f, meta["eval_success"])  # the common success, 0.5
     path = os.path.join(SHIPPED, "hil_performance.npz")
     arrays, meta = SN.read(path)
-    assert (meta["algo"], meta["teacher"], meta["task"]) == ("hil", "performance", "bake_pork")
-    assert meta["eval_success"] > 0
     out = str(tmp_path / "adapt")
     assert run_cli("--algo", "hil", "--setting", "task_adapt", "--task", "smelt_silver", "--init", path,
                    "--budget", "32", "--eval-every", "32", "--out", out) == 0
