@@ -42,18 +42,24 @@ run scratch_perf_ceil_s0 --algo ceil --teacher performance --seeds 1 --first-see
 run scratch_perf_ahil_s0 --algo ahil --teacher performance --seeds 1 --first-seed 0
 # ship each policy once (from the folders finished so far; never overwritten here, so every
 # adaptation run of one algorithm starts from the same file), then adapt from it
-for algo in ceil ahil; do
-  if [ ! -f policies/${algo}_performance.npz ] && [ -f runs/scratch_perf_${algo}_s0/summary.json ]; then
-    echo "$(date -u +%FT%TZ) ship $algo"
-    "$PY" research/ship_policies.py --success 0.5 --algos $algo
-  fi
-done
-for algo in ceil ahil; do
-  [ -f policies/${algo}_performance.npz ] && bash research/adaptation.sh $algo
-done
+ship_and_adapt() {
+  for algo in ceil ahil; do
+    if [ ! -f policies/${algo}_performance.npz ] && [ -f runs/scratch_perf_${algo}_s0/summary.json ]; then
+      echo "$(date -u +%FT%TZ) ship $algo"
+      "$PY" research/ship_policies.py --success 0.5 --algos $algo
+    fi
+  done
+  for algo in ceil ahil; do
+    if [ -f policies/${algo}_performance.npz ]; then bash research/adaptation.sh $algo; fi
+  done
+}
+ship_and_adapt
 run scratch_hil_beta_decay_s1 --algo hil --seeds 1 --first-seed 1 --beta 1 --beta-end 0 --beta-decay 0.5
 run scratch_perf_ceil_s1 --algo ceil --teacher performance --seeds 1 --first-seed 1
 run scratch_perf_ahil_s1 --algo ahil --teacher performance --seeds 1 --first-seed 1
+# a learner whose seed 0 had no snapshot near the common success (ahil: none above 0.00) is
+# shipped from both seeds now, if one comes within --max-gap; the others keep their file
+ship_and_adapt
 for seed in 0 1; do
   run scratch_lang_ceil_s$seed --algo ceil --teacher language --seeds 1 --first-seed $seed
 done
