@@ -13,7 +13,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughput", "train_throughput",
                                           "learning_throughput", "update_throughput")]
 RESEARCH = ["research.learning_curve", "research.navigation_probe", "research.ship_policies"] + [
-    f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop", "replay_loops")]
+    f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop", "replay_loops",
+                                               "noisy_eval")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS + RESEARCH)
@@ -72,6 +73,45 @@ def test_greedy_loop_refuses_a_snapshot_the_run_does_not_have_and_a_flat_learner
     assert loop.main([str(tmp_path / "frl"), "0", "--out", out]) == 2
     assert "hierarchical learners (ceil, ahil, hil), " in capsys.readouterr().err
     assert not os.path.exists(out)
+
+
+def test_noisy_eval_refuses_what_it_cannot_evaluate_before_compiling(monkeypatch, tmp_path, capsys):
+    """A missing snapshot is named beside the ones the run has; request counts with a policy file,
+    a run folder without them, an eps outside [0, 1] and a flat learner are refused; nothing is written."""
+    monkeypatch.syspath_prepend(ROOT)
+    ne = importlib.import_module("research.probes.noisy_eval")
+    _fake_run(str(tmp_path / "ahil"), "ahil")
+    out = str(tmp_path / "ne.jsonl")
+    assert ne.main([str(tmp_path / "ahil"), "30720", "7", "--out", out]) == 2
+    assert "lane 0 has no snapshot at [7]; it has [0, 30720]" in capsys.readouterr().err
+    assert ne.main([str(tmp_path / "ahil"), "--out", out]) == 2
+    assert "is a run folder: name the request counts" in capsys.readouterr().err
+    assert ne.main([os.path.join(ROOT, "policies", "ceil_performance.npz"), "0", "--out", out]) == 2
+    assert "is one policy file; request counts choose snapshots of a run folder" in capsys.readouterr().err
+    assert ne.main([str(tmp_path / "ahil"), "0", "--eps", "0", "1.5", "--out", out]) == 2
+    assert "--eps must lie in [0, 1] (got [1.5])" in capsys.readouterr().err
+    _fake_run(str(tmp_path / "fil"), "fil")
+    assert ne.main([str(tmp_path / "fil"), "0", "--out", out]) == 2
+    assert "hierarchical learners (ceil, ahil, hil), " in capsys.readouterr().err
+    assert not os.path.exists(out)
+
+
+def test_noisy_eval_at_eps_0_reproduces_the_shipped_policys_recorded_success(monkeypatch, tmp_path):
+    """At eps 0 the probe is the training's greedy evaluation: on the shipped ceil policy it gives the
+    unseen success recorded when the snapshot was taken (0.54 on 100 layouts), from the policy file
+    alone.  With eps > 0 two repeats use different keys (their episodes differ)."""
+    monkeypatch.syspath_prepend(ROOT)
+    ne = importlib.import_module("research.probes.noisy_eval")
+    path = os.path.join(ROOT, "policies", "ceil_performance.npz")
+    out = tmp_path / "ne.jsonl"
+    assert ne.main([path, "--eps", "0", "--out", str(out)]) == 0
+    line = json.loads(out.read_text())
+    assert line["layouts"] == 100 and line["success_per_repeat"] == [line["eval_success"]] == [0.54]
+    config, [(_, arrays)] = ne.targets(path, [], 0)
+    evaluate = ne.make(config, 8)
+    params = ne.params_of(arrays, config)
+    a, b = (evaluate(params, arrays["known"], 0.5, r) for r in (1, 2))
+    assert a.steps.tolist() != b.steps.tolist()
 
 
 def test_every_committed_measurement_line_names_its_run():
