@@ -174,6 +174,29 @@ def test_replay_loops_counts_pickups_that_change_nothing_by_hand(monkeypatch):
     assert got["noop_score_mean"] == 1.0 and got["noop_pickups_in_satisfied_executions"] == 1
 
 
+def test_replay_exec_lengths_by_hand(monkeypatch):
+    """Hand-made records: execution 2 is the oldest kept in the EXEC ring (its first decisions may
+    be overwritten: left out), 3 is bake_pork in one decision (score 1), 4 is bake_pork in 12
+    decisions under three intentions (score 0.25), 5 is get_wood (another intention)."""
+    monkeypatch.syspath_prepend(ROOT)
+    import numpy as np
+    from ceil_jax import replay as RB
+    from ceil_jax import tasks as T
+    loops = importlib.import_module("research.probes.replay_loops")
+    pork, wood, pig, coal = (T.index(n) for n in ("bake_pork", "get_wood", "hit_pig", "get_coal"))
+    rows = [(RB.EXEC, pork, 2, 0.0), (RB.OUTCOME, pork, 2, 1.0), (RB.EXEC, pork, 3, 0.0), (RB.OUTCOME, pork, 3, 1.0)]
+    rows += [(RB.EXEC, (pork, pig, coal)[i % 3], 4, 0.0) for i in range(12)] + [(RB.OUTCOME, pork, 4, 0.25)]
+    rows += [(RB.EXEC, wood, 5, 0.0), (RB.OUTCOME, wood, 5, 1.0), (RB.TRANSITION, pork, -1, 0.0)]
+    kind, inten, eid, score = (np.array(c) for c in zip(*rows))
+    recs = {"kind": kind.astype(np.uint8), "intention": inten.astype(np.int32), "exec_id": eid.astype(np.int32),
+            "score": score.astype(np.float32)}
+    got = loops.lengths(recs, pork)
+    assert got["executions"] == 2 and got["decisions_median"] == 6.5 and got["score_mean"] == 0.625
+    assert got["decisions_1-2"] == [1, 1.0] and got["decisions_11-50"] == [1, 0.25]
+    assert got["decisions_3-10"] == [0, None] and got["decisions_51+"] == [0, None]
+    assert loops.lengths(recs, wood)["executions"] == 1
+
+
 def test_ship_policies_ships_the_closest_snapshot_and_refuses_one_too_far(monkeypatch, tmp_path, capsys):
     """Two snapshots (success 0.0 and 0.3): with target 0.5 and the default gap 0.1 nothing is
     shipped and the refusal names the closest and best success; with --max-gap 0.25 the 0.3 one

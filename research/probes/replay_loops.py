@@ -6,6 +6,13 @@ agent is empty: the decision changes nothing), with the score their executions g
 line per checkpoint and lane, appended to --out:
 
     python research/probes/replay_loops.py runs/scratch_perf_ceil_s0 570059 600000 --intention get_wood
+
+With ``--lengths`` it reports instead how long the executions of the intention were (decisions
+per execution, at any depth inside it) and their mean score by length: a training execution
+success that counts executions begun one decision before the end is not the test-time success
+of executing the task from a fresh layout (``research/results/probes/exec_lengths.jsonl``):
+
+    python research/probes/replay_loops.py runs/scratch_perf_ahil_s0 600000 --intention bake_pork --lengths
 """
 from __future__ import annotations
 
@@ -47,13 +54,41 @@ def count(records: dict, outcome_id: np.ndarray, outcome_score: np.ndarray, inte
             "noop_pickups_in_satisfied_executions": int(np.nansum(scores > 0))}
 
 
+BUCKETS = ((1, 2), (3, 10), (11, 50), (51, None))  # decisions per execution
+
+
+def lengths(records: dict, intention: int) -> dict:
+    """The executions of ``intention`` (its OUTCOME records) whose decisions are all still in the
+    EXEC ring (ids after the oldest one kept there): how many there are, the median of their
+    decisions (EXEC records with their exec_id, any intention on top), and per length bucket the
+    count and mean score."""
+    kind, eid, inten = records["kind"], records["exec_id"], records["intention"]
+    ex = kind == RB.EXEC
+    ids_kept, n_kept = np.unique(eid[ex], return_counts=True)
+    n_of = dict(zip(ids_kept.tolist(), n_kept.tolist()))
+    lo = int(ids_kept.min()) if ids_kept.size else np.iinfo(np.int32).max
+    sel = (kind == RB.OUTCOME) & (inten == intention) & (eid > lo)
+    ids, score = eid[sel], records["score"][sel].astype(np.float64)
+    n = np.array([n_of.get(int(i), 0) for i in ids], np.int64)
+    out = {"executions": int(ids.size), "decisions_median": float(np.median(n)) if n.size else None,
+           "score_mean": round(float(score.mean()), 4) if n.size else None}
+    for a, b in BUCKETS:
+        m = (n >= a) & ((n <= b) if b else True)
+        name = f"decisions_{a}-{b}" if b else f"decisions_{a}+"
+        out[name] = [int(m.sum()), round(float(score[m].mean()), 4) if m.any() else None]
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="No-op PICKUP loops in the replay of a run folder's checkpoints.")
     ap.add_argument("run", help="a run folder of experiments/run.py (checkpoints/state)")
     ap.add_argument("requests", type=int, nargs="+", help="checkpoint steps (the folder names under checkpoints/state)")
     ap.add_argument("--intention", default="get_wood", help=f"one of {', '.join(T.NAMES)}")
-    ap.add_argument("--out", default="research/results/probes/replay_loops.jsonl", help="JSONL file appended to")
+    ap.add_argument("--lengths", action="store_true", help="the intention's executions by length and score instead")
+    ap.add_argument("--out", default=None, help="JSONL file appended to (default research/results/probes/"
+                    "replay_loops.jsonl, with --lengths exec_lengths.jsonl)")
     args = ap.parse_args(argv)
+    args.out = args.out or f"research/results/probes/{'exec_lengths' if args.lengths else 'replay_loops'}.jsonl"
     if args.intention not in T.NAMES:
         ap.error(f"--intention must be one of {', '.join(T.NAMES)}, got {args.intention!r}")
     root = os.path.join(args.run, "checkpoints", "state")
@@ -69,10 +104,12 @@ def main(argv=None) -> int:
             replay = ocp.PyTreeCheckpointer().restore(os.path.abspath(os.path.join(root, str(r), "state")))["replay"]
         recs = {k: np.asarray(v) for k, v in replay["records"].items()}
         for lane in range(recs["kind"].shape[0]):
-            line = {"run": os.path.basename(os.path.normpath(args.run)), "probe": "replay_loops", "requests": r,
-                    "lane": lane, "intention": args.intention,
-                    **count({k: v[lane] for k, v in recs.items()}, np.asarray(replay["outcome_id"])[lane],
-                            np.asarray(replay["outcome_score"])[lane], T.index(args.intention))}
+            mine = {k: v[lane] for k, v in recs.items()}
+            found = lengths(mine, T.index(args.intention)) if args.lengths else count(
+                mine, np.asarray(replay["outcome_id"])[lane], np.asarray(replay["outcome_score"])[lane], T.index(args.intention))
+            line = {"run": os.path.basename(os.path.normpath(args.run)),
+                    "probe": "exec_lengths" if args.lengths else "replay_loops", "requests": r,
+                    "lane": lane, "intention": args.intention, **found}
             print(json.dumps(line), flush=True)
             with open(args.out, "a") as f:
                 f.write(json.dumps(line) + "\n")
