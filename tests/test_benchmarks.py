@@ -96,21 +96,17 @@ def test_noisy_eval_refuses_what_it_cannot_evaluate_before_compiling(monkeypatch
     assert not os.path.exists(out)
 
 
-def test_noisy_eval_at_eps_0_reproduces_the_shipped_policys_recorded_success(monkeypatch, tmp_path):
+def test_noisy_eval_at_eps_0_reproduces_the_shipped_policys_recorded_success(monkeypatch):
     """At eps 0 the probe is the training's greedy evaluation: on the shipped ceil policy it gives the
     unseen success recorded when the snapshot was taken (0.54 on 100 layouts), from the policy file
-    alone.  With eps > 0 two repeats use different keys (their episodes differ)."""
+    alone.  With eps > 0 two repeats use different keys (their episodes differ).  One compile."""
     monkeypatch.syspath_prepend(ROOT)
     ne = importlib.import_module("research.probes.noisy_eval")
-    path = os.path.join(ROOT, "policies", "ceil_performance.npz")
-    out = tmp_path / "ne.jsonl"
-    assert ne.main([path, "--eps", "0", "--out", str(out)]) == 0
-    line = json.loads(out.read_text())
-    assert line["layouts"] == 100 and line["success_per_repeat"] == [line["eval_success"]] == [0.54]
-    config, [(_, arrays)] = ne.targets(path, [], 0)
-    evaluate = ne.make(config, 8)
+    config, [(label, arrays)] = ne.targets(os.path.join(ROOT, "policies", "ceil_performance.npz"), [], 0)
+    evaluate = ne.make(config, config.eval_layouts)
     params = ne.params_of(arrays, config)
-    a, b = (evaluate(params, arrays["known"], 0.5, r) for r in (1, 2))
+    assert config.eval_layouts == 100 and evaluate(params, arrays["known"], 0.0).rate == label["eval_success"] == 0.54
+    a, b = (evaluate(params, arrays["known"], 0.03, r) for r in (1, 2))
     assert a.steps.tolist() != b.steps.tolist()
 
 
