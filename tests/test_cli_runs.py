@@ -296,10 +296,14 @@ def test_a_shipped_policy_adapts_on_a_fresh_clone(tmp_path):
     assert sorted(sums) == files
     for f in files:
         assert hashlib.sha256(open(os.path.join(SHIPPED, f), "rb").read()).hexdigest() == sums[f], f
-    for f in files:  # every file: its name says its algorithm, and it solved unseen layouts
+    readme = open(os.path.join(SHIPPED, "README.md")).read().splitlines()
+    for f in files:  # every file: its name says its algorithm, it solved unseen layouts, its README row says where from
         _, meta = SN.read(os.path.join(SHIPPED, f))
         assert (meta["algo"] + "_performance.npz", meta["teacher"], meta["task"]) == (f, "performance", "bake_pork")
-        assert abs(meta["eval_success"] - 0.5) <= 0.1, (f, meta["eval_success"])  # the common success, 0.5
+        # the common success 0.5: within ship_policies' default gap 0.1, ahil's within the 0.2 it was shipped with
+        assert abs(meta["eval_success"] - 0.5) <= (0.2 if meta["algo"] == "ahil" else 0.1), (f, meta["eval_success"])
+        row, = [line for line in readme if line.startswith(f"| `{f}` |")]
+        assert f"`research/runs/{meta['source']}`" in row and f"| {meta['lane']} | {meta['requests']:,} | {meta['eval_success']:.2f} |" in row, row
     path = os.path.join(SHIPPED, "hil_performance.npz")
     arrays, meta = SN.read(path)
     out = str(tmp_path / "adapt")
