@@ -68,15 +68,19 @@ for seed in 0 1; do
   run scratch_ceil_beta_decay_s$seed --algo ceil --seeds 1 --first-seed $seed --beta 1 --beta-end 0 --beta-decay 0.5
 done
 # the level claim (SPEC 7, claim 5): one ceil and one ahil seed of the performance teacher to 2M
-# requests, each continued from its finished 600K folder (--extend: ~1.4M requests, ~3 hours
-# alone, resumed across sessions); skipped while the 600K run's checkpoints are not here
-extend() {  # extend NAME SOURCE ARGS...
+# requests, each continued from its finished 600K folder (--extend: ~1.4M requests, ~2.3 hours
+# alone, resumed across sessions).  Where the 600K run's checkpoints are not here (a checkout
+# that did not keep runs/), the same seed runs from scratch to 2M instead (~3.3 hours alone at
+# ~170 requests/s: it needs runs/ kept across one session boundary to finish)
+extend() {  # extend NAME SOURCE ARGS...: NAME continues SOURCE, or NAME_scratch runs from 0
   local name=$1 src=$2; shift 2
-  if [ ! -f "runs/$name/summary.json" ] && [ ! -f "research/runs/$name/summary.json" ] && \
-     [ ! -d "runs/$name/checkpoints/state" ] && [ ! -d "$src/checkpoints/state" ]; then
-    echo "$(date -u +%FT%TZ) $name: skipped ($src has no checkpoints here)"; return 0
+  if [ -f "runs/$name/summary.json" ] || [ -f "research/runs/$name/summary.json" ] || \
+     [ -d "runs/$name/checkpoints/state" ] || [ -d "$src/checkpoints/state" ]; then
+    run "$name" "$@" --budget 2000000 --extend "$src"
+  else
+    echo "$(date -u +%FT%TZ) $name: $src has no checkpoints here, ${name}_scratch from request 0 to 2M"
+    run "${name}_scratch" "$@" --budget 2000000
   fi
-  run "$name" "$@" --budget 2000000 --extend "$src"
 }
 extend levels_perf_ceil_s0 runs/scratch_perf_ceil_s0 --algo ceil --teacher performance --seeds 1 --first-seed 0
 # ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
