@@ -139,10 +139,14 @@ def level_fractions(rows: list):
     return req[keep], (lv / np.maximum(lv.sum(0, keepdims=True), 1))[:, keep]
 
 
+_STYLES = ("-", (0, (6, 4)), (0, (1.5, 3)), (0, (8, 3, 2, 3)))  # one per run of a panel, so curves that coincide (all at 0.00) stay visible
+
+
 def _success_axes(ax, runs: list[RunData], seeds_thin: bool):
-    for run in runs:
+    for i, run in enumerate(runs):
         req, val = mean_curve(run.rows, "eval_success")
-        line, = ax.plot(req, val.mean(0), lw=2, label=f"{run.label} ({val.shape[0]} seed{'s' * (val.shape[0] > 1)})")
+        line, = ax.plot(req, val.mean(0), lw=2, ls=_STYLES[i % len(_STYLES)],
+                        label=f"{run.label} ({val.shape[0]} seed{'s' * (val.shape[0] > 1)})")
         if val.shape[0] > 1:
             ax.fill_between(req, val.min(0), val.max(0), alpha=0.18, color=line.get_color())
         if seeds_thin:
