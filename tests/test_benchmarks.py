@@ -146,9 +146,10 @@ def test_greedy_loop_sees_a_decision_that_changes_nothing(monkeypatch):
 
 
 def test_replay_loops_counts_pickups_that_change_nothing_by_hand(monkeypatch):
-    """Four hand-made records: an execution's PICKUP on an empty cell (the no-op, its execution
-    satisfied), its PICKUP on a tree and a move (not no-ops), and a talking transition's PICKUP on
-    an empty cell (not an EXEC record); another intention's no-op is not counted."""
+    """Six hand-made records: an execution's PICKUP on an empty cell (the no-op, its execution
+    satisfied), its PICKUP on a tree and a move onto floor (not no-ops), a talking transition's
+    PICKUP on an empty cell (not an EXEC record), another intention's no-op (not counted), and a
+    move UP into the wall (a no-op of any action, not a PICKUP; its execution failed)."""
     monkeypatch.syspath_prepend(ROOT)
     import numpy as np
     from ceil_jax import protocol as P
@@ -156,18 +157,25 @@ def test_replay_loops_counts_pickups_that_change_nothing_by_hand(monkeypatch):
     from ceil_jax import rules as R
     from ceil_jax import tasks as T
     loops = importlib.import_module("research.probes.replay_loops")
-    n = 5
+    n = 6
     cells = np.full((n, R.SIZE, R.SIZE), R.EMPTY, np.uint8)
+    cells[:, 0, :] = R.BLOCK  # the top wall
     cells[1, 2, 2] = R.OBJECT_ID["tree"]
+    agent = np.full((n, 2), 2, np.uint8)
+    agent[5] = (1, 2)  # right under the wall
     wood, stone = T.index("get_wood"), T.index("get_stone")
-    recs = {"kind": np.array([RB.EXEC, RB.EXEC, RB.EXEC, RB.TRANSITION, RB.EXEC], np.uint8),
-            "intention": np.array([wood, wood, wood, wood, stone], np.int32),
-            "decision": np.array([P.PRIM0 + R.PICKUP, P.PRIM0 + R.PICKUP, P.PRIM0, P.PRIM0 + R.PICKUP, P.PRIM0 + R.PICKUP], np.int32),
-            "exec_id": np.array([7, 7, 8, -1, 9], np.int32), "agent": np.full((n, 2), 2, np.uint8), "cells": cells}
+    up, pick = P.PRIM0 + R.ACTIONS.index("UP"), P.PRIM0 + R.PICKUP
+    recs = {"kind": np.array([RB.EXEC, RB.EXEC, RB.EXEC, RB.TRANSITION, RB.EXEC, RB.EXEC], np.uint8),
+            "intention": np.array([wood, wood, wood, wood, stone, wood], np.int32),
+            "decision": np.array([pick, pick, up, pick, pick, up], np.int32),
+            "exec_id": np.array([7, 7, 8, -1, 9, 8], np.int32), "agent": agent, "cells": cells,
+            "inventory": np.zeros((n, R.N_ITEMS), np.uint8)}
     got = loops.count(recs, np.array([7, 8, 9, -1], np.int32), np.array([1.0, 0.0, 1.0, 0.0], np.float32), wood)
-    assert got["exec_records"] == 4 and got["records_of_intention"] == 3 and got["noop_pickups"] == 1
-    assert got["noop_share"] == round(1 / 3, 4) and got["executions"] == 2 and got["executions_with_noop"] == 1
+    assert got["exec_records"] == 5 and got["records_of_intention"] == 4 and got["noop_pickups"] == 1
+    assert got["noop_share"] == 0.25 and got["executions"] == 2 and got["executions_with_noop"] == 1
     assert got["noop_score_mean"] == 1.0 and got["noop_pickups_in_satisfied_executions"] == 1
+    assert got["noop_any"] == 2 and got["noop_any_share"] == 0.5 and got["noop_any_in_satisfied_executions"] == 1
+    assert got["noop_by_action"] == {"UP": [1, 2], "PICKUP": [1, 2]}
 
 
 def test_replay_exec_lengths_by_hand(monkeypatch):

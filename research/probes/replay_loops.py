@@ -7,6 +7,9 @@ line per checkpoint and lane, appended to --out:
 
     python research/probes/replay_loops.py runs/scratch_perf_ceil_s0 570059 600000 --intention get_wood
 
+Beside the PICKUPs it counts every primitive the world maps to the same state (a move into block
+or water, an interaction whose needs are unmet), per action (``noop_by_action``).
+
 With ``--lengths`` it reports instead how long the executions of the intention were (decisions
 per execution, at any depth inside it) and their mean score by length: a training execution
 success that counts executions begun one decision before the end is not the test-time success
@@ -34,7 +37,9 @@ from ceil_jax import tasks as T  # noqa: E402
 
 def count(records: dict, outcome_id: np.ndarray, outcome_score: np.ndarray, intention: int) -> dict:
     """The counts of one lane's replay (numpy arrays of ``replay.Records`` fields, [capacity, ...];
-    the outcome ring's ids and scores)."""
+    the outcome ring's ids and scores): the no-op PICKUPs, and (``noop_by_action``) every
+    primitive of the intention's EXEC records that ``world.step`` maps to the same cells, agent
+    and inventory, per action as [no-ops, taken]."""
     kind, inten, dec = records["kind"], records["intention"], records["decision"]
     eid, agent, cells = records["exec_id"], records["agent"].astype(np.int64), records["cells"]
     score_of = dict(zip(outcome_id[outcome_id >= 0].tolist(), outcome_score[outcome_id >= 0].tolist()))
@@ -51,7 +56,36 @@ def count(records: dict, outcome_id: np.ndarray, outcome_score: np.ndarray, inte
             "noop_share_newest_tenth_of_executions": round(float(noop[mine][newest].mean()), 4) if mine.any() else None,
             "executions": int(np.unique(ids).size), "executions_with_noop": int(loop_execs.size),
             "noop_score_mean": round(float(np.nanmean(scores)), 4) if np.isfinite(scores).any() else None,
-            "noop_pickups_in_satisfied_executions": int(np.nansum(scores > 0))}
+            "noop_pickups_in_satisfied_executions": int(np.nansum(scores > 0)),
+            **any_noops(records, mine, score_of)}
+
+
+def unchanged(cells: np.ndarray, agent: np.ndarray, inventory: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """bool [n]: primitive ``action`` (0..8) leaves cells [n, 10, 10], agent [n, 2] and inventory
+    [n, 19] as they were under ``world.step``."""
+    import jax
+    import jax.numpy as jnp
+    from ceil_jax import world as W
+
+    def one(c, a, i, act):
+        s = W.WorldState(c, a.astype(jnp.int32), i, jnp.int32(0), jnp.int32(0))
+        t = W.step(s, act)
+        return jnp.all(t.cells == s.cells) & jnp.all(t.agent == s.agent) & jnp.all(t.inventory == s.inventory)
+    if len(action) == 0:
+        return np.zeros(0, bool)
+    return np.asarray(jax.jit(jax.vmap(one))(cells, agent, inventory, action.astype(np.int32)))
+
+
+def any_noops(records: dict, mine: np.ndarray, score_of: dict) -> dict:
+    """Among ``mine`` (EXEC records of one intention), the primitive decisions that change nothing."""
+    prim = mine & (records["decision"] >= P.PRIM0) & (records["decision"] < P.DO)
+    act = records["decision"][prim] - P.PRIM0
+    same = unchanged(records["cells"][prim], records["agent"][prim], records["inventory"][prim], act)
+    scores = np.array([score_of.get(int(e), np.nan) for e in records["exec_id"][prim][same]])
+    return {"noop_any": int(same.sum()), "noop_any_share": round(float(same.sum() / mine.sum()), 4) if mine.any() else None,
+            "noop_any_in_satisfied_executions": int(np.nansum(scores > 0)),
+            "noop_by_action": {R.ACTIONS[a]: [int((same & (act == a)).sum()), int((act == a).sum())]
+                               for a in range(R.N_ACTIONS) if (act == a).any()}}
 
 
 BUCKETS = ((1, 2), (3, 10), (11, 50), (51, None))  # decisions per execution
