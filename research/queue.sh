@@ -60,14 +60,14 @@ run scratch_perf_ahil_s1 --algo ahil --teacher performance --seeds 1 --first-see
 # a learner whose seed 0 had no snapshot near the common success (ahil: none above 0.00) is
 # shipped from both seeds now, if one comes within --max-gap; the others keep their file
 ship_and_adapt
-# ceil's half of the controlled experiment (claim 2b), before ceil's second
-# language seed: it completes a claim that has no ceil data yet (~1 hour a seed, both in one session)
-for seed in 0 1; do
-  run scratch_ceil_beta_decay_s$seed --algo ceil --seeds 1 --first-seed $seed --beta 1 --beta-end 0 --beta-decay 0.5
-done
-# ceil with the language teacher (claim 3c; ~2.2 hours a seed alone at ~80 requests/s)
+# ceil with the language teacher (claim 3c): ~2.2 hours a seed alone at ~80 requests/s, so a
+# seed needs a session from its start
 for seed in 0 1; do
   run scratch_lang_ceil_s$seed --algo ceil --teacher language --seeds 1 --first-seed $seed
+done
+# ceil's half of the controlled experiment (claim 2b; ~1 hour a seed)
+for seed in 0 1; do
+  run scratch_ceil_beta_decay_s$seed --algo ceil --seeds 1 --first-seed $seed --beta 1 --beta-end 0 --beta-decay 0.5
 done
 # the level claim (SPEC 7, claim 5): one ceil and one ahil seed of the performance teacher to 2M
 # requests, each continued from its finished 600K folder (--extend: ~1.4M requests, ~2.3 hours
