@@ -92,7 +92,7 @@ def config_dict(config: Config) -> dict:
 # Config fields added after runs were written, with the value that reproduces what those runs
 # did: a saved configuration without the field ran with that value.
 # (kernels: runs before issue 21's fast kernels computed the network with flax's layers.)
-ADDED_FIELDS = {"rho_rule": "pops", "level_rule": "depth", "kernels": "flax"}
+ADDED_FIELDS = {"rho_rule": "pops", "level_rule": "depth", "kernels": "flax", "exec_noops": "imitate"}
 
 
 def config_differences(saved: dict, config: Config) -> dict:

@@ -45,6 +45,11 @@ SUCCESS_HEADS = ("shared", "detached")  # whether the success loss's gradient re
 MARGIN_OVER = ("all", "wrong")  # the imitation term's competitors: every other legal decision, or the wrong ones
 RHO_RULES = ("executions", "pops")  # SPEC 7b: rho from the learner's executions / from every popped instance (SPEC 5)
 LEVEL_RULES = ("tree", "depth")  # SPEC 7b: an utterance's level by tree distance / by the stack depth it lands on
+# Self-imitation of an execution's primitives that change nothing (a move into block or water, an
+# interaction whose needs are unmet): 'imitate' (SPEC 6: every decision inside an execution, at its
+# execution's score) or 'drop' (weight 0).  Not in the SPEC or the paper: the option tests the
+# loop explanation of docs/results.md (session 22); ceil and ahil only.
+EXEC_NOOPS = ("imitate", "drop")
 
 # Presets (SPEC 6b), one table: for each preset, the values that fields left None at
 # construction take (``fields``, and per algorithm ``algo_fields`` on top), and the ``Values``
@@ -231,12 +236,15 @@ class LossConfig:
     (SPEC 6: every other legal decision but [do]) or 'wrong' (only the decisions the teacher would
     reject, so that two correct decisions of one state, e.g. a push of chain[0] and a*, never demand
     opposite orders and TD on costs is left to rank them; self-imitation keeps 'all'); grad_clip:
-    global gradient-norm clipping per learner (0: none)."""
+    global gradient-norm clipping per learner (0: none); exec_noops: EXEC_NOOPS, whether
+    self-imitation copies an execution's primitives that change nothing ('imitate', SPEC 6) or gives
+    them weight 0 ('drop'; ceil and ahil only)."""
 
     imitation_loss: str | None = None
     td_corrected: bool | None = None
     margin_over: str | None = None
     grad_clip: float | None = None
+    exec_noops: str = "imitate"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -460,6 +468,10 @@ class Config:
             raise ValueError(f"beta_decay must be a fraction of the budget in (0, 1], got {self.beta_decay!r}")
         if not isinstance(self.td_corrected, bool):
             raise ValueError(f"td_corrected must be True or False, got {self.td_corrected!r}")
+        _choice("exec_noops", self.exec_noops, EXEC_NOOPS)
+        if self.exec_noops != "imitate" and self.algo not in HAS_EXECUTIONS:
+            raise ValueError(f"exec_noops {self.exec_noops!r} is only for {' and '.join(HAS_EXECUTIONS)}: "
+                             f"{self.algo} does not execute (its value must stay 'imitate')")
         g = self.grad_clip
         if isinstance(g, bool) or not isinstance(g, (int, float)) or not (g >= 0 and math.isfinite(g)):
             raise ValueError(f"grad_clip must be a finite number >= 0 (0: no clipping), got {g!r}")

@@ -17,7 +17,8 @@ import numpy as np
 from flax import struct
 
 from . import rules as R
-from .decisions import DO, N_DECISIONS
+from . import world as W
+from .decisions import DO, N_DECISIONS, PRIM0
 from .records import Emission
 
 EMPTY, TRANSITION, EXEC, OUTCOME = 0, 1, 2, 3
@@ -172,6 +173,24 @@ def exec_weight(replay: Replay, exec_id):
     return jnp.where(replay.outcome_id[slot] == exec_id, replay.outcome_score[slot], 0.0)
 
 
+def changes_nothing(recs: Records):
+    """bool [...] (the records' leading shape): EXEC records whose decision is a primitive that
+    ``world.step`` maps to the same cells, agent and inventory (a move into block or water, an
+    interaction whose needs are unmet); ``Config.exec_noops='drop'`` gives them weight 0."""
+    lead = recs.kind.shape
+    flat = lambda a: a.reshape((-1,) + a.shape[len(lead):])  # noqa: E731
+    cells, agent, inv, dec = flat(recs.cells), flat(recs.agent).astype(jnp.int32), flat(recs.inventory), flat(recs.decision)
+    prim = (dec >= PRIM0) & (dec < DO)
+
+    def same(c, a, i, act):
+        s = W.WorldState(c, a, i, jnp.int32(0), jnp.int32(0))
+        t = W.step(s, act)
+        return jnp.all(t.cells == c) & jnp.all(t.agent == a) & jnp.all(t.inventory == i)
+
+    unchanged = jax.vmap(same)(cells, agent, inv, jnp.where(prim, dec - PRIM0, 0))
+    return ((flat(recs.kind) == EXEC) & prim & unchanged).reshape(lead)
+
+
 def share_counts(batch: int, shares) -> tuple[int, int, int]:
     """Records of each kind in a batch of ``batch`` with fixed ``shares`` (rounded; the remainder
     goes to the kind with the largest share)."""
@@ -180,10 +199,11 @@ def share_counts(batch: int, shares) -> tuple[int, int, int]:
     return tuple(n)
 
 
-def sample(replay: Replay, key, batch: int, shares=None):
+def sample(replay: Replay, key, batch: int, shares=None, drop_noops: bool = False):
     """``batch`` records and their self-imitation weights.  ``shares`` None: uniform over every
     stored record; else fixed (transition, exec, outcome) fractions, each part uniform over its
-    kind (a kind with no records yet gives EMPTY records, which every loss term ignores)."""
+    kind (a kind with no records yet gives EMPTY records, which every loss term ignores).
+    ``drop_noops``: EXEC records that change nothing (``changes_nothing``) get weight 0."""
     start = jnp.asarray(replay.start)
     if shares is None:
         g = jax.random.randint(key, (batch,), 0, jnp.maximum(total(replay), 1))
@@ -197,4 +217,5 @@ def sample(replay: Replay, key, batch: int, shares=None):
                 parts.append(start[k] + jax.random.randint(key_k, (n,), 0, jnp.maximum(replay.size[k], 1)))
         idx = jnp.concatenate(parts)
     recs = jax.tree.map(lambda a: a[idx], replay.records)
-    return recs, exec_weight(replay, recs.exec_id)
+    weight = exec_weight(replay, recs.exec_id)
+    return recs, jnp.where(changes_nothing(recs), 0.0, weight) if drop_noops else weight

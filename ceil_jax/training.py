@@ -293,8 +293,8 @@ def _update_program(c: _Parts) -> Callable:
 
     def update(learner: Learner, values: Values, active):
         keys = jax.vmap(jax.random.split)(learner.key)
-        full, full_weight = jax.vmap(functools.partial(RB.sample, batch=batch, shares=shares))(learner.replay,
-                                                                                                keys[:, 1])
+        draw = functools.partial(RB.sample, batch=batch, shares=shares, drop_noops=config.exec_noops == "drop")
+        full, full_weight = jax.vmap(draw)(learner.replay, keys[:, 1])
         if splits > 1:  # every device of a group draws the whole batch (same key) and takes its slice
             start = jax.lax.axis_index(DV.BATCH) * local_batch
             recs, weight = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, local_batch, axis=1),

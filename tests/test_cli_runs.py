@@ -336,6 +336,11 @@ def test_a_run_written_before_a_field_existed_resumes_with_the_value_it_ran_with
     assert CK.config_differences(older, Config(algo="hil", rho_rule="pops", level_rule="depth")) == \
         {"kernels": ("flax", "fast")}
     assert CK.config_differences(older, Config(algo="hil", rho_rule="pops", level_rule="depth", kernels="flax")) == {}
+    # runs from before exec_noops imitated every decision of their executions (SPEC 6)
+    ceil = json.loads(json.dumps(CK.config_dict(Config(algo="ceil"))))
+    del ceil["exec_noops"]
+    assert CK.config_differences(ceil, Config(algo="ceil")) == {}
+    assert CK.config_differences(ceil, Config(algo="ceil", exec_noops="drop")) == {"exec_noops": ("imitate", "drop")}
 
 
 def test_a_run_says_what_it_is_doing_from_its_first_second(tmp_path, capsys):

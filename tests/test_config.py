@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from ceil_jax import tasks as T
-from ceil_jax.config import (ALGOS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LANE_MAPS, MARGIN_OVER, NORMS,
+from ceil_jax.config import (ALGOS, EXEC_NOOPS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LANE_MAPS, MARGIN_OVER, NORMS,
                              PRESETS, TEACHERS, UPDATE_UNITS, Config, Values)
 from ceil_jax.config import FIELDS as CONFIG_FIELDS
 
@@ -32,6 +32,8 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(exec_cap_scale="2"), ("exec_cap_scale", "number")),
     (dict(td_corrected="no"), ("td_corrected", "True or False")),
     (dict(margin_over="correct"), ("margin_over", "all", "wrong")),
+    (dict(exec_noops="skip"), ("exec_noops", "imitate", "drop")),
+    (dict(algo="hil", exec_noops="drop"), ("exec_noops", "ceil and ahil", "hil does not execute", "'imitate'")),
     (dict(batch_shares=(0.5, 0.5)), ("batch_shares", "uniform", "three fractions")),
     (dict(batch_shares=(0.5, 0.5, 0.5)), ("batch_shares", "summing to 1")),
     (dict(batch_shares="even"), ("batch_shares", "uniform")),
@@ -131,7 +133,7 @@ OPTIONAL_POSITIVE_INTS = ("episode_cap", "decision_cap", "exec_cap", "bank_size"
 CHOICES = {"algo": ALGOS, "teacher": TEACHERS, "preset": PRESETS, "task": ("bake_pork", "bake_beef", "smelt_silver"),
            "layout": ("train", "shifted"), "lane_map": LANE_MAPS, "kernel_init": KERNEL_INITS,
            "intention_input": INTENTION_INPUTS, "norm": NORMS, "imitation_loss": IMITATION_LOSSES,
-           "update_unit": UPDATE_UNITS, "margin_over": MARGIN_OVER}
+           "update_unit": UPDATE_UNITS, "margin_over": MARGIN_OVER, "exec_noops": EXEC_NOOPS}
 FRACTIONS = ("rho_rate", "beta", "beta_end", "beta_decay", "frl_eps_start", "frl_eps_end", "frl_eps_fraction")
 
 # Values of every type a user (or a JSON file, or a typo) could hand over.

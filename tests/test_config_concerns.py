@@ -21,7 +21,7 @@ OTHER = dict(
     rho_rule="pops", level_rule="depth",
     n_worlds=8, bank_size=16, chunk=16,
     intention_input="late", norm="none", success_head="detached", kernel_init="he_normal", kernels="flax",
-    imitation_loss="ce", td_corrected=True, margin_over="wrong", grad_clip=5.0,
+    imitation_loss="ce", td_corrected=True, margin_over="wrong", grad_clip=5.0, exec_noops="drop",
     replay_capacity=5000, replay_split=(0.6, 0.3, 0.1), batch_size=64, batch_shares=(1.0, 0.0, 0.0),
     budget=1000, seeds=2, replay_ratio=4.0, update_unit="micro_step", learning_starts=10, target_every=10,
     eval_every=100, beta=0.5, beta_end=0.5, beta_decay=0.5, frl_eps_start=0.9, frl_eps_end=0.1,
@@ -61,8 +61,12 @@ def test_bad_construction_is_refused_naming_what_is_allowed():
         Config().n_wrolds  # noqa: B018
 
 
+# Fields whose other value the base algorithm refuses: compared on ceil instead.
+BASE_OF = {"exec_noops": dict(algo="ceil")}
+
+
 def _changed(field):
-    base = Config(**BASE)
+    base = Config(**BASE_OF.get(field, BASE))
     other = base.replace(**{field: OTHER[field]})
     assert getattr(other, field) != getattr(base, field), field  # OTHER differs from the base
     return base, other

@@ -197,3 +197,42 @@ def test_outcome_weight_is_the_score_once_known():
     ids, w = np.asarray(r.exec_id), np.asarray(w)
     assert set(ids.tolist()) == {1, 2, 3}
     np.testing.assert_array_equal(w, np.where(ids == 1, 1.0, 0.0))
+
+
+def _walled(n):
+    """n records on a floor with the outer wall and water at (3, 4); a tree at (2, 2) of record 3."""
+    from ceil_jax import rules as R
+    cells = np.zeros((n, R.SIZE, R.SIZE), np.uint8)
+    cells[:, 0, :] = cells[:, -1, :] = cells[:, :, 0] = cells[:, :, -1] = R.BLOCK
+    cells[:, 3, 4] = R.WATER
+    return cells
+
+
+def test_changes_nothing_by_hand():
+    """EXEC primitives that change nothing: UP and LEFT into the wall, RIGHT into water, PICKUP
+    and USE_1 on an empty cell.  DOWN onto floor, UP onto floor, PICKUP on a tree, a push of a task,
+    [do], and a TRANSITION's move into the wall are not (the last is not an EXEC record)."""
+    from ceil_jax import rules as R
+    from ceil_jax.decisions import DO, PRIM0
+    a = {name: PRIM0 + i for i, name in enumerate(R.ACTIONS)}
+    rows = [(X, (1, 1), a["UP"], True), (X, (1, 1), a["DOWN"], False), (X, (2, 2), a["PICKUP"], True),
+            (X, (2, 2), a["PICKUP"], False), (T, (1, 1), a["UP"], False), (X, (1, 1), 3, False),
+            (X, (1, 1), a["LEFT"], True), (X, (2, 1), a["UP"], False), (X, (3, 3), a["RIGHT"], True),
+            (X, (1, 1), DO, False), (X, (4, 4), a["USE_1"], True), (X, (3, 3), a["DOWN"], False)]
+    cells = _walled(len(rows))
+    cells[3, 2, 2] = R.OBJECT_ID["tree"]
+    r = RB._zeros(len(rows)).replace(kind=jnp.asarray([k for k, *_ in rows], jnp.uint8), cells=jnp.asarray(cells),
+                                     agent=jnp.asarray([p for _, p, *_ in rows], jnp.uint8),
+                                     decision=jnp.asarray([d for *_, d, _ in rows], jnp.int32))
+    want = [w for *_, w in rows]
+    assert np.asarray(RB.changes_nothing(r)).tolist() == want
+    two = jax.tree.map(lambda x: x.reshape((2, 6) + x.shape[1:]), r)  # any leading shape
+    assert np.asarray(RB.changes_nothing(two)).reshape(-1).tolist() == want
+    # sampling with drop_noops: those records weigh 0, the others their execution's score
+    rb = RB.insert(RB.init((16, 32, 16), outcomes=8), r.replace(exec_id=jnp.full(len(rows), 5, jnp.int32)),
+                   jnp.asarray([5]), jnp.asarray([0.5]), jnp.asarray([True]))
+    for drop in (False, True):
+        got, w = RB.sample(rb, jax.random.PRNGKey(0), 256, drop_noops=drop)
+        noop = np.asarray(RB.changes_nothing(got))
+        assert noop.any() and (~noop).any()
+        np.testing.assert_array_equal(np.asarray(w), np.where(noop & drop, 0.0, 0.5))

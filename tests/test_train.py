@@ -333,3 +333,36 @@ def test_evaluation_uses_the_learners_known_set(monkeypatch):
     values = TR.stack_values([cfg.values()] * 2)
     assert tr.evaluate(learner, values, 0)[0] == 0.0
     assert tr.evaluate(learner, values, 1)[0] == 1.0
+
+
+def test_exec_noops_drop_leaves_out_the_self_imitation_of_decisions_that_change_nothing():
+    """One update of a tiny ceil from a replay that holds only the EXEC records of one satisfied
+    execution (score 1): moves into the wall (they change nothing) or moves onto floor.  With
+    exec_noops='imitate' (SPEC 6) the self-imitation margin of the wall moves is positive; with
+    'drop' it is exactly 0, while that of the floor moves is the same under both."""
+    from ceil_jax import rules as R
+    up, down = P.PRIM0 + R.ACTIONS.index("UP"), P.PRIM0 + R.ACTIONS.index("DOWN")
+    n = 8
+    cells = np.zeros((n, R.SIZE, R.SIZE), np.uint8)
+    cells[:, 0, :] = cells[:, -1, :] = cells[:, :, 0] = cells[:, :, -1] = R.BLOCK
+    legal = np.zeros((n, P.N_DECISIONS), bool)
+    legal[:, P.PRIM0:P.DO] = True
+    key = jax.random.PRNGKey(0)
+    si = LR.LOSS_NAMES.index("self_imitation")
+    got = {}
+    for mode in ("imitate", "drop"):
+        cfg = tiny(algo="ceil", exec_noops=mode)
+        tr = trainer(cfg, 1)
+        run = DR.Run(cfg, key, trainer=tr)
+        for name, decision in (("wall", up), ("floor", down)):
+            recs = RB._zeros(n).replace(kind=jnp.full(n, RB.EXEC, jnp.uint8), cells=jnp.asarray(cells),
+                                        agent=jnp.ones((n, 2), jnp.uint8), intention=jnp.full(n, T.index("get_wood")),
+                                        legal=jnp.asarray(legal), decision=jnp.full(n, decision, jnp.int32),
+                                        exec_id=jnp.full(n, 3, jnp.int32))
+            rep = jax.vmap(lambda rb: RB.insert(rb, recs, jnp.asarray([3]), jnp.asarray([1.0]), jnp.asarray([True])))(
+                run.learner.replay)
+            learner = jax.tree.map(jnp.copy, run.learner)  # (update donates its learner)
+            _, terms = tr.update(learner.replace(replay=rep), run.values, jnp.ones(1, bool))
+            got[mode, name] = float(np.asarray(terms)[0, si])
+    assert got["imitate", "wall"] > 0 and got["drop", "wall"] == 0.0, got
+    assert got["drop", "floor"] == got["imitate", "floor"] > 0, got
