@@ -45,9 +45,10 @@ SUCCESS_HEADS = ("shared", "detached")  # whether the success loss's gradient re
 MARGIN_OVER = ("all", "wrong")  # the imitation term's competitors: every other legal decision, or the wrong ones
 RHO_RULES = ("executions", "pops")  # SPEC 7b: rho from the learner's executions / from every popped instance (SPEC 5)
 LEVEL_RULES = ("tree", "depth")  # SPEC 7b: an utterance's level by tree distance / by the stack depth it lands on
-# Self-imitation of an execution's primitives that change nothing (a move into block or water, an
-# interaction whose needs are unmet): 'imitate' (SPEC 6: every decision inside an execution, at its
-# execution's score) or 'drop' (weight 0).  Not in the SPEC or the paper: the option tests the
+# Self-imitation of an execution's primitives that change nothing (a move into block or water; an
+# interaction that does nothing there: nothing to pick up, no such recipe, or needs unmet):
+# 'imitate' (SPEC 6: every decision inside an execution, at its execution's score) or 'drop'
+# (weight 0).  Not in the SPEC or the paper: the option tests the
 # loop explanation of docs/results.md (session 22); ceil and ahil only.
 EXEC_NOOPS = ("imitate", "drop")
 
@@ -471,7 +472,7 @@ class Config:
         _choice("exec_noops", self.exec_noops, EXEC_NOOPS)
         if self.exec_noops != "imitate" and self.algo not in HAS_EXECUTIONS:
             raise ValueError(f"exec_noops {self.exec_noops!r} is only for {' and '.join(HAS_EXECUTIONS)}: "
-                             f"{self.algo} does not execute (its value must stay 'imitate')")
+                             f"{self.algo} writes no execution records (its value must stay 'imitate')")
         g = self.grad_clip
         if isinstance(g, bool) or not isinstance(g, (int, float)) or not (g >= 0 and math.isfinite(g)):
             raise ValueError(f"grad_clip must be a finite number >= 0 (0: no clipping), got {g!r}")

@@ -175,11 +175,13 @@ def exec_weight(replay: Replay, exec_id):
 
 def changes_nothing(recs: Records):
     """bool [...] (the records' leading shape): EXEC records whose decision is a primitive that
-    ``world.step`` maps to the same cells, agent and inventory (a move into block or water, an
-    interaction whose needs are unmet); ``Config.exec_noops='drop'`` gives them weight 0."""
+    ``world.step`` maps to the same cells, agent and inventory (a move into block or water; an
+    interaction that does nothing there: nothing to pick up, no such recipe, or needs unmet);
+    ``Config.exec_noops='drop'`` gives them weight 0."""
     lead = recs.kind.shape
     flat = lambda a: a.reshape((-1,) + a.shape[len(lead):])  # noqa: E731
-    cells, agent, inv, dec = flat(recs.cells), flat(recs.agent).astype(jnp.int32), flat(recs.inventory), flat(recs.decision)
+    cells, agent = flat(recs.cells), flat(recs.agent).astype(jnp.int32)
+    inv, dec = flat(recs.inventory), flat(recs.decision)
     prim = (dec >= PRIM0) & (dec < DO)
 
     def same(c, a, i, act):

@@ -33,7 +33,7 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(td_corrected="no"), ("td_corrected", "True or False")),
     (dict(margin_over="correct"), ("margin_over", "all", "wrong")),
     (dict(exec_noops="skip"), ("exec_noops", "imitate", "drop")),
-    (dict(algo="hil", exec_noops="drop"), ("exec_noops", "ceil and ahil", "hil does not execute", "'imitate'")),
+    (dict(algo="hil", exec_noops="drop"), ("exec_noops", "ceil and ahil", "hil writes no execution records", "'imitate'")),
     (dict(batch_shares=(0.5, 0.5)), ("batch_shares", "uniform", "three fractions")),
     (dict(batch_shares=(0.5, 0.5, 0.5)), ("batch_shares", "summing to 1")),
     (dict(batch_shares="even"), ("batch_shares", "uniform")),

@@ -210,23 +210,30 @@ def _walled(n):
 
 def test_changes_nothing_by_hand():
     """EXEC primitives that change nothing: UP and LEFT into the wall, RIGHT into water, PICKUP
-    and USE_1 on an empty cell.  DOWN onto floor, UP onto floor, PICKUP on a tree, a push of a task,
-    [do], and a TRANSITION's move into the wall are not (the last is not an EXEC record)."""
+    and USE_1 on an empty cell, USE_1 on the workspace without its ingredients.  DOWN onto floor,
+    UP onto floor, PICKUP on a tree, USE_1 on the workspace with stone and stick (a stone pickaxe:
+    only the inventory changes), a push of a task, [do], and a TRANSITION's move into the wall are
+    not (the last is not an EXEC record)."""
     from ceil_jax import rules as R
     from ceil_jax.decisions import DO, PRIM0
     a = {name: PRIM0 + i for i, name in enumerate(R.ACTIONS)}
     rows = [(X, (1, 1), a["UP"], True), (X, (1, 1), a["DOWN"], False), (X, (2, 2), a["PICKUP"], True),
             (X, (2, 2), a["PICKUP"], False), (T, (1, 1), a["UP"], False), (X, (1, 1), 3, False),
             (X, (1, 1), a["LEFT"], True), (X, (2, 1), a["UP"], False), (X, (3, 3), a["RIGHT"], True),
-            (X, (1, 1), DO, False), (X, (4, 4), a["USE_1"], True), (X, (3, 3), a["DOWN"], False)]
+            (X, (1, 1), DO, False), (X, (4, 4), a["USE_1"], True), (X, (3, 3), a["DOWN"], False),
+            (X, (5, 5), a["USE_1"], True), (X, (5, 5), a["USE_1"], False)]
     cells = _walled(len(rows))
     cells[3, 2, 2] = R.OBJECT_ID["tree"]
+    cells[12:, 5, 5] = R.OBJECT_ID["workspace"]
+    inventory = np.zeros((len(rows), R.N_ITEMS), np.uint8)
+    inventory[13, [R.ITEM_ID["stone"], R.ITEM_ID["stick"]]] = 1
     r = RB._zeros(len(rows)).replace(kind=jnp.asarray([k for k, *_ in rows], jnp.uint8), cells=jnp.asarray(cells),
+                                     inventory=jnp.asarray(inventory),
                                      agent=jnp.asarray([p for _, p, *_ in rows], jnp.uint8),
                                      decision=jnp.asarray([d for *_, d, _ in rows], jnp.int32))
     want = [w for *_, w in rows]
     assert np.asarray(RB.changes_nothing(r)).tolist() == want
-    two = jax.tree.map(lambda x: x.reshape((2, 6) + x.shape[1:]), r)  # any leading shape
+    two = jax.tree.map(lambda x: x.reshape((2, 7) + x.shape[1:]), r)  # any leading shape
     assert np.asarray(RB.changes_nothing(two)).reshape(-1).tolist() == want
     # sampling with drop_noops: those records weigh 0, the others their execution's score
     rb = RB.insert(RB.init((16, 32, 16), outcomes=8), r.replace(exec_id=jnp.full(len(rows), 5, jnp.int32)),

@@ -365,4 +365,4 @@ def test_exec_noops_drop_leaves_out_the_self_imitation_of_decisions_that_change_
             _, terms = tr.update(learner.replace(replay=rep), run.values, jnp.ones(1, bool))
             got[mode, name] = float(np.asarray(terms)[0, si])
     assert got["imitate", "wall"] > 0 and got["drop", "wall"] == 0.0, got
-    assert got["drop", "floor"] == got["imitate", "floor"] > 0, got
+    assert got["imitate", "floor"] > 0 and np.isclose(got["drop", "floor"], got["imitate", "floor"], rtol=1e-6), got

@@ -8,7 +8,8 @@ line per checkpoint and lane, appended to --out:
     python research/probes/replay_loops.py runs/scratch_perf_ceil_s0 570059 600000 --intention get_wood
 
 Beside the PICKUPs it counts every primitive the world maps to the same state (a move into block
-or water, an interaction whose needs are unmet), per action (``noop_by_action``).
+or water; an interaction that does nothing there: nothing to pick up, no such recipe, or needs
+unmet), per action (``noop_by_action``).
 
 With ``--lengths`` it reports instead how long the executions of the intention were (decisions
 per execution, at any depth inside it) and their mean score by length: a training execution
