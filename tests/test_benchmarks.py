@@ -99,15 +99,18 @@ def test_noisy_eval_refuses_what_it_cannot_evaluate_before_compiling(monkeypatch
 def test_noisy_eval_at_eps_0_reproduces_the_shipped_policys_recorded_success(monkeypatch):
     """At eps 0 the probe is the training's greedy evaluation: on the shipped ceil policy it gives the
     unseen success recorded when the snapshot was taken (0.54 on 100 layouts), from the policy file
-    alone.  With eps > 0 two repeats use different keys (their episodes differ).  One compile."""
+    alone.  With eps > 0 two repeats use different keys (their episodes differ), checked on the
+    first 8 layouts: a second, smaller evaluator compiles in less time than two noisy evaluations
+    of 100 layouts at the tests' XLA flags take to run (~20 s against ~90 s)."""
     monkeypatch.syspath_prepend(ROOT)
     ne = importlib.import_module("research.probes.noisy_eval")
     config, [(label, arrays)] = ne.targets(os.path.join(ROOT, "policies", "ceil_performance.npz"), [], 0)
     evaluate = ne.make(config, config.eval_layouts)
     params = ne.params_of(arrays, config)
     assert config.eval_layouts == 100 and evaluate(params, arrays["known"], 0.0).rate == label["eval_success"] == 0.54
-    a, b = (evaluate(params, arrays["known"], 0.03, r) for r in (1, 2))
-    assert a.steps.tolist() != b.steps.tolist()
+    few = ne.make(config, 8)
+    a, b = (few(params, arrays["known"], 0.03, r) for r in (1, 2))
+    assert a.steps.shape == (8,) and a.steps.tolist() != b.steps.tolist()
 
 
 def test_every_committed_measurement_line_names_its_run():

@@ -116,23 +116,30 @@ def _same_training(a, b, what, strict=True):
 
 def test_two_lanes_over_four_devices_train_as_on_one(tmp_path):
     """2 lanes over 4 devices: 2 lane groups, each splitting its update batch over 2 devices (the
-    gradients summed); 2 lanes over two processes of one run (tests/process_run.py); a checkpoint written and restored on that mesh continues exactly; and
+    gradients summed); a checkpoint written and restored on that mesh continues exactly; and
     kernels='flax' (XLA's convolution and flax's LayerNorm, every record through the whole
     network) trains as 'fast' does (patch products, the written-out LayerNorm gradient, the
     target pass on transitions only, no backward pass of outcome records through the shared
-    layers)."""
-    from concurrent.futures import ThreadPoolExecutor
-    with ThreadPoolExecutor(1) as pool:  # the two processes of one run (below), beside the 4-device process
-        two = pool.submit(process_runs, tmp_path / "processes", "train")
-        runs = device_runs(tmp_path, ["2x1", "2x4", "resume-2x4", "2x1-flax"])
-        processes, _ = two.result()
+    layers).  (The same training over two processes of one run: the slow test below.)"""
+    runs = device_runs(tmp_path, ["2x1", "2x4", "resume-2x4", "2x1-flax"])
     _same_training(runs["2x1"], runs["2x4"], "2 lanes on 4 devices")
-    # two processes of one run, one lane each, checkpointed and restored there (orbax, each its
-    # own shards) one chunk before the end: as on one device
-    _same_training(runs["2x1"], processes, "2 lanes on 2 processes")
     _same_training(runs["2x1-flax"], runs["2x1"], "kernels fast against flax", strict=False)
     for k, v in runs["2x4"].items():
         np.testing.assert_array_equal(runs["resume-2x4"][k], v, err_msg=f"resumed: {k}")
+
+
+@pytest.mark.slow
+def test_two_lanes_over_two_processes_train_as_on_one(tmp_path):
+    """2 lanes over two processes of one run (tests/process_run.py), one lane each, checkpointed
+    and restored there (orbax, each its own shards) one chunk before the end: as on one device.
+    Slow (two more processes compiling the trainer, ~2 minutes of CPU); the default suite keeps the
+    two-process mesh by hand (test_two_processes_lay_lanes_over_both_and_share_what_each_holds)."""
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(1) as pool:  # the two processes of one run, beside the 1-device baseline
+        two = pool.submit(process_runs, tmp_path / "processes", "train")
+        runs = device_runs(tmp_path, ["2x1"])
+        processes, _ = two.result()
+    _same_training(runs["2x1"], processes, "2 lanes on 2 processes")
 
 
 @pytest.mark.slow
