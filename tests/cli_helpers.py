@@ -9,29 +9,26 @@ from ceil_jax import checkpoint as CK
 from ceil_jax import experiment as EX
 
 # heldout_states 64 (default 1,024): the held-out accuracy's forward pass over 1,024 states took
-# ~1.2 s per evaluation at the tests' XLA flags, a quarter of a tiny CLI run's time once compiled;
-# episode_cap 140 primitive steps (default 4 x T*, 280 for bake_pork; 2x the expert's mean): an
-# untrained greedy policy runs each evaluation episode to the cap
-SETS = ["heldout_states=64", "episode_cap=140"]
+# ~1.2 s per evaluation at the tests' XLA flags, a quarter of a tiny CLI run's time once compiled
+HELDOUT = "heldout_states=64"
 TINY = ["--worlds", "4", "--chunk", "8", "--batch-size", "16", "--replay-capacity", "4096", "--eval-layouts", "4",
-        "--seeds", "1", "--quiet", "--set", *SETS]
+        "--seeds", "1", "--quiet", "--set", HELDOUT]
 OUTPUTS = ("config.json", "metrics.csv", "summary.json", "curves.png", "levels.png", "checkpoints")
 
 
 def run_cli(*args, quiet=True):
     """``experiment.main`` on ``args`` plus TINY (whose ``--seeds 1`` yields to a ``--seeds`` in
-    ``args``, and whose ``--set`` pairs join a ``--set`` in ``args``; ``quiet=False`` leaves out
+    ``args``, and whose ``--set`` pair joins a ``--set`` in ``args``; ``quiet=False`` leaves out
     its ``--quiet``)."""
     tiny = list(TINY) if quiet else [a for a in TINY if a != "--quiet"]
     args = list(args)
     if "--seeds" in args:
         i = tiny.index("--seeds")
         del tiny[i:i + 2]
-    if "--set" in args:  # one --set (a second would replace the first): TINY's pairs join the test's
+    if "--set" in args:  # one --set (a second would replace the first): TINY's pair joins the test's
         i = tiny.index("--set")
-        del tiny[i:i + 1 + len(SETS)]
-        i = args.index("--set") + 1
-        args[i:i] = SETS
+        del tiny[i:i + 2]
+        args.insert(args.index("--set") + 1, HELDOUT)
     return EX.main(args + tiny)
 
 

@@ -4,7 +4,7 @@ from ceil_jax import Config
 from ceil_jax import training as TR
 
 TINY = dict(n_worlds=4, chunk=8, batch_size=16, replay_capacity=4096, budget=96, eval_every=48, eval_layouts=4,
-            replay_ratio=1.0, learning_starts=16, heldout_states=64, episode_cap=140)  # as tests/cli_helpers.py's TINY
+            replay_ratio=1.0, learning_starts=16, heldout_states=64)  # 64: as tests/cli_helpers.py's TINY
 
 
 def trainer(config: Config, lanes: int):
