@@ -65,14 +65,14 @@ ship_and_adapt
 for seed in 0 1; do
   run scratch_lang_ceil_s$seed --algo ceil --teacher language --seeds 1 --first-seed $seed
 done
-# ceil's half of the controlled experiment (claim 2b; ~1 hour a seed): seed 0, then the loop
-# explanation below, then seed 1
+# ceil's half of the controlled experiment (claim 2b; ~2.5 hours a seed alone at ~60 requests/s late
+# in the run): seed 0, then seed 1, then the loop explanation below
 run scratch_ceil_beta_decay_s0 --algo ceil --seeds 1 --first-seed 0 --beta 1 --beta-end 0 --beta-decay 0.5
+run scratch_ceil_beta_decay_s1 --algo ceil --seeds 1 --first-seed 1 --beta 1 --beta-end 0 --beta-decay 0.5
 # the loop explanation (docs/results.md, session 22): ceil's performance-teacher seed 0 again, with
 # the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
 # same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
 run scratch_perf_ceil_s0_noops_drop --algo ceil --teacher performance --seeds 1 --first-seed 0 --set exec_noops=drop
-run scratch_ceil_beta_decay_s1 --algo ceil --seeds 1 --first-seed 1 --beta 1 --beta-end 0 --beta-decay 0.5
 # the level claim (SPEC 7, claim 5): one ceil and one ahil seed of the performance teacher to 2M
 # requests, each continued from its finished 600K folder (--extend: ~1.4M requests, ~2.3 hours
 # alone, resumed across sessions).  Where the 600K run's checkpoints are not here (a checkout
