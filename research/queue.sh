@@ -28,8 +28,9 @@ run scratch_perf_hil --algo hil --teacher performance --seeds 2
 run scratch_frl --algo frl --seeds 1
 # from here one seed per run folder (--first-seed), drawn as one experiment by experiments/plot.py:
 # on the 2 cores one lane runs as many requests/s as several together (docs/performance.md: 177/s
-# in all for 1 lane and for 4; fil 1 seed 210/s, hil 2 seeds 197/s in all), and a folder of one
-# seed finishes inside a session (hil ~50 minutes, ceil and ahil ~1.5-2 hours alone)
+# in all for 1 lane and for 4; research/runs/*/summary.json: fil 1 seed 210/s, hil 2 seeds 197/s in
+# all), and a folder of one seed finishes inside a session (the committed 600K folders of one
+# seed: 46-62 minutes with the performance teacher, 2.2-2.4 hours with the language teacher)
 for seed in 0 1; do
   run scratch_lang_hil_s$seed --algo hil --teacher language --seeds 1 --first-seed $seed
 done
