@@ -67,13 +67,10 @@ for seed in 0 1; do
   run scratch_lang_ceil_s$seed --algo ceil --teacher language --seeds 1 --first-seed $seed
 done
 # ceil's half of the controlled experiment (claim 2b; ~2.5 hours a seed alone at ~60 requests/s late
-# in the run): seed 0, then seed 1, then the loop explanation below
+# in the run): seed 0, then seed 1; then the level claim, whose 2M runs come before the extra loop
+# explanation
 run scratch_ceil_beta_decay_s0 --algo ceil --seeds 1 --first-seed 0 --beta 1 --beta-end 0 --beta-decay 0.5
 run scratch_ceil_beta_decay_s1 --algo ceil --seeds 1 --first-seed 1 --beta 1 --beta-end 0 --beta-decay 0.5
-# the loop explanation (docs/results.md, session 22): ceil's performance-teacher seed 0 again, with
-# the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
-# same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
-run scratch_perf_ceil_s0_noops_drop --algo ceil --teacher performance --seeds 1 --first-seed 0 --set exec_noops=drop
 # the level claim (SPEC 7, claim 5): one ceil and one ahil seed of the performance teacher to 2M
 # requests, each continued from its finished 600K folder (--extend: ~1.4M requests, ~2.3 hours
 # alone, resumed across sessions).  Where the 600K run's checkpoints are not here (a checkout
@@ -90,5 +87,9 @@ extend() {  # extend NAME SOURCE ARGS...: NAME continues SOURCE, or NAME_scratch
   fi
 }
 extend levels_perf_ceil_s0 runs/scratch_perf_ceil_s0 --algo ceil --teacher performance --seeds 1 --first-seed 0
+# the loop explanation (docs/results.md, session 22): ceil's performance-teacher seed 0 again, with
+# the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
+# same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
+run scratch_perf_ceil_s0_noops_drop --algo ceil --teacher performance --seeds 1 --first-seed 0 --set exec_noops=drop
 # ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
 extend levels_perf_ahil_s1 runs/scratch_perf_ahil_s1 --algo ahil --teacher performance --seeds 1 --first-seed 1
