@@ -87,9 +87,9 @@ extend() {  # extend NAME SOURCE ARGS...: NAME continues SOURCE, or NAME_scratch
   fi
 }
 extend levels_perf_ceil_s0 runs/scratch_perf_ceil_s0 --algo ceil --teacher performance --seeds 1 --first-seed 0
+# ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
+extend levels_perf_ahil_s1 runs/scratch_perf_ahil_s1 --algo ahil --teacher performance --seeds 1 --first-seed 1
 # the loop explanation (docs/results.md, session 22): ceil's performance-teacher seed 0 again, with
 # the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
 # same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
 run scratch_perf_ceil_s0_noops_drop --algo ceil --teacher performance --seeds 1 --first-seed 0 --set exec_noops=drop
-# ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
-extend levels_perf_ahil_s1 runs/scratch_perf_ahil_s1 --algo ahil --teacher performance --seeds 1 --first-seed 1
