@@ -152,7 +152,7 @@ def _success_axes(ax, runs: list[RunData], seeds_thin: bool):
         if seeds_thin:
             for x, y in per_seed(run.rows, "eval_success").values():
                 ax.plot(x, y, lw=0.8, alpha=0.35, color=line.get_color())
-    ax.set_xlabel("feedback requests")
+    _requests_axis(ax)
     ax.set_ylabel("success on unseen layouts")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
@@ -166,8 +166,16 @@ def _levels_axes(ax, run: RunData) -> bool:
     else:
         ax.text(0.5, 0.5, "no utterances", ha="center", va="center", transform=ax.transAxes)
     ax.set_ylim(0, 1)
-    ax.set_xlabel("feedback requests")
+    _requests_axis(ax)
     return bool(len(req))
+
+
+def _requests_axis(ax):
+    """The x axis in feedback requests, ticks written 150K / 1.5M, at most 5 of them."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+    ax.set_xlabel("feedback requests")
+    ax.xaxis.set_major_locator(MaxNLocator(5))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: _requests_text(x) if x > 0 else "0"))
 
 
 def _plt():
@@ -282,6 +290,9 @@ def distinct_parts(runs: list[RunData]) -> list[list[str]]:
     return parts
 
 
+LEVEL_COLUMNS = 4  # level panels per row of a comparison figure
+
+
 def comparison_figures(folders: list[str], out: str) -> list[str]:
     """success_<setting>_<task>_<teacher>.png and levels_<...>.png for each group of the run
     folders (``groups``; the seeds of one experiment in several folders drawn as one run,
@@ -307,13 +318,20 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
         talkers = [r for r in rs if r.config["config"]["algo"] != "frl"]
         if not talkers:
             continue
-        fig, axes = plt.subplots(1, len(talkers), figsize=(3.3 * len(talkers), 3.4), squeeze=False)
-        drawn = [_levels_axes(ax, r) for ax, r in zip(axes[0], talkers)]
-        for ax, (r, p) in zip(axes[0], [(r, p) for r, p in zip(rs, parts) if r.config["config"]["algo"] != "frl"]):
+        # one panel per run, LEVEL_COLUMNS to a row (a row of 9 panels is unreadable)
+        ncol = min(LEVEL_COLUMNS, len(talkers))
+        nrow = -(-len(talkers) // ncol)
+        fig, grid = plt.subplots(nrow, ncol, figsize=(3.3 * ncol, 3.4 * nrow), squeeze=False)
+        axes = list(grid.flat)
+        drawn = [_levels_axes(ax, r) for ax, r in zip(axes, talkers)]
+        for ax, (r, p) in zip(axes, [(r, p) for r, p in zip(rs, parts) if r.config["config"]["algo"] != "frl"]):
             ax.set_title(_join(label(r.config, levels=True), p), fontsize=7)
-        axes[0][0].set_ylabel("fraction of utterances")
+        for ax in axes[len(talkers):]:
+            ax.set_visible(False)
+        for row in grid:
+            row[0].set_ylabel("fraction of utterances")
         if drawn[-1]:
-            axes[0][-1].legend(loc="upper right", fontsize=7)
+            axes[len(talkers) - 1].legend(loc="upper right", fontsize=7)
         fig.suptitle(f"utterance levels: {setting}, {task}, {teacher} teacher", fontsize=9)
         fig.tight_layout()
         written.append(os.path.join(out, f"levels_{tag}.png"))

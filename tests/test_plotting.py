@@ -112,3 +112,24 @@ def test_runs_of_one_learner_that_are_different_experiments_get_distinct_labels(
                       "ceil (cost_wrong=0.1, key 3)", "hil"]
     written = PL.comparison_figures([r.folder for r in runs[:2]], str(tmp_path / "figs"))
     assert len(written) == 2
+
+
+def test_level_panels_wrap_four_to_a_row_and_ticks_read_as_requests(tmp_path):
+    """Five talking runs of one panel: two rows of level panels (four, then one), the unused
+    three hidden; the request axis's ticks written in K, as the docs' figures quote budgets."""
+    import matplotlib.image as mpimg
+    variants = [["--algo", a] for a in ("ceil", "ahil", "hil", "fil")] + [["--algo", "ceil", "--replay-ratio", "4"]]
+    folders = [_folder(tmp_path / f"r{i}", argv, _rows(1, 3)) for i, argv in enumerate(variants)]
+    written = PL.comparison_figures(folders, str(tmp_path / "figs"))
+    levels = [p for p in written if os.path.basename(p).startswith("levels_")]
+    height, width = mpimg.imread(levels[0]).shape[:2]
+    cols = PL.LEVEL_COLUMNS
+    assert (width, height) == (round(3.3 * cols * 110), round(3.4 * 2 * 110))  # figsize x dpi 110
+    plt = PL._plt()
+    fig, ax = plt.subplots()
+    ax.plot([0, 600_000], [0, 1])
+    PL._requests_axis(ax)
+    fig.canvas.draw()
+    ticks = [t.get_text() for t in ax.get_xticklabels() if t.get_text()]
+    plt.close(fig)
+    assert "600K" in ticks and all(t == "0" or t.endswith("K") for t in ticks), ticks
