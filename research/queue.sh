@@ -93,3 +93,11 @@ extend levels_perf_ahil_s1 runs/scratch_perf_ahil_s1 --algo ahil --teacher perfo
 # the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
 # same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
 run scratch_perf_ceil_s0_noops_drop --algo ceil --teacher performance --seeds 1 --first-seed 0 --set exec_noops=drop
+# more seeds of the performance teacher (the issue asks for 4 where the speed allows; ceil's two
+# seeds ended at 0.00 and 0.70, ahil's at 0.00 and 0.31): seeds 2 and 3 of hil, ceil and ahil,
+# ~1 hour each alone, one folder per seed as above
+for seed in 2 3; do
+  for algo in hil ceil ahil; do
+    run scratch_perf_${algo}_s$seed --algo $algo --teacher performance --seeds 1 --first-seed $seed
+  done
+done
