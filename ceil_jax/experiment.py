@@ -390,12 +390,49 @@ def extension(src: str, config: Config, values: Values, opts: dict) -> dict:
                        "the schedule the run already followed; frl cannot be extended")
     if os.path.abspath(src) == os.path.abspath(opts["out"]):
         raise RunError("--extend: --out must be a new folder (the extended run is left as it is)")
+    note = cpu_note(saved.get("versions") or {}, versions())
+    if note and DV.writes():
+        print(note, file=sys.stderr)
     return {"folder": src, "budget": old}
 
 
+VECTOR_ISAS = ("avx512f", "avx2", "avx", "sse4_2")  # x86 vector extensions, widest first
+
+
+def cpu_of(cpuinfo: str) -> dict:
+    """{"cpu": model name, "cpu_vector_isa": the widest of VECTOR_ISAS it has} from the text of
+    /proc/cpuinfo (None for what it does not say).  XLA:CPU generates code for the CPU it runs on,
+    so float32 rounding, and with it a run's trajectory, can differ between two CPUs."""
+    model, flags = None, set()
+    for line in cpuinfo.splitlines():
+        k, _, v = line.partition(":")
+        k = k.strip()
+        if k == "model name" and model is None:
+            model = v.strip() or None
+        elif k == "flags" and not flags:
+            flags = set(v.split())
+    return {"cpu": model, "cpu_vector_isa": next((isa for isa in VECTOR_ISAS if isa in flags), None)}
+
+
+def cpu_note(saved: dict, now: dict) -> str | None:
+    """One line when a run written on one CPU (``saved``: its config.json's versions) continues on
+    a CPU with another vector extension (``now``): it goes on, but not bit for bit as it would have
+    there.  None when they agree or either does not say."""
+    a, b = saved.get("cpu_vector_isa"), now.get("cpu_vector_isa")
+    if not a or not b or a == b:
+        return None
+    return (f"note: this run was started on a CPU with {a} ({saved.get('cpu')}) and continues on one with {b} "
+            f"({now.get('cpu')}): XLA's code differs, so from here it is not bit for bit the run it would have been")
+
+
 def versions() -> dict:
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = cpu_of(f.read())
+    except OSError:
+        cpu = {"cpu": platform.processor() or None, "cpu_vector_isa": None}
     out = {"python": sys.version.split()[0], "platform": platform.platform(), "machine": platform.machine(),
-           "cpus": os.cpu_count(), "device": str(jax.devices()[0])}
+           "cpus": os.cpu_count(), **cpu, "device": str(jax.devices()[0])}
     for pkg in ("ceil_jax", "jax", "jaxlib", "flax", "optax", "chex", "orbax-checkpoint", "numpy", "matplotlib"):
         try:
             out[pkg] = metadata.version(pkg)
@@ -520,6 +557,7 @@ def _main(args) -> int:
                            "resume with the same arguments (see its config.json)")
         if not CK.steps(ckdir):
             raise RunError(f"--resume: no checkpoint in {ckdir!r}")
+        resume_note = cpu_note(saved.get("versions") or {}, versions())
     elif exists or (os.path.isdir(out) and os.listdir(out)):
         raise RunError(f"{out!r} already holds a run; pass --resume to continue it or choose another --out")
     first = os.path.abspath(out)  # the nearest existing folder on the way must be a folder
@@ -557,6 +595,8 @@ def _main(args) -> int:
         at = run.requests().tolist()  # (several processes: a gather, so every process makes it)
         if DV.writes():
             print(f"resumed {out} at requests {at}", file=sys.stderr)
+            if resume_note:
+                print(resume_note, file=sys.stderr)
     elif extend:
         try:
             CK.restore(os.path.join(opts["extend"], "checkpoints", "state"), run, other_budget=True)

@@ -82,7 +82,27 @@ def test_the_start_is_the_snapshot_closest_to_the_target_success(tmp_path):
         SN.closest(two, 0.5, lane=2)
 
 
-def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, monkeypatch):
+ZEN1 = "processor\t: 0\nmodel name\t: AMD EPYC 7551\nflags\t\t: fpu sse4_2 avx fma avx2 bmi2\n\nprocessor\t: 1\nmodel name\t: AMD EPYC 7551\n"
+ZEN5 = "processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: sse4_2 avx avx2 avx512f avx512bw avx512vl\n"
+ARM = "processor\t: 0\nBogoMIPS\t: 50.00\nFeatures\t: fp asimd sve\n"
+
+
+def test_the_cpu_and_its_widest_vector_extension_are_read_from_cpuinfo():
+    assert EX.cpu_of(ZEN1) == {"cpu": "AMD EPYC 7551", "cpu_vector_isa": "avx2"}
+    assert EX.cpu_of(ZEN5) == {"cpu": "AMD EPYC", "cpu_vector_isa": "avx512f"}
+    assert EX.cpu_of(ARM) == {"cpu": None, "cpu_vector_isa": None}
+    assert EX.cpu_of("") == {"cpu": None, "cpu_vector_isa": None}
+    zen1, zen5 = EX.cpu_of(ZEN1), EX.cpu_of(ZEN5)
+    note = EX.cpu_note(zen1, zen5)
+    assert note.startswith("note: ") and "avx2 (AMD EPYC 7551)" in note and "avx512f (AMD EPYC)" in note
+    assert "\n" not in note
+    # the same extension, or a run (or a machine) that does not say: nothing to note
+    assert EX.cpu_note(zen5, zen5) is None and EX.cpu_note({}, zen5) is None and EX.cpu_note(zen1, EX.cpu_of(ARM)) is None
+
+
+def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, monkeypatch, capsys):
+    """... and says so in one line where the run was started on a CPU of another vector extension
+    (here config.json is edited to say so: the run itself is this machine's)."""
     args = ["--algo", "ceil", "--budget", "160", "--eval-every", "32", "--checkpoint-every", "64"]
     whole, part = str(tmp_path / "whole"), str(tmp_path / "part")
     assert run_cli(*args, "--out", whole) == 0
@@ -101,7 +121,18 @@ def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, m
         run_cli(*args, "--out", part)
     monkeypatch.setattr(DR.Run, "step", real_step)
     assert not os.path.exists(os.path.join(part, "summary.json"))
+    cfg_path = os.path.join(part, "config.json")
+    cfg = json.load(open(cfg_path))
+    here = cfg["versions"]["cpu_vector_isa"]
+    assert here in EX.VECTOR_ISAS or (here is None and os.uname().machine != "x86_64"), here
+    other = "sse4_2" if here != "sse4_2" else "avx512f"
+    cfg["versions"] |= {"cpu_vector_isa": other, "cpu": "Another CPU"}
+    json.dump(cfg, open(cfg_path, "w"))
+    capsys.readouterr()
     assert run_cli(*args, "--out", part, "--resume") == 0
+    err = capsys.readouterr().err
+    if here is not None:
+        assert f"started on a CPU with {other} (Another CPU) and continues on one with {here}" in err, err
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
     a = list(csv.DictReader(open(os.path.join(whole, "metrics.csv"))))
     b = list(csv.DictReader(open(os.path.join(part, "metrics.csv"))))
