@@ -400,29 +400,33 @@ VECTOR_ISAS = ("avx512f", "avx2", "avx", "sse4_2")  # x86 vector extensions, wid
 
 
 def cpu_of(cpuinfo: str) -> dict:
-    """{"cpu": model name, "cpu_vector_isa": the widest of VECTOR_ISAS it has} from the text of
-    /proc/cpuinfo (None for what it does not say).  XLA:CPU generates code for the CPU it runs on,
-    so float32 rounding, and with it a run's trajectory, can differ between two CPUs."""
-    model, flags = None, set()
+    """What /proc/cpuinfo's text says of the CPU: {"cpu": model name, "cpu_id": "vendor
+    family/model/stepping", "cpu_vector_isa": the widest of VECTOR_ISAS it has} (None for what it
+    does not say).  A run's float32 rounding, and with it its trajectory, can differ between CPUs."""
+    first = {}
     for line in cpuinfo.splitlines():
         k, _, v = line.partition(":")
-        k = k.strip()
-        if k == "model name" and model is None:
-            model = v.strip() or None
-        elif k == "flags" and not flags:
-            flags = set(v.split())
-    return {"cpu": model, "cpu_vector_isa": next((isa for isa in VECTOR_ISAS if isa in flags), None)}
+        first.setdefault(k.strip(), v.strip())
+    parts = [first.get(k) for k in ("cpu family", "model", "stepping")]
+    ident = f"{first.get('vendor_id') or '?'} {'/'.join(parts)}" if all(parts) else None
+    flags = set((first.get("flags") or "").split())
+    return {"cpu": first.get("model name") or None, "cpu_id": ident,
+            "cpu_vector_isa": next((isa for isa in VECTOR_ISAS if isa in flags), None)}
 
 
 def cpu_note(saved: dict, now: dict) -> str | None:
     """One line when a run written on one CPU (``saved``: its config.json's versions) continues on
-    a CPU with another vector extension (``now``): it goes on, but not bit for bit as it would have
-    there.  None when they agree or either does not say."""
-    a, b = saved.get("cpu_vector_isa"), now.get("cpu_vector_isa")
-    if not a or not b or a == b:
-        return None
-    return (f"note: this run was started on a CPU with {a} ({saved.get('cpu')}) and continues on one with {b} "
-            f"({now.get('cpu')}): XLA's code differs, so from here it is not bit for bit the run it would have been")
+    another (``now``; compared by ``cpu_id``, or by ``cpu_vector_isa`` where either lacks one): it
+    goes on, but not bit for bit as it would have there.  None when they agree or do not say."""
+    for key in ("cpu_id", "cpu_vector_isa"):
+        a, b = saved.get(key), now.get(key)
+        if a and b:
+            if a == b:
+                return None
+            return (f"note: this run was started on another CPU ({saved.get('cpu')}, {saved.get('cpu_id')}, "
+                    f"{saved.get('cpu_vector_isa')}) than this one ({now.get('cpu')}, {now.get('cpu_id')}, "
+                    f"{now.get('cpu_vector_isa')}): from here it is not bit for bit the run it would have been there")
+    return None
 
 
 def versions() -> dict:
@@ -430,7 +434,7 @@ def versions() -> dict:
         with open("/proc/cpuinfo") as f:
             cpu = cpu_of(f.read())
     except OSError:
-        cpu = {"cpu": platform.processor() or None, "cpu_vector_isa": None}
+        cpu = {"cpu": platform.processor() or None, "cpu_id": None, "cpu_vector_isa": None}
     out = {"python": sys.version.split()[0], "platform": platform.platform(), "machine": platform.machine(),
            "cpus": os.cpu_count(), **cpu, "device": str(jax.devices()[0])}
     for pkg in ("ceil_jax", "jax", "jaxlib", "flax", "optax", "chex", "orbax-checkpoint", "numpy", "matplotlib"):

@@ -82,22 +82,25 @@ def test_the_start_is_the_snapshot_closest_to_the_target_success(tmp_path):
         SN.closest(two, 0.5, lane=2)
 
 
-ZEN1 = "processor\t: 0\nmodel name\t: AMD EPYC 7551\nflags\t\t: fpu sse4_2 avx fma avx2 bmi2\n\nprocessor\t: 1\nmodel name\t: AMD EPYC 7551\n"
-ZEN5 = "processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: sse4_2 avx avx2 avx512f avx512bw avx512vl\n"
-ARM = "processor\t: 0\nBogoMIPS\t: 50.00\nFeatures\t: fp asimd sve\n"
+ZEN1 = ("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 23\nmodel\t\t: 1\nmodel name\t: AMD EPYC\n"
+        "stepping\t: 2\nflags\t\t: fpu sse4_2 avx fma avx2 bmi2\n\nprocessor\t: 1\nmodel name\t: Other\n")
+ZEN5 = ("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\n"
+        "stepping\t: 1\nflags\t\t: sse4_2 avx avx2 avx512f avx512bw avx512vl\n")
+ARM = "processor\t: 0\nBogoMIPS\t: 50.00\nFeatures\t: fp asimd sve\nCPU implementer\t: 0x41\n"
 
 
-def test_the_cpu_and_its_widest_vector_extension_are_read_from_cpuinfo():
-    assert EX.cpu_of(ZEN1) == {"cpu": "AMD EPYC 7551", "cpu_vector_isa": "avx2"}
-    assert EX.cpu_of(ZEN5) == {"cpu": "AMD EPYC", "cpu_vector_isa": "avx512f"}
-    assert EX.cpu_of(ARM) == {"cpu": None, "cpu_vector_isa": None}
-    assert EX.cpu_of("") == {"cpu": None, "cpu_vector_isa": None}
-    zen1, zen5 = EX.cpu_of(ZEN1), EX.cpu_of(ZEN5)
+def test_the_cpu_is_read_from_cpuinfo_and_a_change_of_cpu_is_noted():
+    zen1, zen5, arm = EX.cpu_of(ZEN1), EX.cpu_of(ZEN5), EX.cpu_of(ARM)
+    assert zen1 == {"cpu": "AMD EPYC", "cpu_id": "AuthenticAMD 23/1/2", "cpu_vector_isa": "avx2"}
+    assert zen5 == {"cpu": "AMD EPYC", "cpu_id": "AuthenticAMD 26/2/1", "cpu_vector_isa": "avx512f"}
+    assert arm == EX.cpu_of("") == {"cpu": None, "cpu_id": None, "cpu_vector_isa": None}
+    # one model name, two CPUs: told apart by family/model/stepping
     note = EX.cpu_note(zen1, zen5)
-    assert note.startswith("note: ") and "avx2 (AMD EPYC 7551)" in note and "avx512f (AMD EPYC)" in note
-    assert "\n" not in note
-    # the same extension, or a run (or a machine) that does not say: nothing to note
-    assert EX.cpu_note(zen5, zen5) is None and EX.cpu_note({}, zen5) is None and EX.cpu_note(zen1, EX.cpu_of(ARM)) is None
+    assert note.startswith("note: ") and "\n" not in note
+    assert "(AMD EPYC, AuthenticAMD 23/1/2, avx2)" in note and "(AMD EPYC, AuthenticAMD 26/2/1, avx512f)" in note
+    assert EX.cpu_note(zen5, zen5) is None and EX.cpu_note({}, zen5) is None and EX.cpu_note(zen1, arm) is None
+    # a run whose config.json predates cpu_id: the vector extension decides
+    assert EX.cpu_note({"cpu_vector_isa": "avx2"}, zen5) and EX.cpu_note({"cpu_vector_isa": "avx512f"}, zen5) is None
 
 
 def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, monkeypatch, capsys):
@@ -123,16 +126,15 @@ def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, m
     assert not os.path.exists(os.path.join(part, "summary.json"))
     cfg_path = os.path.join(part, "config.json")
     cfg = json.load(open(cfg_path))
-    here = cfg["versions"]["cpu_vector_isa"]
-    assert here in EX.VECTOR_ISAS or (here is None and os.uname().machine != "x86_64"), here
-    other = "sse4_2" if here != "sse4_2" else "avx512f"
-    cfg["versions"] |= {"cpu_vector_isa": other, "cpu": "Another CPU"}
+    here = cfg["versions"]
+    assert here["cpu_vector_isa"] in EX.VECTOR_ISAS or os.uname().machine != "x86_64", here
+    cfg["versions"] = here | {"cpu": "Another CPU", "cpu_id": "Vendor 1/2/3", "cpu_vector_isa": "sse4_2"}
     json.dump(cfg, open(cfg_path, "w"))
     capsys.readouterr()
     assert run_cli(*args, "--out", part, "--resume") == 0
     err = capsys.readouterr().err
-    if here is not None:
-        assert f"started on a CPU with {other} (Another CPU) and continues on one with {here}" in err, err
+    if here["cpu_id"] is not None:
+        assert "started on another CPU (Another CPU, Vendor 1/2/3, sse4_2) than this one" in err, err
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
     a = list(csv.DictReader(open(os.path.join(whole, "metrics.csv"))))
     b = list(csv.DictReader(open(os.path.join(part, "metrics.csv"))))
