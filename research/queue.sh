@@ -86,6 +86,17 @@ extend() {  # extend NAME SOURCE ARGS...: NAME continues SOURCE, or NAME_scratch
     run "${name}_scratch" "$@" --budget 2000000
   fi
 }
+# a run kept across sessions by research/handoff.sh (its latest checkpoint committed under
+# research/checkpoints/): put back into runs/ to be resumed, where runs/ lost it
+handback() {
+  local src=research/checkpoints/$1
+  if [ -d "$src/state" ] && [ ! -d "runs/$1/checkpoints/state" ] && [ ! -f "research/runs/$1/summary.json" ]; then
+    echo "$(date -u +%FT%TZ) $1: checkpoint $(ls "$src/state") put back from $src"
+    mkdir -p "runs/$1/checkpoints" && cp "$src/config.json" "$src/metrics.csv" "runs/$1/" && cp -r "$src/state" "runs/$1/checkpoints/state"
+  fi
+}
+handback levels_perf_ceil_s0_scratch
+handback levels_perf_ahil_s1_scratch
 extend levels_perf_ceil_s0 runs/scratch_perf_ceil_s0 --algo ceil --teacher performance --seeds 1 --first-seed 0
 # ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
 extend levels_perf_ahil_s1 runs/scratch_perf_ahil_s1 --algo ahil --teacher performance --seeds 1 --first-seed 1
