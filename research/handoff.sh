@@ -3,6 +3,8 @@
 # config.json, metrics.csv and latest checkpoint step from runs/NAME into research/checkpoints/NAME
 # (commit that folder); research/queue.sh puts it back into runs/ and resumes the run from it.
 #   bash research/handoff.sh NAME      (at a session's end, with the run stopped or between checkpoints)
+#   git add research/checkpoints/NAME && git commit -m "..."
+# Once NAME finishes and its outputs are committed under research/runs/, git rm research/checkpoints/NAME.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 name=${1:?usage: research/handoff.sh NAME (a folder under runs/)}

@@ -72,22 +72,15 @@ done
 run scratch_ceil_beta_decay_s0 --algo ceil --seeds 1 --first-seed 0 --beta 1 --beta-end 0 --beta-decay 0.5
 run scratch_ceil_beta_decay_s1 --algo ceil --seeds 1 --first-seed 1 --beta 1 --beta-end 0 --beta-decay 0.5
 # the level claim (SPEC 7, claim 5): one ceil and one ahil seed of the performance teacher to 2M
-# requests, each continued from its finished 600K folder (--extend: ~1.4M requests, ~2.3 hours
-# alone, resumed across sessions).  Where the 600K run's checkpoints are not here (a checkout
-# that did not keep runs/), the same seed runs from scratch to 2M instead (~3.3 hours alone at
-# ~170 requests/s: it needs runs/ kept across one session boundary to finish)
-extend() {  # extend NAME SOURCE ARGS...: NAME continues SOURCE, or NAME_scratch runs from 0
-  local name=$1 src=$2; shift 2
-  if [ -f "runs/$name/summary.json" ] || [ -f "research/runs/$name/summary.json" ] || \
-     [ -d "runs/$name/checkpoints/state" ] || [ -d "$src/checkpoints/state" ]; then
-    run "$name" "$@" --budget 2000000 --extend "$src"
-  else
-    echo "$(date -u +%FT%TZ) $name: $src has no checkpoints here, ${name}_scratch from request 0 to 2M"
-    run "${name}_scratch" "$@" --budget 2000000
-  fi
-}
-# a run kept across sessions by research/handoff.sh (its latest checkpoint committed under
-# research/checkpoints/): put back into runs/ to be resumed, where runs/ lost it
+# requests, with a 1M-record transition ring (docs/results.md, session 26: with the default 500K
+# ring ceil's seed 0 fell to 0.00 at 600K, twice, and ahil's seed 1 to 0.31, 70-100K requests
+# after the ring first overwrote; with 1M it did not).  ceil's continues the 660K run of that
+# experiment (--extend); each takes longer than a session (~1.4M / 2M requests at ~230/s on the
+# Zen 5, ~170 on the Zen 1), so at a session's end research/handoff.sh commits its latest
+# checkpoint under research/checkpoints/ and handback puts it back here
+T1M=(--replay-capacity 1500000 --set "replay_split=(0.6666666,0.2666667,0.0666667)")
+# a run kept across sessions by research/handoff.sh: put back into runs/ to be resumed, where
+# runs/ lost it
 handback() {
   local src=research/checkpoints/$1
   if [ -d "$src/state" ] && [ ! -d "runs/$1/checkpoints/state" ] && [ ! -f "research/runs/$1/summary.json" ]; then
@@ -95,11 +88,18 @@ handback() {
     mkdir -p "runs/$1/checkpoints" && cp "$src/config.json" "$src/metrics.csv" "runs/$1/" && cp -r "$src/state" "runs/$1/checkpoints/state"
   fi
 }
-handback levels_perf_ceil_s0_scratch
-handback levels_perf_ahil_s1_scratch
-extend levels_perf_ceil_s0 runs/scratch_perf_ceil_s0 --algo ceil --teacher performance --seeds 1 --first-seed 0
+handback levels_perf_ceil_s0_t1m
+handback levels_perf_ahil_s1_t1m
+if [ -d runs/levels_perf_ceil_s0_t1m/checkpoints/state ] || [ -d runs/replay_t1m_perf_ceil_s0/checkpoints/state ] || \
+   [ -f research/runs/levels_perf_ceil_s0_t1m/summary.json ]; then
+  run levels_perf_ceil_s0_t1m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T1M[@]}" \
+    --budget 2000000 --extend runs/replay_t1m_perf_ceil_s0
+else  # neither the extension's checkpoint nor its source here: the same run from request 0
+  echo "$(date -u +%FT%TZ) levels_perf_ceil_s0_t1m: no checkpoint here, levels_perf_ceil_s0_t1m_scratch from request 0"
+  run levels_perf_ceil_s0_t1m_scratch --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T1M[@]}" --budget 2000000
+fi
 # ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
-extend levels_perf_ahil_s1 runs/scratch_perf_ahil_s1 --algo ahil --teacher performance --seeds 1 --first-seed 1
+run levels_perf_ahil_s1_t1m --algo ahil --teacher performance --seeds 1 --first-seed 1 "${T1M[@]}" --budget 2000000
 # the loop explanation (docs/results.md, session 22): ceil's performance-teacher seed 0 again, with
 # the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
 # same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
