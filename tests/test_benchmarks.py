@@ -14,7 +14,7 @@ BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughp
                                           "learning_throughput", "update_throughput")]
 RESEARCH = ["research.learning_curve", "research.navigation_probe", "research.ship_policies"] + [
     f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop", "replay_loops",
-                                               "noisy_eval")]
+                                               "noisy_eval", "transition_labels")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS + RESEARCH)
@@ -121,6 +121,28 @@ def test_every_committed_measurement_line_names_its_run():
     for path in paths:
         lines = [json.loads(line) for line in open(path)]
         assert lines and all(isinstance(x.get("run"), str) and x["run"] for x in lines), path
+
+
+def test_transition_labels_counts_each_window_by_hand(monkeypatch):
+    """Five records in windows of 2: a talked task, a labelled wrong primitive answered PICKUP, a
+    labelled right PICKUP, an unlabelled primitive and [do]."""
+    monkeypatch.syspath_prepend(ROOT)
+    import numpy as np
+    tl = importlib.import_module("research.probes.transition_labels")
+    from ceil_jax.decisions import DO, PRIM0
+    up, pick = PRIM0, tl.PICKUP
+    assert pick != up and PRIM0 <= pick < DO
+    dec = np.array([3, up, pick, up + 1, DO])
+    has = np.array([True, True, True, False, False])
+    lab = np.array([3, pick, pick, 0, 0])
+    corr = np.array([False, True, False, False, False])
+    w = tl.windows(dec, has, lab, corr, 2)
+    assert [(x["from"], x["to"]) for x in w] == [(0, 2), (2, 4), (4, 5)]
+    assert [x["primitive_share"] for x in w] == [0.5, 1.0, 0.0]
+    assert [x["labelled_primitives"] for x in w] == [1, 1, 0]
+    assert [x["labelled_primitives_wrong"] for x in w] == [1, 0, 0]
+    assert [x["pickup_labels"] for x in w] == [1, 1, 0]
+    assert [x["corrected_share"] for x in w] == [0.5, 0.0, 0.0]
 
 
 def test_greedy_loop_sees_a_decision_that_changes_nothing(monkeypatch):
