@@ -72,34 +72,33 @@ done
 run scratch_ceil_beta_decay_s0 --algo ceil --seeds 1 --first-seed 0 --beta 1 --beta-end 0 --beta-decay 0.5
 run scratch_ceil_beta_decay_s1 --algo ceil --seeds 1 --first-seed 1 --beta 1 --beta-end 0 --beta-decay 0.5
 # the level claim (SPEC 7, claim 5): one ceil and one ahil seed of the performance teacher to 2M
-# requests, with a 1M-record transition ring (docs/results.md, session 26: with the default 500K
-# ring ceil's seed 0 fell to 0.00 at 600K, twice, and ahil's seed 1 to 0.31, 70-100K requests
-# after the ring first overwrote; with 1M it did not).  ceil's continues the 660K run of that
-# experiment (--extend); each takes longer than a session (~1.4M / 2M requests at ~230/s on the
-# Zen 5, ~170 on the Zen 1), so at a session's end research/handoff.sh commits its latest
-# checkpoint under research/checkpoints/ and handback puts it back here
+# requests, on a transition ring that holds all 2M transitions (T2M: 2,000,000 / 400,000 /
+# 100,000 records, ~0.9 GB).  docs/results.md, session 26: ceil's seed 0 fell ~100K requests
+# after its transition ring first overwrote, with the default 500K ring (at 600K) and with a
+# 1M ring (T1M, at 1,110K), so only a ring that never overwrites tests the levels at 2M on a
+# learner that has not fallen.  Each run is ~2.4 hours alone at ~230 requests/s (Zen 5), ~3 at
+# ~180 (Zen 1): at a session's end, stop it after a checkpoint and run research/handoff.sh NAME,
+# then commit research/checkpoints/NAME; handback puts it back here next session.
 T1M=(--replay-capacity 1500000 --set "replay_split=(0.6666666,0.2666667,0.0666667)")
-# a run kept across sessions by research/handoff.sh: put back into runs/ to be resumed, where
-# runs/ lost it
-handback() {
+T2M=(--replay-capacity 2500000 --set "replay_split=(0.8,0.16,0.04)")
+handback() {  # a run kept across sessions by research/handoff.sh, put back where runs/ lost it
   local src=research/checkpoints/$1
   if [ -d "$src/state" ] && [ ! -d "runs/$1/checkpoints/state" ] && [ ! -f "research/runs/$1/summary.json" ]; then
     echo "$(date -u +%FT%TZ) $1: checkpoint $(ls "$src/state") put back from $src"
     mkdir -p "runs/$1/checkpoints" && cp "$src/config.json" "$src/metrics.csv" "runs/$1/" && cp -r "$src/state" "runs/$1/checkpoints/state"
   fi
 }
+handback levels_perf_ceil_s0_t2m
+handback levels_perf_ahil_s1_t2m
 handback levels_perf_ceil_s0_t1m
-handback levels_perf_ahil_s1_t1m
-if [ -d runs/levels_perf_ceil_s0_t1m/checkpoints/state ] || [ -d runs/replay_t1m_perf_ceil_s0/checkpoints/state ] || \
-   [ -f research/runs/levels_perf_ceil_s0_t1m/summary.json ]; then
+run levels_perf_ceil_s0_t2m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T2M[@]}" --budget 2000000
+# ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
+run levels_perf_ahil_s1_t2m --algo ahil --teacher performance --seeds 1 --first-seed 1 "${T2M[@]}" --budget 2000000
+# the 1M-ring run after its fall at 1,110K (stopped at 1,140K): does it come back by 2M? (~1 hour)
+if [ -d runs/levels_perf_ceil_s0_t1m/checkpoints/state ]; then
   run levels_perf_ceil_s0_t1m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T1M[@]}" \
     --budget 2000000 --extend runs/replay_t1m_perf_ceil_s0
-else  # neither the extension's checkpoint nor its source here: the same run from request 0
-  echo "$(date -u +%FT%TZ) levels_perf_ceil_s0_t1m: no checkpoint here, levels_perf_ceil_s0_t1m_scratch from request 0"
-  run levels_perf_ceil_s0_t1m_scratch --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T1M[@]}" --budget 2000000
 fi
-# ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
-run levels_perf_ahil_s1_t1m --algo ahil --teacher performance --seeds 1 --first-seed 1 "${T1M[@]}" --budget 2000000
 # the loop explanation (docs/results.md, session 22): ceil's performance-teacher seed 0 again, with
 # the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
 # same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
