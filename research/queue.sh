@@ -99,6 +99,11 @@ if [ -d runs/levels_perf_ceil_s0_t1m/checkpoints/state ]; then
   run levels_perf_ceil_s0_t1m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T1M[@]}" \
     --budget 2000000 --extend runs/replay_t1m_perf_ceil_s0
 fi
+# is the fall after the ring's first overwrite the performance teacher's alone?  The top-down
+# runs (research/runs/bake_pork_ceil_defaults, 2 seeds) stopped at 600K, 100K requests after their
+# 500K transition ring first overwrote, where the performance-teacher runs that fell fell (70-110K
+# after it): ceil's top-down seed 0 on the default ring to 750K (~50 minutes) tells.
+run ring_topdown_ceil_s0 --algo ceil --teacher top_down --seeds 1 --first-seed 0 --budget 750000
 # the loop explanation (docs/results.md, session 22): ceil's performance-teacher seed 0 again, with
 # the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
 # same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
