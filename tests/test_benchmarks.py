@@ -14,7 +14,7 @@ BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughp
                                           "learning_throughput", "update_throughput")]
 RESEARCH = ["research.learning_curve", "research.navigation_probe", "research.ship_policies"] + [
     f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop", "replay_loops",
-                                               "noisy_eval", "transition_labels")]
+                                               "noisy_eval", "transition_labels", "root_gate")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS + RESEARCH)
@@ -254,3 +254,27 @@ def test_ship_policies_ships_the_closest_snapshot_and_refuses_one_too_far(monkey
     assert meta["requests"] == 30720 and meta["eval_success"] == 0.3 and meta["algo"] == "ahil"
     assert arrays["params/['w']"].tolist() == [30720.0, 30720.0]
     assert (tmp_path / "pol" / "SHA256SUMS").read_text().endswith("  ahil_performance.npz\n")
+
+
+def test_root_gate_summarises_a_hand_made_start(monkeypatch):
+    """Four layouts, tau 0.5: estimates 0.2 / 0.5 / 0.9 / 0.4, solved yes / no / yes / yes; the gate
+    opens at 0.5 and 0.9 (>= tau), so half open, success 1/2 where open and 2/2 where shut."""
+    monkeypatch.syspath_prepend(ROOT)
+    rg = importlib.import_module("research.probes.root_gate")
+    s = rg.summarise([0.2, 0.5, 0.9, 0.4], [True, False, True, True], 0.5, ["get_coal", "hit_pig"])
+    assert s["layouts"] == 4 and s["gate_open_share"] == 0.5 and s["estimate_mean"] == 0.5
+    assert s["success"] == 0.75 and s["success_where_open"] == 0.5 and s["success_where_shut"] == 1.0
+    assert s["shut_decisions"] == {"get_coal": 1, "hit_pig": 1}
+    assert rg.summarise([0.1], [False], 0.9, ["get_coal"])["success_where_open"] is None
+
+
+def test_root_gate_refuses_a_learner_without_a_gate_before_compiling(monkeypatch, capsys, tmp_path):
+    """hil has no [do] gate: the shipped hil policy is refused with a one-line error naming ceil and ahil."""
+    monkeypatch.syspath_prepend(ROOT)
+    rg = importlib.import_module("research.probes.root_gate")
+    out = str(tmp_path / "x.jsonl")
+    assert rg.main([os.path.join(ROOT, "policies", "hil_performance.npz"), "--out", out]) == 2
+    assert "has no [do] gate (the gated learners: ceil, ahil)" in capsys.readouterr().err
+    assert not os.path.exists(out)
+    assert rg.main([os.path.join(ROOT, "policies", "ceil_performance.npz"), "--tau", "1.5", "--out", out]) == 2
+    assert "--tau must lie in [0, 1]" in capsys.readouterr().err
