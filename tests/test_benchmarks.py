@@ -14,7 +14,8 @@ BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughp
                                           "learning_throughput", "update_throughput")]
 RESEARCH = ["research.learning_curve", "research.navigation_probe", "research.ship_policies"] + [
     f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop", "replay_loops",
-                                               "noisy_eval", "transition_labels", "root_gate")]
+                                               "noisy_eval", "transition_labels", "root_gate",
+                                               "main_task_executions")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS + RESEARCH)
@@ -278,3 +279,24 @@ def test_root_gate_refuses_a_learner_without_a_gate_before_compiling(monkeypatch
     assert not os.path.exists(out)
     assert rg.main([os.path.join(ROOT, "policies", "ceil_performance.npz"), "--tau", "1.5", "--out", out]) == 2
     assert "--tau must lie in [0, 1]" in capsys.readouterr().err
+
+
+def test_main_task_executions_splits_by_the_inventory_at_do_by_hand(monkeypatch):
+    """Five transitions, main task 9, in windows of 3: [do] on 9 with nothing held (the start), [do]
+    on 9 holding one item, [do] on another task with nothing held, a primitive on 9, [do] on 9
+    with nothing held; and three outcomes of 9 / 9 / 2 scored 1 / 0 / 1, the first two from the
+    start and holding an item."""
+    monkeypatch.syspath_prepend(ROOT)
+    import numpy as np
+    mt = importlib.import_module("research.probes.main_task_executions")
+    from ceil_jax.decisions import DO, PRIM0
+    inv = np.zeros((5, 4), np.uint8)
+    inv[1, 2] = 1
+    dec, it = np.array([DO, DO, DO, PRIM0, DO]), np.array([9, 9, 3, 9, 9])
+    w = mt.windows(dec, it, inv, 9, 3)
+    assert [(x["from"], x["to"], x["do_main_from_start"], x["do_main_after_progress"]) for x in w] == [(0, 3, 1, 1), (3, 5, 1, 0)]
+    oinv = np.zeros((3, 4), np.uint8)
+    oinv[1, 0] = 2
+    o = mt.outcomes(np.array([9, 9, 2]), oinv, np.array([1.0, 0.0, 1.0]), 9)
+    assert o == {"outcomes_held": 3, "main_from_start": 1, "main_from_start_score": 1.0,
+                 "main_after_progress": 1, "main_after_progress_score": 0.0}

@@ -11,6 +11,7 @@ them; each writes JSON lines into ``research/results/probes/`` (``docs/results.m
   noisy_eval.py         the test-time evaluation with a little exploration
   transition_labels.py  what a run's transition ring holds by age (the teacher's labels)
   root_gate.py          the [do] gate on the main task at the episode's start, against the success from there
+  main_task_executions.py  when a gated learner executes the main task (from the start or after progress)
   multiprocess_gloo.py  one JAX program over two local CPU processes (issue 21)
 
 Run from the repository root, e.g. ``python research/probes/margin_probe.py --help``.
