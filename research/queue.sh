@@ -94,6 +94,13 @@ handback levels_perf_ceil_s0_t1m
 run levels_perf_ceil_s0_t2m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T2M[@]}" --budget 2000000
 # ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
 run levels_perf_ahil_s1_t2m --algo ahil --teacher performance --seeds 1 --first-seed 1 "${T2M[@]}" --budget 2000000
+# why ceil's level IV stays ~2% (docs/results.md, session 27): at the unseen layouts' start states
+# its success head estimates ~0.3 for executing bake_pork (research/probes/root_gate.py), below
+# the default preset's tau = 0.9, so the gate never opens where an episode starts and ceil talks
+# down the tree; the few [do]s from the start (eps_do) score ~0.46 in training (eps_exec).  The
+# test: the same run with tau = 0.3 to 600K (~45 minutes); prediction: [do] of bake_pork from the
+# start in most episodes and a level-IV share well above the default's 0.02 at 600K.
+run levels_perf_ceil_s0_t2m_tau03 --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T2M[@]}" --tau 0.3
 # the 1M-ring run after its fall at 1,110K (stopped at 1,140K): does it come back by 2M? (~1 hour)
 if [ -d runs/levels_perf_ceil_s0_t1m/checkpoints/state ]; then
   run levels_perf_ceil_s0_t1m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T1M[@]}" \
