@@ -144,6 +144,14 @@ def test_transition_labels_counts_each_window_by_hand(monkeypatch):
     assert [x["labelled_primitives_wrong"] for x in w] == [1, 0, 0]
     assert [x["pickup_labels"] for x in w] == [1, 1, 0]
     assert [x["corrected_share"] for x in w] == [0.5, 0.0, 0.0]
+    assert [x["done_labels"] for x in w] == [0, 0, 0] and "task_records" not in w[0]
+    # the same records with intentions 7 / 7 / 2 / 7 / 7, one [done] label on the last (labelled) one
+    from ceil_jax.decisions import DONE
+    has2, lab2 = has.copy(), lab.copy()
+    has2[4], lab2[4] = True, DONE
+    w = tl.windows(dec, has2, lab2, corr, 2, np.array([7, 7, 2, 7, 7]), 7)
+    assert [x["done_labels"] for x in w] == [0, 0, 1]
+    assert [(x["task_records"], x["task_labels"], x["task_done_labels"]) for x in w] == [(2, 2, 0), (1, 0, 0), (1, 1, 1)]
 
 
 def test_greedy_loop_sees_a_decision_that_changes_nothing(monkeypatch):

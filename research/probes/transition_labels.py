@@ -19,22 +19,32 @@ import warnings
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
-from ceil_jax.decisions import DECISION_NAMES, DO, PRIM0  # noqa: E402
+from ceil_jax import tasks as T  # noqa: E402
+from ceil_jax.decisions import DECISION_NAMES, DO, DONE, PRIM0  # noqa: E402
 
 PICKUP = PRIM0 + list(DECISION_NAMES[PRIM0:DO]).index("PICKUP")
 
 
-def windows(dec: np.ndarray, has: np.ndarray, lab: np.ndarray, corr: np.ndarray, window: int) -> list[dict]:
-    """Per ``window`` records of one lane's transition ring (arrays [n] in slot order)."""
+def windows(dec: np.ndarray, has: np.ndarray, lab: np.ndarray, corr: np.ndarray, window: int,
+            intention: np.ndarray | None = None, task: int | None = None) -> list[dict]:
+    """Per ``window`` records of one lane's transition ring (arrays [n] in slot order); with
+    ``intention`` [n] and a ``task`` id, also the records taken with that task on top, the
+    teacher's labels on them and how many of those labels are [done]."""
     out = []
     for a in range(0, dec.shape[0], window):
         sl = slice(a, a + window)
         d, h = dec[sl], has[sl]
         prim = (d >= PRIM0) & (d < DO)
-        out.append({"from": a, "to": a + d.shape[0], "primitive_share": float(prim.mean()),
-                    "labelled_primitives": int((prim & h).sum()),
-                    "labelled_primitives_wrong": int(((lab[sl] != d) & prim & h).sum()),
-                    "pickup_labels": int(((lab[sl] == PICKUP) & h).sum()), "corrected_share": float(corr[sl].mean())})
+        w = {"from": a, "to": a + d.shape[0], "primitive_share": float(prim.mean()),
+             "labelled_primitives": int((prim & h).sum()),
+             "labelled_primitives_wrong": int(((lab[sl] != d) & prim & h).sum()),
+             "pickup_labels": int(((lab[sl] == PICKUP) & h).sum()), "done_labels": int(((lab[sl] == DONE) & h).sum()),
+             "corrected_share": float(corr[sl].mean())}
+        if task is not None:
+            on = intention[sl] == task
+            w |= {"task_records": int(on.sum()), "task_labels": int((on & h).sum()),
+                  "task_done_labels": int((on & h & (lab[sl] == DONE)).sum())}
+        out.append(w)
     return out
 
 
@@ -43,8 +53,14 @@ def main(argv=None) -> int:
     ap.add_argument("run")
     ap.add_argument("steps", nargs="+", type=int, help="checkpoint steps (requests) under RUN/checkpoints/state")
     ap.add_argument("--window", type=int, default=60_000)
+    ap.add_argument("--intention", default=None, help="also count, per window, the records and labels with this task on top (e.g. get_wood)")
     ap.add_argument("--out", default="research/results/probes/transition_labels.jsonl")
     args = ap.parse_args(argv)
+    task = None
+    if args.intention is not None:
+        if args.intention not in T.NAMES:
+            sys.exit(f"error: --intention must be a task name, one of {', '.join(T.NAMES)}")
+        task = T.index(args.intention)
     import orbax.checkpoint as ocp
     warnings.filterwarnings("ignore")
     root = os.path.join(args.run, "checkpoints", "state")
@@ -64,7 +80,9 @@ def main(argv=None) -> int:
             line = {"run": args.run, "requests": step, "lane": lane, "transitions_held": n,
                     "ring_position": int(pos[lane, 0]), "in_write_order": int(pos[lane, 0]) == n,
                     "labelled_primitives": int((prim & has).sum()), "pickup_labels": int(((lab == PICKUP) & has).sum()),
-                    "windows": windows(dec, has, lab, corr, args.window)}
+                    "windows": windows(dec, has, lab, corr, args.window, np.asarray(rec["intention"])[lane, :n], task)}
+            if task is not None:
+                line["intention"] = args.intention
             print(json.dumps({k: v for k, v in line.items() if k != "windows"}))
             os.makedirs(os.path.dirname(args.out), exist_ok=True)
             with open(args.out, "a") as f:
