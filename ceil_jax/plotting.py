@@ -310,10 +310,10 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
         fig, ax = plt.subplots(figsize=(7.5, 4.5))
         _success_axes(ax, rs, seeds_thin=False)
         ax.set_title(f"{setting}: {task}, {teacher} teacher (band: min-max over seeds)")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)  # below: never over a curve
         fig.tight_layout()
         written.append(os.path.join(out, f"success_{tag}.png"))
-        fig.savefig(written[-1], dpi=110)
+        fig.savefig(written[-1], dpi=110, bbox_inches="tight")
         plt.close(fig)
         talkers = [r for r in rs if r.config["config"]["algo"] != "frl"]
         if not talkers:
