@@ -97,7 +97,7 @@ run levels_perf_ahil_s1_t2m --algo ahil --teacher performance --seeds 1 --first-
 # why ceil's level IV stays ~2% (docs/results.md, session 27): at the unseen layouts' start states
 # its success head estimates ~0.3 for executing bake_pork (research/probes/root_gate.py), below
 # the default preset's tau = 0.9, so the gate never opens where an episode starts and ceil talks
-# down the tree; the few [do]s from the start (eps_do) score ~0.46 in training (eps_exec).  The
+# down the tree; the few [do]s from the start (eps_do) score ~0.38 in training (eps_exec; 40 in the 2M outcome ring).  The
 # test: the same run with tau = 0.3 to 600K (~45 minutes); prediction: [do] of bake_pork from the
 # start in most episodes and a level-IV share well above the default's 0.02 at 600K.
 run levels_perf_ceil_s0_t2m_tau03 --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T2M[@]}" --tau 0.3
