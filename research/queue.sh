@@ -88,9 +88,7 @@ handback() {  # a run kept across sessions by research/handoff.sh, put back wher
     mkdir -p "runs/$1/checkpoints" && cp "$src/config.json" "$src/metrics.csv" "runs/$1/" && cp -r "$src/state" "runs/$1/checkpoints/state"
   fi
 }
-handback levels_perf_ceil_s0_t2m
-handback levels_perf_ahil_s1_t2m
-handback levels_perf_ceil_s0_t1m
+for ckpt in research/checkpoints/*/; do [ -d "$ckpt" ] && handback "$(basename "$ckpt")"; done  # every run handed off
 run levels_perf_ceil_s0_t2m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T2M[@]}" --budget 2000000
 # ahil from seed 1: seed 0 never solved a layout in 600K (results.md, session 19), seed 1 did
 run levels_perf_ahil_s1_t2m --algo ahil --teacher performance --seeds 1 --first-seed 1 "${T2M[@]}" --budget 2000000
@@ -101,6 +99,15 @@ run levels_perf_ahil_s1_t2m --algo ahil --teacher performance --seeds 1 --first-
 # test: the same run with tau = 0.3 to 600K (~45 minutes); prediction: [do] of bake_pork from the
 # start in most episodes and a level-IV share well above the default's 0.02 at 600K.
 run levels_perf_ceil_s0_t2m_tau03 --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T2M[@]}" --tau 0.3
+# more seeds of the performance teacher, before the explanations below (the issue asks for 4
+# where the speed allows, a deliverable; the runs below test explanations; ceil's two
+# seeds ended at 0.00 and 0.70, ahil's at 0.00 and 0.31): seeds 2 and 3 of hil, ceil and ahil,
+# ~1 hour each alone, one folder per seed as above
+for seed in 2 3; do
+  for algo in hil ceil ahil; do
+    run scratch_perf_${algo}_s$seed --algo $algo --teacher performance --seeds 1 --first-seed $seed
+  done
+done
 # the 1M-ring run after its fall at 1,110K (stopped at 1,140K): does it come back by 2M? (~1 hour)
 if [ -d runs/levels_perf_ceil_s0_t1m/checkpoints/state ]; then
   run levels_perf_ceil_s0_t1m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T1M[@]}" \
@@ -115,11 +122,3 @@ run ring_topdown_ceil_s0 --algo ceil --teacher top_down --seeds 1 --first-seed 0
 # the primitives that change nothing left out of self-imitation (not in the SPEC; ~1 hour); the
 # same seed with the default went from 0.81 at 510K-540K to 0.00 at 600K in a PICKUP loop
 run scratch_perf_ceil_s0_noops_drop --algo ceil --teacher performance --seeds 1 --first-seed 0 --set exec_noops=drop
-# more seeds of the performance teacher (the issue asks for 4 where the speed allows; ceil's two
-# seeds ended at 0.00 and 0.70, ahil's at 0.00 and 0.31): seeds 2 and 3 of hil, ceil and ahil,
-# ~1 hour each alone, one folder per seed as above
-for seed in 2 3; do
-  for algo in hil ceil ahil; do
-    run scratch_perf_${algo}_s$seed --algo $algo --teacher performance --seeds 1 --first-seed $seed
-  done
-done
