@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import textwrap
 from collections import defaultdict
 from typing import NamedTuple
 
@@ -291,6 +292,14 @@ def distinct_parts(runs: list[RunData]) -> list[list[str]]:
 
 
 LEVEL_COLUMNS = 4  # level panels per row of a comparison figure
+PANEL_FONT = 7  # points, the level panels' titles
+PANEL_CHARS = 52  # characters per line of a level panel's title: a 7-point line this long fits a 3.3-inch panel
+
+
+def panel_title(text: str) -> str:
+    """A level panel's title broken at commas and spaces into lines of at most PANEL_CHARS
+    characters (a long variant label, e.g. two replay fields, ran past its panel)."""
+    return textwrap.fill(text, PANEL_CHARS, break_long_words=False)
 
 
 def comparison_figures(folders: list[str], out: str) -> list[str]:
@@ -325,7 +334,7 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
         axes = list(grid.flat)
         drawn = [_levels_axes(ax, r) for ax, r in zip(axes, talkers)]
         for ax, (r, p) in zip(axes, [(r, p) for r, p in zip(rs, parts) if r.config["config"]["algo"] != "frl"]):
-            ax.set_title(_join(label(r.config, levels=True), p), fontsize=7)
+            ax.set_title(panel_title(_join(label(r.config, levels=True), p)), fontsize=PANEL_FONT)
         for ax in axes[len(talkers):]:
             ax.set_visible(False)
         for row in grid:

@@ -133,3 +133,26 @@ def test_level_panels_wrap_four_to_a_row_and_ticks_read_as_requests(tmp_path):
     ticks = [t.get_text() for t in ax.get_xticklabels() if t.get_text()]
     plt.close(fig)
     assert "600K" in ticks and all(t == "0" or t.endswith("K") for t in ticks), ticks
+
+
+def test_a_long_level_panel_title_is_wrapped_to_fit_its_panel(tmp_path):
+    """A variant with two replay fields (research/runs' 1M ring: 1500000 and 0.666667/...) makes a
+    label of ~65 characters: its level panel's title is broken into lines, each no wider than the
+    panel it names, and the text is unchanged but for the breaks."""
+    argv = ["--algo", "ceil", "--replay-capacity", "1500000", "--set", "replay_split=(0.666667,0.266667,0.066666)"]
+    text = PL.load(_folder(tmp_path / "r", argv, _rows(1, 2))).label
+    assert len(text) > PL.PANEL_CHARS, text
+    wrapped = PL.panel_title(text)
+    assert wrapped.replace("\n", " ") == text and wrapped.count("\n") >= 1
+    plt = PL._plt()
+    fig, grid = plt.subplots(1, PL.LEVEL_COLUMNS, figsize=(3.3 * PL.LEVEL_COLUMNS, 3.4), squeeze=False)
+    titles = [ax.set_title(PL.panel_title(text), fontsize=PL.PANEL_FONT) for ax in grid.flat]
+    fig.tight_layout()
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    panel = fig.get_figwidth() * fig.dpi / PL.LEVEL_COLUMNS  # each panel's share of the width
+    widths = [t.get_window_extent(renderer).width for t in titles]
+    plt.close(fig)
+    assert max(widths) <= panel, (widths, panel)
+    flat_wide = len(text) * widths[0] / max(len(line) for line in PL.panel_title(text).split("\n"))
+    assert flat_wide > panel  # unwrapped, it would not have fitted (so the check can fail)
