@@ -108,6 +108,28 @@ for seed in 2 3; do
     run scratch_perf_${algo}_s$seed --algo $algo --teacher performance --seeds 1 --first-seed $seed
   done
 done
+# ceil with tau 0.3 to 2M (claim 5; docs/results.md, session 29): at 600K its level IV was 0.23 of
+# the utterances in the last interval and still rising (0.13 / 0.19 / 0.23 at 540K / 570K / 600K),
+# but it came from [do]s of bake_pork after get_coal or hit_pig (level III, 0.69); the whole task
+# was executed from the start in 11% of training episodes, scoring 0.24.  Prediction, committed
+# before the run: at 2M level IV is 0.25-0.45 of the utterances in the last interval (the path
+# [do] get_coal, [do] hit_pig, [do] bake_pork caps it near 1/3), not the paper's ~0.9, and the
+# whole task is executed from the start in under a quarter of the training episodes.  Level IV
+# above 0.5 would say the gate is the whole story.  The 600K run's final checkpoint and snapshots
+# are under runs/ only (~100 MB, not committed): where they are lost, the same command from
+# scratch to 2M instead (~2.9 hours against ~2).
+TAU2M=runs/levels_perf_ceil_s0_t2m_tau03_2m
+if [ -f $TAU2M/config.json ]; then  # begun: go on as it began (an extension or from scratch)
+  grep -q '"extend": null' $TAU2M/config.json && tau2m_extend=no || tau2m_extend=yes
+elif [ -d runs/levels_perf_ceil_s0_t2m_tau03/checkpoints/state/600000 ]; then tau2m_extend=yes
+else tau2m_extend=no; fi
+if [ $tau2m_extend = yes ]; then
+  run levels_perf_ceil_s0_t2m_tau03_2m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T2M[@]}" --tau 0.3 \
+    --budget 2000000 --extend runs/levels_perf_ceil_s0_t2m_tau03
+else
+  run levels_perf_ceil_s0_t2m_tau03_2m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T2M[@]}" --tau 0.3 \
+    --budget 2000000
+fi
 # the 1M-ring run after its fall at 1,110K (stopped at 1,140K): does it come back by 2M? (~1 hour)
 if [ -d runs/levels_perf_ceil_s0_t1m/checkpoints/state ]; then
   run levels_perf_ceil_s0_t1m --algo ceil --teacher performance --seeds 1 --first-seed 0 "${T1M[@]}" \
