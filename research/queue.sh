@@ -117,7 +117,8 @@ done
 # whole task is executed from the start in under a quarter of the training episodes.  Level IV
 # above 0.5 would say the gate is the whole story.  The 600K run's final checkpoint and snapshots
 # are under runs/ only (~100 MB, not committed): where they are lost, the same command from
-# scratch to 2M instead (~2.9 hours against ~2).
+# scratch to 2M instead.  Its requests/s fell as its episodes shortened (~300 early, 119-133 in
+# its last 120K, alone), so at ~120/s the extension takes 3.3 hours or more, from scratch 4+.
 TAU2M=runs/levels_perf_ceil_s0_t2m_tau03_2m
 if [ -f $TAU2M/config.json ]; then  # begun: go on as it began (an extension or from scratch)
   grep -q '"extend": null' $TAU2M/config.json && tau2m_extend=no || tau2m_extend=yes
