@@ -15,7 +15,7 @@ BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughp
 RESEARCH = ["research.learning_curve", "research.navigation_probe", "research.ship_policies"] + [
     f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop", "replay_loops",
                                                "noisy_eval", "transition_labels", "root_gate",
-                                               "main_task_executions")]
+                                               "main_task_executions", "flat_q")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS + RESEARCH)
@@ -308,3 +308,42 @@ def test_main_task_executions_splits_by_the_inventory_at_do_by_hand(monkeypatch)
     o = mt.outcomes(np.array([9, 9, 2]), oinv, np.array([1.0, 0.0, 1.0]), 9)
     assert o == {"outcomes_held": 3, "main_from_start": 1, "main_from_start_score": 1.0,
                  "main_after_progress": 1, "main_after_progress_score": 0.0}
+
+
+def test_flat_q_refuses_an_unknown_intention_and_a_missing_snapshot(monkeypatch, tmp_path, capsys):
+    monkeypatch.syspath_prepend(ROOT)
+    fq = importlib.import_module("research.probes.flat_q")
+    _fake_run(str(tmp_path / "hil"), "hil")
+    out = str(tmp_path / "fq.jsonl")
+    assert fq.main([str(tmp_path / "hil"), "0", "--intention", "get_stones", "--out", out]) == 2
+    assert "--intention 'get_stones' is not a task; one of get_wood, " in capsys.readouterr().err
+    assert fq.main([str(tmp_path / "hil"), "5", "--out", out]) == 2
+    assert "no snapshot at [5]" in capsys.readouterr().err
+    assert not os.path.exists(out)
+
+
+def test_flat_q_scores_a_q_head_that_cannot_tell_moves_apart(monkeypatch):
+    """A network whose Q head is all zeros: spread 0, greedy UP at every start state, accepted
+    exactly where the oracle's expert move (oracle.valid_chain, not teachers.judge) is UP; a freshly
+    initialised network tells the moves apart a little (spread > 0)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    monkeypatch.syspath_prepend(ROOT)
+    fq = importlib.import_module("research.probes.flat_q")
+    from ceil_jax import Config, evaluation as EV, network as N, oracle as O, rules as R, tasks as T, world as W
+    config = Config(algo="hil")
+    net = N.for_config(config)
+    params = N.init_params(jax.random.PRNGKey(1), net)
+    heads = [k for k, v in params.items() if k.startswith("Dense") and v["kernel"].shape[-1] == N.N_DECISIONS]
+    assert len(heads) == 1
+    zero = dict(params) | {heads[0]: jax.tree.map(jnp.zeros_like, params[heads[0]])}
+    n, stone = 24, T.index("get_stone")
+    flat = fq.score(zero, net, config, stone, n)
+    assert flat["moves_q_spread_mean"] == 0.0 and flat["moves_q_spread_max"] == 0.0 and flat["moves_q_mean"] == 0.0
+    worlds = jax.vmap(W.reset, in_axes=(0, None, None))(EV.eval_keys(config.eval_seed, n), config.task_id, config.layout_params)
+    a_star = np.asarray(jax.vmap(O.valid_chain, in_axes=(0, None, None))(worlds, stone, 0)[2])
+    assert flat["greedy_move_accepted"] == round(float(np.mean(a_star == R.ACTIONS.index("UP"))), 3)
+    assert 0 <= flat["encoder_alive"] <= 64
+    assert fq.score(params, net, config, stone, n)["moves_q_spread_mean"] > 0.0
