@@ -14,7 +14,11 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
   local out=runs/$name
   if [ -f "$out/summary.json" ] || [ -f "research/$out/summary.json" ]; then echo "$(date -u +%FT%TZ) $name: done"; return 0; fi
   local resume=()
-  if [ -d "$out/checkpoints/state" ] && [ -n "$(ls -A "$out/checkpoints/state" 2>/dev/null)" ]; then resume=(--resume); fi
+  if [ -d "$out/checkpoints/state" ] && [ -n "$(ls -A "$out/checkpoints/state" 2>/dev/null)" ]; then resume=(--resume);
+  elif [ -d "$out" ] && [ -n "$(ls -A "$out")" ]; then  # stopped before its first checkpoint: nothing to resume
+    echo "$(date -u +%FT%TZ) $name: no checkpoint; its folder moved to $out.stale-$(date -u +%Y%m%dT%H%M%S), started afresh"
+    mv "$out" "$out.stale-$(date -u +%Y%m%dT%H%M%S)"
+  fi
   echo "$(date -u +%FT%TZ) $name: start ${resume[*]}"
   "$PY" experiments/run.py "${COMMON[@]}" "$@" --out "$out" "${resume[@]}"  # a run's own options win
   echo "$(date -u +%FT%TZ) $name: exit $?"
