@@ -112,6 +112,25 @@ for seed in 2 3; do
     run scratch_perf_${algo}_s$seed --algo $algo --teacher performance --seeds 1 --first-seed $seed
   done
 done
+# SPEC 7b asks for 4 seeds where a claim rests on a difference between algorithms, and 600K for
+# learning from scratch.  Claim 6 (J_com matters with the pragmatic teachers, not the top-down
+# one) had ahil's top-down half at 150K on 1 seed only; claim 2b (top-down: hil slower than
+# ceil) rested on 2 seeds each.  So: ahil with the top-down teacher, seeds 0 and 1 first (~30
+# minutes each alone), then seeds 2 and 3 of top-down hil (~15 minutes each) and ceil (~40), then
+# ahil's seeds 2 and 3.  The top-down seeds 0-1 of hil and ceil are research/runs/bake_pork_hil and
+# bake_pork_ceil_defaults (the same recipe; their config predates the level and rho rules, which
+# the top-down teacher does not read).
+for seed in 0 1; do
+  run scratch_topdown_ahil_s$seed --algo ahil --teacher top_down --seeds 1 --first-seed $seed
+done
+for seed in 2 3; do
+  for algo in hil ceil; do
+    run scratch_topdown_${algo}_s$seed --algo $algo --teacher top_down --seeds 1 --first-seed $seed
+  done
+done
+for seed in 2 3; do
+  run scratch_topdown_ahil_s$seed --algo ahil --teacher top_down --seeds 1 --first-seed $seed
+done
 # ceil with tau 0.3 to 2M (claim 5; docs/results.md, session 29): at 600K its level IV was 0.23 of
 # the utterances in the last interval and still rising (0.13 / 0.19 / 0.23 at 540K / 570K / 600K),
 # but it came from [do]s of bake_pork after get_coal or hit_pig (level III, 0.69); the whole task
