@@ -11,11 +11,12 @@ rho of every task of the main task's tree.  ``markdown(runs)`` writes them as ta
 from __future__ import annotations
 
 import math
+from collections import defaultdict
 
 import numpy as np
 
 from . import tasks as T
-from .plotting import LEVELS, RunData, per_seed, variants
+from .plotting import LEVELS, RunData, _join, distinct_parts, merge_seeds, per_seed, variants
 
 THRESHOLDS = (0.5, 0.7)
 
@@ -62,27 +63,56 @@ def _cell(v, digits=2) -> str:
 
 
 def where(run: RunData) -> str:
-    """The run's setting and task, e.g. "scratch bake_pork", "task_adapt smelt_silver"."""
-    return f"{run.config['setting']} {run.config['config']['task']}"
+    """The run's setting, task and teacher, e.g. "scratch bake_pork performance"."""
+    c = run.config["config"]
+    return f"{run.config['setting']} {c['task']} {c['teacher']}"
+
+
+SPREAD = ("start_success", "final_success", "best_success")  # mean row: "mean (min-max)"
+
+
+def _mean_cell(rows: list[dict], c: str) -> str:
+    """The mean row's cell of column ``c``: the mean (with the min-max over seeds for the success
+    columns); for requests to a threshold that some seed never reached, how many seeds did."""
+    vals = [r[c] for r in rows]
+    if c.startswith("requests_to_") and any(v is None for v in vals):
+        return f"{sum(v is not None for v in vals)}/{len(vals)} seeds"
+    vals = np.array(vals, float)
+    if np.isnan(vals).any():
+        return "-"
+    m = _cell(float(vals.mean()))
+    return f"{m} ({_cell(float(vals.min()))}-{_cell(float(vals.max()))})" if c in SPREAD else m
+
+
+def ordered(runs: list[RunData]) -> list[RunData]:
+    """``runs`` with one RunData per experiment (its seeds' folders merged, ``merge_seeds``; every
+    swept value its own), labels told apart within a setting, task and teacher as the figures
+    do (``distinct_parts``: e.g. the budget), ordered by setting, task, teacher, algorithm, label."""
+    rs = [r for r in merge_seeds([v for run in runs for v in variants(run)]) if r.rows]
+    groups = defaultdict(list)
+    for r in rs:
+        groups[(r.config["setting"], r.config["config"]["task"], r.config["config"]["teacher"])].append(r)
+    named = [r._replace(label=_join(r.label, p)) for g in groups.values() for r, p in zip(g, distinct_parts(g))]
+    return sorted(named, key=lambda r: (
+        r.config["setting"] != "scratch", r.config["setting"], r.config["config"]["task"],
+        r.config["config"]["teacher"], r.config["config"]["algo"], r.label))
 
 
 def markdown(runs: list[RunData]) -> str:
-    """Two markdown tables over ``runs``: the outcome per seed (with each run's mean), and rho per
-    task of the main task's tree at the end.  Rows are named by the run's label and its setting."""
+    """Two markdown tables over ``runs`` (``ordered``: the seeds of one experiment in several
+    folders as one): the outcome per seed with each experiment's mean (and min-max of the success
+    columns over seeds), and rho per task of the main task's tree at the end."""
     cols = ["requests", "start_success", "final_success", "best_success", "requests_to_50", "requests_to_70", "requests_per_episode",
             "cost_per_episode", "live_accuracy", "evaluative_share"] + [f"level_{k}" for k in LEVELS]
-    lines = ["| run | setting | seed | " + " | ".join(cols) + " |", "|---|---|---|" + "---|" * len(cols)]
-    tables = [(v, run_table(v)) for run in runs for v in variants(run)]
+    lines = ["| run | setting, task, teacher | seed | " + " | ".join(cols) + " |", "|---|---|---|" + "---|" * len(cols)]
+    tables = [(run, sorted(run_table(run), key=lambda r: r["seed"])) for run in ordered(runs)]
     for run, rows in tables:
         for r in rows:
             lines.append(f"| {run.label} | {where(run)} | {r['seed']} | " + " | ".join(_cell(r[c]) for c in cols) + " |")
         if len(rows) > 1:
-            means = [np.mean([r[c] for r in rows]) if all(isinstance(r[c], (int, float)) for r in rows) else None
-                     for c in cols]
-            lines.append(f"| {run.label} | {where(run)} | mean | " + " | ".join("" if m is None else _cell(float(m)) for m in means)
-                         + " |")
+            lines.append(f"| {run.label} | {where(run)} | mean | " + " | ".join(_mean_cell(rows, c) for c in cols) + " |")
     rho = list(dict.fromkeys(c for _, rows in tables for r in rows for c in r if c.startswith("rho_")))
-    rho_lines = ["| run | setting | seed | " + " | ".join(c[4:] for c in rho) + " |",
+    rho_lines = ["| run | setting, task, teacher | seed | " + " | ".join(c[4:] for c in rho) + " |",
                  "|---|---|---|" + "---|" * len(rho)]
     for run, rows in tables:
         for r in rows:

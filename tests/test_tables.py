@@ -53,10 +53,33 @@ def test_the_table_of_a_run_is_its_rows_computed_by_hand(tmp_path, capsys):
     # rho of the tasks of the main task's tree only (get_iron is known, not in the tree)
     assert s0["rho_bake_pork"] == 0.5 and s0["rho_get_wood"] == 0.9 and "rho_get_iron" not in s0
     text = TB.markdown([PL.load(folder)])
-    assert "| ceil | scratch bake_pork | 0 | 2,000 | 0.00 | 0.60 | 0.60 | 2,000 | never |" in text
-    assert "| ceil | scratch bake_pork | 1 | 2,001 | - | 0.40 | 0.70 | 1,001 | 1,001 |" in text
-    # mean of 2,000 and 2,001 rounds to 2,000; seed 1 has no request-0 point, so no mean start
-    assert "| ceil | scratch bake_pork | mean | 2,000 | - | 0.50 | 0.65 |" in text
+    assert "| ceil | scratch bake_pork performance | 0 | 2,000 | 0.00 | 0.60 | 0.60 | 2,000 | never |" in text
+    assert "| ceil | scratch bake_pork performance | 1 | 2,001 | - | 0.40 | 0.70 | 1,001 | 1,001 |" in text
+    # mean of 2,000 and 2,001 rounds to 2,000; seed 1 has no request-0 point, so no mean start;
+    # final and best with their min-max over the seeds; 50% reached by both (mean 1,500.5 rounds
+    # to 1,500), 70% by one of the two
+    assert "| ceil | scratch bake_pork performance | mean | 2,000 | - | 0.50 (0.40-0.60) | 0.65 (0.60-0.70) | 1,500 | " \
+        "1/2 seeds | 50.50 | 4.00 | 0.55 |" in text
     main = _script("run_table").main
     assert main([folder]) == 0 and capsys.readouterr().out == text
     assert main([str(tmp_path / "missing")]) == 2 and "not a complete run folder" in capsys.readouterr().err
+
+
+def test_seeds_in_separate_folders_are_one_experiment_and_teachers_are_told_apart(tmp_path):
+    rows = _rows()
+    argv = ["--algo", "ceil", "--teacher", "performance"]
+    both = TB.markdown([PL.load(write_run_folder(tmp_path / "both", argv, rows))])
+    s0 = write_run_folder(tmp_path / "s0", argv, [r for r in rows if r["seed"] == 0])
+    s1 = write_run_folder(tmp_path / "s1", argv + ["--first-seed", "1"], [r for r in rows if r["seed"] == 1])
+    # the later seed's folder first: the rows still come out by seed, with one mean row
+    split = TB.markdown([PL.load(s1), PL.load(s0)])
+    assert split == both and split.count("| mean |") == 1
+    # hil with the top-down teacher is another experiment, ordered before nothing of ceil's: by
+    # teacher first (performance < top_down), then algorithm
+    td = write_run_folder(tmp_path / "td", ["--algo", "hil"], rows)
+    text = TB.markdown([PL.load(td), PL.load(s0), PL.load(s1)])
+    lines = [l for l in text.split("\n\n")[0].splitlines()[2:]]
+    assert [l.split(" | ")[1:3] for l in lines] == \
+        [["scratch bake_pork performance", "0"], ["scratch bake_pork performance", "1"],
+         ["scratch bake_pork performance", "mean"], ["scratch bake_pork top_down", "0"],
+         ["scratch bake_pork top_down", "1"], ["scratch bake_pork top_down", "mean"]]
