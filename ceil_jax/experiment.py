@@ -35,6 +35,10 @@ from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_
                      PRESET_TABLE, MAX_LANES)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
+# what --init-reset can start afresh (the learner's own initial value) instead of carrying it over.
+# Not the known set: a bake_pork policy's known set is the bake_pork tree + get_iron, which is also
+# every fresh learner's (Config.known), so carrying it over or not is the same start.
+INIT_RESETS = ("rho",)
 ADAPT_TASKS = ("bake_beef", "smelt_silver")
 # main tasks a learner can be trained on from scratch: every task with a subtask tree
 # (bake_pork is the paper's; make_stick, 11 expert steps, is the quick check that learning works)
@@ -147,6 +151,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--init-unchecked", action="store_true",
                     help="start from the --init policy even if its algorithm or teacher differ from this "
                          "run's or its success is 0 (SPEC 7b refuses both otherwise)")
+    ap.add_argument("--init-reset", default="", metavar="PARTS",
+                    help=f"comma-separated, of {', '.join(INIT_RESETS)}: start these afresh (rho at 0, as a fresh "
+                         "learner's) instead of carrying them over from the --init policy (default: none; the "
+                         "parameters and known set are always carried)")
     ap.add_argument("--eval-every", type=int, default=None, help="requests between evaluations")
     ap.add_argument("--eval-layouts", type=int, default=_D["eval_layouts"], help="fixed unseen layouts per evaluation")
     ap.add_argument("--checkpoint-every", type=int, default=None,
@@ -281,6 +289,12 @@ def build(args) -> tuple[Config, Values, dict]:
         raise RunError(f"--init-success must lie in (0, 1] (the unseen success to match), got {args.init_success}")
     if not args.init and (args.init_success is not None or args.init_lane is not None or args.init_unchecked):
         raise RunError("--init-success, --init-lane and --init-unchecked choose the --init policy; pass --init")
+    init_reset = tuple(x for x in args.init_reset.split(",") if x)
+    if set(init_reset) - set(INIT_RESETS) or len(set(init_reset)) != len(init_reset):
+        raise RunError(f"--init-reset takes a comma-separated list of {', '.join(INIT_RESETS)} (each once), "
+                       f"got {args.init_reset!r}")
+    if init_reset and not args.init:
+        raise RunError("--init-reset says what an adaptation does not carry over from --init; pass --init")
     teacher = args.teacher or ("top_down" if setting == "scratch" else "performance")
     budget = DEFAULT_BUDGET[setting] if args.budget is None else args.budget
     eval_every = args.eval_every or min(DEFAULT_EVAL_EVERY[setting], max(budget // 10, 1))
@@ -349,7 +363,7 @@ def build(args) -> tuple[Config, Values, dict]:
     return config, values, {"setting": setting, "out": out, "checkpoint_every": ckpt_every, "key": args.key,
                             "first_seed": args.first_seed, "extend": args.extend,
                             "init": args.init, "init_success": args.init_success, "init_lane": args.init_lane,
-                            "init_unchecked": args.init_unchecked, "sweep": sweep}
+                            "init_unchecked": args.init_unchecked, "init_reset": init_reset, "sweep": sweep}
 
 
 def extension(src: str, config: Config, values: Values, opts: dict) -> dict:
@@ -613,7 +627,7 @@ def _main(args) -> int:
     else:
         if init_path:
             try:
-                run.learner = SN.load(run.learner, init_path, run.trainer.place)
+                run.learner = SN.load(run.learner, init_path, run.trainer.place, reset=opts["init_reset"])
             except SN.SnapshotError as e:
                 raise RunError(str(e)) from None
     if not args.resume and DV.writes():
@@ -624,7 +638,8 @@ def _main(args) -> int:
                        "setting": opts["setting"], "key": opts["key"], "first_seed": opts["first_seed"],
                        "checkpoint_every": opts["checkpoint_every"],
                        "init": opts["init"], "init_success": opts["init_success"], "init_lane": opts["init_lane"],
-                       "init_unchecked": opts["init_unchecked"], "init_policy": init_info,
+                       "init_unchecked": opts["init_unchecked"], "init_reset": list(opts["init_reset"]),
+                       "init_policy": init_info,
                        "extend": opts["extend"], "extended_from": extend,
                        "versions": versions(), "argv": sys.argv}, f, indent=2)
     if extend:  # the source's policy snapshots, and a checkpoint to --resume from at once

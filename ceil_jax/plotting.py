@@ -97,6 +97,8 @@ def label(cfg: dict, levels: bool = False) -> str:
     for k, v in cfg.get("values", {}).items():
         if not np.isclose(v, float(getattr(ref_values, k)), rtol=1e-6):
             parts.append(f"{k}={_short(v)}")
+    if cfg.get("init_reset"):
+        parts.append(f"init_reset={'/'.join(cfg['init_reset'])}")
     return c["algo"] + (f" ({', '.join(parts)})" if parts else "")
 
 

@@ -173,9 +173,11 @@ def choose(init: str, config: Config, target: float | None, lane: int | None, un
     return info["file"], info
 
 
-def load(learner, path: str, place=lambda x: x):
+def load(learner, path: str, place=lambda x: x, reset=()):
     """``learner`` with every lane started from the policy at ``path``: parameters, target (a copy
-    of them), known set and rho; its optimizer, replay and counters as they are (fresh)."""
+    of them), known set and rho; its optimizer, replay and counters as they are (fresh), and so
+    is rho where ``reset`` names it ("rho": the performance teacher's model starts as a fresh
+    learner's, 0)."""
     data, _ = read(path)
     flat, treedef = jax.tree_util.tree_flatten_with_path(learner.params)
     leaves = []
@@ -186,6 +188,7 @@ def load(learner, path: str, place=lambda x: x):
         leaves.append(jnp.broadcast_to(jnp.asarray(data[k]), leaf.shape))
     params = jax.tree_util.tree_unflatten(treedef, leaves)
     known = jnp.broadcast_to(jnp.asarray(data["known"]), learner.proto.known.shape)
-    rho = jnp.broadcast_to(jnp.asarray(data["rho"], jnp.float32), learner.proto.rho.shape)
+    rho = learner.proto.rho if "rho" in reset else \
+        jnp.broadcast_to(jnp.asarray(data["rho"], jnp.float32), learner.proto.rho.shape)
     return place(learner.replace(params=params, target=jax.tree.map(jnp.copy, params),
                                  proto=learner.proto.replace(known=known, rho=rho)))

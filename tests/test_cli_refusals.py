@@ -47,6 +47,16 @@ def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys)
         assert not os.path.exists(tmp_path / "e3")
     assert run_cli("--init-lane", "0", "--out", str(tmp_path / "e4")) == 2
     assert "pass --init" in capsys.readouterr().err
+    # --init-reset: only with --init, only what can be started afresh, each once
+    for extra, words in [(("--init-reset", "rho"), "pass --init"),
+                         (("--setting", "env_adapt", "--init", pretrained, "--init-success", "0.5", "--init-reset", "known"),
+                          "--init-reset takes a comma-separated list of rho (each once), got 'known'"),
+                         (("--setting", "env_adapt", "--init", pretrained, "--init-success", "0.5",
+                           "--init-reset", "rho,rho"), "got 'rho,rho'")]:
+        assert run_cli(*extra, "--out", str(tmp_path / "e5")) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1, err
+        assert not os.path.exists(tmp_path / "e5")
     # --task: any task with subtasks from scratch, the two adaptation tasks for task_adapt, none for env_adapt
     assert EX.build(EX.parser().parse_args(["--task", "make_stick"]))[0].task == "make_stick"
     assert run_cli("--setting", "task_adapt", "--task", "make_stick", "--init", pretrained, "--out", str(tmp_path / "t2")) == 2

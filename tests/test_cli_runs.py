@@ -194,6 +194,28 @@ def test_load_init_loads_parameters_known_set_and_rho(pretrained):
     for lane in range(2):
         np.testing.assert_array_equal(np.asarray(run.learner.proto.known[lane]), data["known"])
         np.testing.assert_allclose(np.asarray(run.learner.proto.rho[lane]), data["rho"])
+    # --init-reset rho: the same start but rho as a fresh learner's (0), the rest carried over
+    fresh_rho = np.asarray(DR.Run(cfg, jax.random.PRNGKey(42)).learner.proto.rho)
+    assert not fresh_rho.any()
+    again = SN.load(DR.Run(cfg, jax.random.PRNGKey(42)).learner, path, run.trainer.place, reset=("rho",))
+    np.testing.assert_array_equal(np.asarray(again.proto.rho), fresh_rho)
+    np.testing.assert_array_equal(np.asarray(again.proto.known), np.asarray(run.learner.proto.known))
+    for a, b in zip(jax.tree.leaves(again.params), jax.tree.leaves(run.learner.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_fresh_learners_known_set_is_what_a_bake_pork_policy_knows():
+    """Why --init-reset cannot name the known set: the shipped policies' known set is every fresh
+    learner's (Config.known: the bake_pork tree + get_iron), in every adaptation setting."""
+    import numpy as np
+
+    from ceil_jax import Config, tasks as T
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for setting_task in ("bake_pork", "bake_beef", "smelt_silver"):
+        want = set(Config(task=setting_task).known_tasks)
+        for algo in ("ceil", "ahil", "hil"):
+            known = np.load(os.path.join(root, "policies", f"{algo}_performance.npz"))["known"]
+            assert {T.NAMES[i] for i in np.flatnonzero(known)} == want
 
 
 

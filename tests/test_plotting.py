@@ -34,6 +34,9 @@ def test_labels_name_the_choices_that_differ_from_the_defaults(tmp_path):
     assert top.label == "ceil" and PL.label(top.config, levels=True) == "ceil (level_rule=depth)"
     perf = PL.load(_folder(tmp_path / "e", ["--algo", "ceil", "--teacher", "performance", *old], _rows(1, 2)))
     assert perf.label == "ceil (rho_rule=pops)"
+    # an adaptation that started rho afresh (--init-reset, recorded in config.json) is another variant
+    assert PL.label(perf.config | {"init_reset": ["rho"]}) == "ceil (rho_rule=pops, init_reset=rho)"
+    assert PL.label(perf.config | {"init_reset": []}) == "ceil (rho_rule=pops)"
 
 
 def test_levels_are_summed_over_seeds_at_each_evaluation_point(tmp_path):
