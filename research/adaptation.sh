@@ -4,7 +4,8 @@
 # task_adapt bake_beef and task_adapt smelt_silver for ceil, ahil and hil.  Each run folder's
 # summary.json holds the request-0 transfer point (start_success) beside the final success.
 # Resumable like research/queue.sh:  nohup bash research/adaptation.sh [ALGO...] > runs/adaptation.log 2>&1 &
-# (default: ceil ahil hil; name some to adapt from the policies shipped so far)
+# (default: ceil ahil hil; name some to adapt from the policies shipped so far; --reset-rho first:
+# see below)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 PY=.venv/bin/python
@@ -20,12 +21,16 @@ run() {  # run NAME ARGS...
   echo "$(date -u +%FT%TZ) $name: exit $?"
 }
 
+# --reset-rho: the same runs with rho started at 0 instead of carried over (--init-reset rho;
+# SPEC 7b: measure what is carried over), folders adapt_<setting>_<algo>_rho0
+extra=() suffix=
+if [ "${1:-}" = --reset-rho ]; then extra=(--init-reset rho) suffix=_rho0; shift; fi
 algos=("$@")
 [ ${#algos[@]} -gt 0 ] || algos=(ceil ahil hil)
 for algo in "${algos[@]}"; do
   policy=policies/${algo}_performance.npz
   [ -f "$policy" ] || { echo "missing $policy: run research/ship_policies.py first"; exit 2; }
-  run adapt_env_$algo --algo "$algo" --setting env_adapt --init "$policy"
-  run adapt_beef_$algo --algo "$algo" --setting task_adapt --task bake_beef --init "$policy"
-  run adapt_silver_$algo --algo "$algo" --setting task_adapt --task smelt_silver --init "$policy"
+  run adapt_env_$algo$suffix --algo "$algo" --setting env_adapt --init "$policy" "${extra[@]}"
+  run adapt_beef_$algo$suffix --algo "$algo" --setting task_adapt --task bake_beef --init "$policy" "${extra[@]}"
+  run adapt_silver_$algo$suffix --algo "$algo" --setting task_adapt --task smelt_silver --init "$policy" "${extra[@]}"
 done

@@ -112,6 +112,20 @@ for seed in 2 3; do
     run scratch_perf_${algo}_s$seed --algo $algo --teacher performance --seeds 1 --first-seed $seed
   done
 done
+# SPEC 7b: adaptation compares learners pre-trained to the same success.  ahil's policy was shipped
+# at 0.65 (session 21: no ahil snapshot then within 0.1 of the common 0.5; ceil's 0.54, hil's
+# 0.48); its seed 3 passes 0.48 at 270K, so ahil is shipped again from the snapshot closest to 0.5
+# over its four seeds (where that is within the default --max-gap 0.1) and adapted again; the
+# runs from the 0.65 policy are kept in research/superseded/.  Then what carrying rho over does:
+# ceil's three adaptation settings again with rho started at 0 (--init-reset rho), ~20 minutes.
+ahil_start=$("$PY" -c "import json, numpy as np; print(json.loads(str(np.load('policies/ahil_performance.npz')['meta']))['eval_success'])" 2>/dev/null)
+if [ "$ahil_start" = 0.65 ] && [ -f runs/scratch_perf_ahil_s3/summary.json ]; then
+  echo "$(date -u +%FT%TZ) ship ahil again (its file's success: $ahil_start)"
+  "$PY" research/ship_policies.py --success 0.5 --algos ahil
+fi
+ahil_start=$("$PY" -c "import json, numpy as np; print(json.loads(str(np.load('policies/ahil_performance.npz')['meta']))['eval_success'])" 2>/dev/null)
+if [ "$ahil_start" != 0.65 ]; then bash research/adaptation.sh ahil; fi
+bash research/adaptation.sh --reset-rho ceil
 # SPEC 7b asks for 4 seeds where a claim rests on a difference between algorithms, and 600K for
 # learning from scratch.  Claim 6 (J_com matters with the pragmatic teachers, not the top-down
 # one) had ahil's top-down half at 150K on 1 seed only; claim 2b (top-down: hil slower than

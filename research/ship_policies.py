@@ -16,9 +16,9 @@ import sys
 
 from ceil_jax import snapshots as SN
 
-RUNS = {"ceil": ("runs/scratch_perf_ceil_s0", "runs/scratch_perf_ceil_s1"),  # one seed per folder (--first-seed)
-        "ahil": ("runs/scratch_perf_ahil_s0", "runs/scratch_perf_ahil_s1"),
-        "hil": ("runs/scratch_perf_hil",)}
+RUNS = {"ceil": tuple(f"runs/scratch_perf_ceil_s{s}" for s in range(4)),  # one seed per folder (--first-seed)
+        "ahil": tuple(f"runs/scratch_perf_ahil_s{s}" for s in range(4)),
+        "hil": ("runs/scratch_perf_hil", "runs/scratch_perf_hil_s2", "runs/scratch_perf_hil_s3")}
 
 
 def closest_over_lanes(runs: list[str], target: float) -> tuple[str, dict]:
