@@ -81,6 +81,8 @@ def _flag_values():
         elif flag == "--sweep":
             out[flag] = st.sampled_from(["cost_wrong=0.05,0.5", "cost_wrong=-1,1", "lr=1e-3", "nosuch=1,2", "cost_wrong",
                                          "cost_wrong=a,b", "eps_do=0.5,0.5", "=", "margin=1e400"])
+        elif flag == "--init-reset":
+            out[flag] = st.sampled_from(["rho", "rho,rho", "known", "rho,known", "", ",", "RHO"])
         elif flag == "--coordinator":
             out[flag] = st.sampled_from(["localhost:1234", "localhost", "localhost:70000", "", ":1", "a:b", "10.0.0.1:0"])
         elif flag == "--set":
