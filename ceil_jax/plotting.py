@@ -83,6 +83,8 @@ def label(cfg: dict, levels: bool = False) -> str:
     argv = ["--algo", c["algo"], "--teacher", c["teacher"], "--preset", c["preset"], "--setting", cfg["setting"]]
     if cfg["setting"] == "task_adapt":
         argv += ["--task", c["task"]]
+    if cfg["setting"] != "scratch":  # an adaptation's defaults (the start itself is no variant)
+        argv += ["--init", "policy.npz"]
     try:
         ref, ref_values, _ = EX.build(EX.parser().parse_args(argv))
     except (EX.RunError, SystemExit):

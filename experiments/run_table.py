@@ -17,11 +17,11 @@ def main(argv=None) -> int:
     ap.add_argument("folders", nargs="+", help="run folders (config.json and metrics.csv)")
     args = ap.parse_args(argv)
     try:
-        runs = [PL.load(f) for f in args.folders]
-    except ValueError as e:
+        text = TB.markdown([PL.load(f) for f in args.folders])
+    except ValueError as e:  # a folder that is not a run, or two folders holding one experiment's seed
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(TB.markdown(runs), end="")
+    print(text, end="")
     return 0
 
 

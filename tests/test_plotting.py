@@ -37,6 +37,13 @@ def test_labels_name_the_choices_that_differ_from_the_defaults(tmp_path):
     # an adaptation that started rho afresh (--init-reset, recorded in config.json) is another variant
     assert PL.label(perf.config | {"init_reset": ["rho"]}) == "ceil (rho_rule=pops, init_reset=rho)"
     assert PL.label(perf.config | {"init_reset": []}) == "ceil (rho_rule=pops)"
+    # an adaptation run is labelled against the adaptation's defaults (it was bare "ceil" whatever it
+    # changed, since the defaults were looked up without an --init)
+    adapt = ["--algo", "ceil", "--setting", "env_adapt", "--init", "some.npz"]
+    assert PL.load(_folder(tmp_path / "f", adapt, _rows(1, 2))).label == "ceil"
+    odd = PL.load(_folder(tmp_path / "g", adapt + ["--target-every", "100"], _rows(1, 2)))
+    assert odd.label == "ceil (target_every=100)"
+    assert PL.label(odd.config | {"init_reset": ["rho"]}) == "ceil (target_every=100, init_reset=rho)"
 
 
 def test_levels_are_summed_over_seeds_at_each_evaluation_point(tmp_path):

@@ -63,6 +63,9 @@ def test_the_table_of_a_run_is_its_rows_computed_by_hand(tmp_path, capsys):
     main = _script("run_table").main
     assert main([folder]) == 0 and capsys.readouterr().out == text
     assert main([str(tmp_path / "missing")]) == 2 and "not a complete run folder" in capsys.readouterr().err
+    # the same seeds of one experiment in two folders: one line naming both, not a traceback
+    twin = write_run_folder(tmp_path / "twin", ["--algo", "ceil", "--teacher", "performance"], _rows())
+    assert main([folder, twin]) == 2 and "both hold seed(s) [0, 1]" in capsys.readouterr().err
 
 
 def test_seeds_in_separate_folders_are_one_experiment_and_teachers_are_told_apart(tmp_path):
