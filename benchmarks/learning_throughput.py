@@ -58,8 +58,10 @@ def model_flops_per_sample(config) -> float:
     from ceil_jax import tasks as T
     from ceil_jax.decisions import N_DECISIONS
     cin = 16 + (T.N_TASKS if config.intention_input == "early" else 0)
-    layers = [(100, cin, 16), (16, 9 * 16, 32), (16, 9 * 32, 64), (16, 9 * 64, 96), (16, 9 * 96, 128), (16, 128, 64),
-              (1, 1024, 256), (1, 256 + 19 + T.N_TASKS, 256), (1, 256, N_DECISIONS), (1, 256, 1)]
+    first, stride, *middle, last = getattr(config, "encoder", None) or (16, 32, 64, 96, 128, 64)  # the paper's before it
+    widths = [stride] + list(middle)
+    layers = [(100, cin, first), (16, 9 * first, stride)] + [(16, 9 * a, b) for a, b in zip(widths, widths[1:])] + [
+        (16, widths[-1], last), (1, 16 * last, 256), (1, 256 + 19 + T.N_TASKS, 256), (1, 256, N_DECISIONS), (1, 256, 1)]
     return float(sum(2 * m * k * n for m, k, n in layers))
 
 
@@ -103,7 +105,8 @@ def measure(args, lanes: int) -> dict:
     kw = dict(algo=args.algo, seeds=lanes, n_worlds=args.worlds, chunk=args.chunk, budget=args.requests,
               eval_every=args.eval_every, eval_layouts=args.eval_layouts)
     for name, value in (("devices", args.devices), ("replay_ratio", args.replay_ratio),
-                        ("batch_size", args.batch_size), ("kernels", args.kernels), ("eval_batched", args.eval_batched)):
+                        ("batch_size", args.batch_size), ("kernels", args.kernels), ("eval_batched", args.eval_batched),
+                        ("encoder", args.encoder)):
         if value is not None:
             if name not in fields:
                 raise SystemExit(f"this commit's Config has no field {name!r}")
@@ -149,6 +152,7 @@ def measure(args, lanes: int) -> dict:
     train_s = wall - compile_s - split["evaluate"] - split["heldout"]
     main_rate = requests / (train_s + eval_per * lanes * 41 * requests / (lanes * 600_000))
     return {"benchmark": "learning_throughput", "label": args.label, "algo": args.algo, "lanes": lanes,
+            "encoder": list(getattr(config, "encoder", None) or (16, 32, 64, 96, 128, 64)),
             "devices": trainer.layout.devices if hasattr(trainer, "layout") else 1, "host_devices": len(jax.devices()),
             "worlds": config.n_worlds, "chunk": config.chunk, "batch": config.batch_size,
             "replay_ratio": config.replay_ratio, "kernels": getattr(config, "kernels", "flax"),
@@ -184,6 +188,8 @@ def main(argv=None):
                     help="CPU devices JAX starts with (set before its backend starts)")
     ap.add_argument("--kernels", default=None, help="Config.kernels (commits that have it)")
     ap.add_argument("--eval-batched", default=None, type=lambda s: s == "yes")
+    ap.add_argument("--encoder", default=None, type=lambda s: tuple(int(c) for c in s.split(",")),
+                    help="Config.encoder as comma-separated channels, e.g. 16,32,64,64 (commits that have it)")
     ap.add_argument("--key", type=int, default=0)
     ap.add_argument("--label", default="")
     args = ap.parse_args(argv)

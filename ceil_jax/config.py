@@ -21,6 +21,7 @@ from flax import struct
 
 from . import tasks as T
 from . import world as W
+from .network import PAPER_ENCODER
 
 ALGOS = ("ceil", "ahil", "hil", "fil", "frl")
 # The paper's learning rates (P): 5e-5 for ceil and ahil, 1e-4 for the imitation baselines;
@@ -81,14 +82,16 @@ PRESET_TABLE = {
     "paper": {
         "fields": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
                        beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
-                       update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared"),
+                       update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared",
+                       encoder=PAPER_ENCODER),
         "algo_fields": {},
         "values": {a: {"lr": PAPER_LR[a]} for a in ALGOS},
     },
     "default": {
         "fields": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
                        beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares="uniform", replay_ratio=8.0,
-                       update_unit="request", margin_over="all", batch_size=128, success_head="shared"),
+                       update_unit="request", margin_over="all", batch_size=128, success_head="shared",
+                       encoder=PAPER_ENCODER),
         "algo_fields": {"ceil": _GATED_FIELDS, "ahil": _GATED_FIELDS},
         "values": {a: {"lr": 1e-3} for a in ALGOS}
                   | {"ceil": {"lr": 1e-3, "td_weight": 0.03, "si_weight": 0.1} | _GATE,
@@ -137,6 +140,22 @@ def _number(label, value):
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"{label} must be a number, got {value!r}")
     return value
+
+
+MAX_CHANNELS = 1024
+
+
+def _encoder(value) -> tuple[int, ...]:
+    """The encoder's conv channels as a tuple of >= 3 integers in [1, MAX_CHANNELS], else ValueError."""
+    shape = "a sequence of at least 3 conv channel counts (1x1, stride-2 3x3, any 3x3 ..., 1x1)"
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise ValueError(f"encoder must be {shape}, e.g. (16, 32, 64, 96, 64); got {value!r}")
+    out = tuple(value)
+    if len(out) < 3 or not all(isinstance(c, numbers.Integral) and not isinstance(c, bool) and 1 <= c <= MAX_CHANNELS
+                               for c in out):
+        raise ValueError(f"encoder must be {shape}, each an integer in [1, {MAX_CHANNELS}], e.g. "
+                         f"(16, 32, 64, 96, 64); got {value!r}")
+    return tuple(int(c) for c in out)
 
 
 MAX_LANES = 1024  # seeds (x swept values) of one run: lanes of one compiled program
@@ -217,11 +236,14 @@ class NetworkConfig:
     success head's cross-entropy trains the layers it shares with the Q head) or 'detached' (it
     trains the head alone, on the same features); kernel_init: KERNEL_INITS (the success head's bias
     starts at -3 whatever it is); kernels: KERNELS, how the layers are computed (it changes how,
-    never what, the network computes; docs/performance.md)."""
+    never what, the network computes; docs/performance.md); encoder: the channels of every
+    convolution in order (a 1x1, the stride-2 3x3, any number of 3x3 layers on the 4x4 map, a last
+    1x1; at least 3 entries; the paper's is network.PAPER_ENCODER, (16, 32, 64, 96, 128, 64))."""
 
     intention_input: str | None = None
     norm: str | None = None
     success_head: str | None = None
+    encoder: tuple[int, ...] | None = None
     kernel_init: str = "lecun_normal"
     kernels: str = "fast"
 
@@ -343,7 +365,7 @@ class Config:
     fields apply on top of the given sub-configurations); ``config.n_worlds`` reads a field from
     its concern.  Fields left None take the preset's value (``preset_fields``: intention_input,
     norm, imitation_loss, beta, beta_end, beta_decay, td_corrected, grad_clip, batch_shares,
-    replay_ratio, update_unit, margin_over, batch_size, success_head), and ``values()`` gives the
+    replay_ratio, update_unit, margin_over, batch_size, success_head, encoder), and ``values()`` gives the
     preset's learning rate and other Values (``preset_values``)."""
 
     preset: str
@@ -458,6 +480,7 @@ class Config:
         _choice("success_head", self.success_head, SUCCESS_HEADS)
         _choice("norm", self.norm, NORMS)
         _choice("imitation_loss", self.imitation_loss, IMITATION_LOSSES)
+        self._put("encoder", _encoder(self.encoder))
         if self.imitation_loss == "ce" and self.algo not in ("hil", "fil"):
             raise ValueError(f"imitation_loss 'ce' is only for hil and fil (SPEC 6b); {self.algo} keeps 'margin'")
         for name in ("beta", "beta_end"):

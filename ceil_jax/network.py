@@ -5,8 +5,11 @@ decisions and a success logit (the execution classifier).
 SPEC 6b options: ``intention_input='early'`` also tiles the one-hot intention as 19 extra input
 planes of the first convolution (16 + 19 = 35 input channels); ``norm='layer'`` puts a LayerNorm
 before every ReLU (the six convolutions and the 256 layer after the concatenation);
-``success_head='detached'`` stops the success loss's gradient at the head's input.  Layers,
-widths and strides stay the paper's.
+``success_head='detached'`` stops the success loss's gradient at the head's input.
+``encoder`` (issue 48) gives the channels of every convolution in order: a 1x1, the stride-2 3x3
+(10x10 to 4x4), any number of 3x3 'same' layers on the 4x4 map, and a last 1x1 whose channels
+(x 16 cells) are the flattened features; ``PAPER_ENCODER`` (16, 32, 64, 96, 128, 64) is the
+paper's network.
 
 ``kernels='fast'`` computes every convolution as one matrix product over its patches (the
 shifted views of the input concatenated along channels; a 1x1 convolution a plain product) and
@@ -31,6 +34,7 @@ from .decisions import N_DECISIONS
 
 
 
+PAPER_ENCODER = (16, 32, 64, 96, 128, 64)  # conv channels of the paper's encoder (SPEC 6)
 LN_EPS = 1e-6  # flax.linen.LayerNorm's default
 
 
@@ -104,12 +108,15 @@ class QNetwork(nn.Module):
     norm: str = "none"  # config.NORMS: 'none' (paper) or 'layer' (SPEC 6b)
     success_head: str = "shared"  # config.SUCCESS_HEADS: 'shared' (paper) or 'detached'
     kernels: str = "flax"  # config.KERNELS: 'flax' (flax.linen's layers) or 'fast' (PatchConv, FastLayerNorm)
+    encoder: tuple[int, ...] = PAPER_ENCODER  # channels of the convolutions: 1x1, stride-2 3x3, 3x3 ..., 1x1
 
     @nn.compact
     def __call__(self, grid, inventory, intention):
         ki = getattr(jax.nn.initializers, self.kernel_init)()
         fast = self.kernels == "fast"
-        conv_names, norm_names = iter(f"Conv_{i}" for i in range(6)), iter(f"LayerNorm_{i}" for i in range(7))
+        n_conv = len(self.encoder)
+        conv_names = iter(f"Conv_{i}" for i in range(n_conv))
+        norm_names = iter(f"LayerNorm_{i}" for i in range(n_conv + 1))
         conv = lambda *a, **kw: (PatchConv if fast else nn.Conv)(  # noqa: E731 (one parameter tree for both)
             *a, kernel_init=ki, name=next(conv_names), **kw)
         dense = functools.partial(nn.Dense, kernel_init=ki)
@@ -123,13 +130,13 @@ class QNetwork(nn.Module):
         x = grid.astype(jnp.float32)
         if self.intention_input == "early":
             x = jnp.concatenate([x, jnp.broadcast_to(onehot[..., None, None, :], x.shape[:-1] + (T.N_TASKS,))], axis=-1)
-        x = act(conv(16, (1, 1))(x))
-        x = act(conv(32, (3, 3), strides=(2, 2), padding="VALID")(x))  # 10x10 -> 4x4
-        x = act(conv(64, (3, 3), padding="SAME")(x))
-        x = act(conv(96, (3, 3), padding="SAME")(x))
-        x = act(conv(128, (3, 3), padding="SAME")(x))
-        x = act(conv(64, (1, 1))(x))
-        x = dense(256)(x.reshape(x.shape[:-3] + (-1,)))  # flatten 1024 -> 256
+        first, stride, *middle, last = self.encoder
+        x = act(conv(first, (1, 1))(x))
+        x = act(conv(stride, (3, 3), strides=(2, 2), padding="VALID")(x))  # 10x10 -> 4x4
+        for width in middle:
+            x = act(conv(width, (3, 3), padding="SAME")(x))
+        x = act(conv(last, (1, 1))(x))
+        x = dense(256)(x.reshape(x.shape[:-3] + (-1,)))  # flatten 16 * last (1024) -> 256
         z = jnp.concatenate([x, inventory.astype(jnp.float32), onehot], axis=-1)
         z = act(dense(256)(z))
         q = dense(N_DECISIONS)(z)
@@ -141,9 +148,10 @@ class QNetwork(nn.Module):
 
 
 def for_config(config) -> QNetwork:
-    """The network a ``Config`` asks for (its kernel_init, intention_input, norm, success_head, kernels)."""
+    """The network a ``Config`` asks for (its kernel_init, intention_input, norm, success_head, kernels,
+    encoder)."""
     return QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm,
-                    success_head=config.success_head, kernels=config.kernels)
+                    success_head=config.success_head, kernels=config.kernels, encoder=tuple(config.encoder))
 
 
 def dummy_inputs(batch: int = 1):
@@ -161,14 +169,15 @@ def apply(params, grid, inventory, intention, net: QNetwork | None = None):
 
 
 def encoder_alive(params, grid, inventory, intention, net: QNetwork | None = None):
-    """How many of the encoder's 64 last-layer channels (the final 1x1 conv) are positive on at
+    """How many of the encoder's last-layer channels (the final 1x1 conv, 64 in the paper's) are positive on at
     least one cell of at least one of these inputs (int32 scalar).  0 means a dead encoder: every
     ReLU of that layer is off, no gradient reaches the convolutions any more, and the Q-values no
     longer depend on the grid (what a large learning rate does to the margin loss, see README)."""
     net = net or QNetwork()
     _, st = net.apply({"params": params}, grid, inventory, intention, capture_intermediates=True)
-    layer = "LayerNorm_5" if net.norm == "layer" else "Conv_5"  # what enters the last conv's ReLU
-    last = st["intermediates"][layer]["__call__"][0]  # [B, 4, 4, 64]
+    n = len(net.encoder) - 1  # the last conv
+    layer = f"LayerNorm_{n}" if net.norm == "layer" else f"Conv_{n}"  # what enters the last conv's ReLU
+    last = st["intermediates"][layer]["__call__"][0]  # [B, 4, 4, channels]
     return jnp.sum(jnp.any(last > 0, axis=(0, 1, 2)))
 
 

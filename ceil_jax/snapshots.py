@@ -27,11 +27,20 @@ import numpy as np
 
 from . import devices as DV
 from .config import Config
+from .network import PAPER_ENCODER
 
 FOLDER = os.path.join("checkpoints", "evals")
 INDEX = "index.jsonl"
 # the Config fields a policy's parameters depend on (they must match to load them)
-NETWORK_FIELDS = ("intention_input", "norm")
+NETWORK_FIELDS = ("intention_input", "norm", "encoder")
+# what a run folder or policy file from before a network field existed was trained with
+_BEFORE = {"encoder": PAPER_ENCODER}
+
+
+def _network_field(cfg: dict, name: str):
+    """A network field of a config.json or policy meta, as the Config holds it (tuples)."""
+    v = cfg.get(name, _BEFORE.get(name))
+    return tuple(v) if isinstance(v, list) else v
 MATCHED_FIELDS = ("algo", "teacher")
 
 
@@ -109,7 +118,8 @@ def export(run_folder: str, entry: dict, dest: str) -> dict:
     cfg = json.load(open(os.path.join(run_folder, "config.json")))["config"]
     with np.load(os.path.join(run_folder, FOLDER, entry["file"])) as f:
         arrays = dict(f)
-    meta = {f: cfg[f] for f in MATCHED_FIELDS + ("preset", "task", "success_head", "kernel_init") + NETWORK_FIELDS} | {
+    meta = {f: cfg[f] for f in MATCHED_FIELDS + ("preset", "task", "success_head", "kernel_init")} | {
+        f: _network_field(cfg, f) for f in NETWORK_FIELDS} | {
         "source": os.path.basename(os.path.normpath(run_folder)), "lane": entry["lane"],
         "requests": entry["requests"], "eval_success": entry["eval_success"]}
     text = json.dumps(meta, sort_keys=True)
@@ -147,6 +157,9 @@ def choose(init: str, config: Config, target: float | None, lane: int | None, un
             raise SnapshotError(f"{init!r} is a run's snapshot file without meta; pass its run folder "
                                 "(with --init-success) or a policy file")
         info = {"file": os.path.abspath(init)} | meta
+    elif not os.path.isdir(init):
+        raise SnapshotError(f"--init {init!r}: no such file or folder" if not os.path.exists(init) else
+                            f"--init {init!r} is neither a policy file nor a run folder")
     else:
         if target is None:
             raise SnapshotError(f"--init {init!r} is a run folder: choose its snapshot with --init-success "
@@ -156,7 +169,7 @@ def choose(init: str, config: Config, target: float | None, lane: int | None, un
             cfg = json.load(open(os.path.join(init, "config.json")))["config"]
         except (OSError, ValueError, KeyError) as e:
             raise SnapshotError(f"--init {init!r}: unreadable config.json ({type(e).__name__}: {e})") from None
-        info = entry | {f: cfg.get(f) for f in MATCHED_FIELDS + NETWORK_FIELDS} | {
+        info = entry | {f: cfg.get(f) for f in MATCHED_FIELDS} | {f: _network_field(cfg, f) for f in NETWORK_FIELDS} | {
             "file": os.path.abspath(os.path.join(init, FOLDER, entry["file"])), "source": os.path.abspath(init)}
     if not unchecked:
         for f in MATCHED_FIELDS:
@@ -167,8 +180,9 @@ def choose(init: str, config: Config, target: float | None, lane: int | None, un
             raise SnapshotError(f"the --init policy has unseen success {info['eval_success']}: an untrained start "
                                 "(pass --init-unchecked to start from it anyway)")
     for f in NETWORK_FIELDS:
-        if f in info and info[f] != getattr(config, f):
-            raise SnapshotError(f"the --init policy was trained with {f}={info[f]!r}, this run has "
+        trained = _network_field(info, f)
+        if trained is not None and trained != getattr(config, f):
+            raise SnapshotError(f"the --init policy was trained with {f}={trained!r}, this run has "
                                 f"{getattr(config, f)!r}: its parameters do not fit")
     return info["file"], info
 
@@ -192,3 +206,18 @@ def load(learner, path: str, place=lambda x: x, reset=()):
         jnp.broadcast_to(jnp.asarray(data["rho"], jnp.float32), learner.proto.rho.shape)
     return place(learner.replace(params=params, target=jax.tree.map(jnp.copy, params),
                                  proto=learner.proto.replace(known=known, rho=rho)))
+
+
+def params_of(arrays: dict, config: Config):
+    """The Q-network parameters of one snapshot's or policy file's ``arrays`` (``arrays_of``'s
+    keys), as a parameter tree of ``config``'s network; SnapshotError where they do not fit it."""
+    from . import network as N
+    template = jax.eval_shape(lambda: N.init_params(jax.random.PRNGKey(0), N.for_config(config)))
+    flat, treedef = jax.tree_util.tree_flatten_with_path(template)
+    leaves = []
+    for path, leaf in flat:
+        k = "params/" + jax.tree_util.keystr(path)
+        if k not in arrays or arrays[k].shape != leaf.shape:
+            raise SnapshotError(f"the snapshot does not fit this network ({k}; encoder {config.encoder})")
+        leaves.append(jnp.asarray(arrays[k]))
+    return jax.tree_util.tree_unflatten(treedef, leaves)
