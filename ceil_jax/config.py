@@ -52,6 +52,23 @@ LEVEL_RULES = ("tree", "depth")  # SPEC 7b: an utterance's level by tree distanc
 # (weight 0).  Not in the SPEC or the paper: the option tests the
 # loop explanation of docs/results.md (session 22); ceil and ahil only.
 EXEC_NOOPS = ("imitate", "drop")
+# How [do] is decided (SPEC 7c): 'argmax' (ceil: [do] joins the argmax of Q where the execution
+# classifier's mask is open), 'gate' (SPEC 6, ahil: the classifier takes [do] where it opens),
+# 'none' (hil, fil, frl: no [do]).  None takes the algorithm's: ceil argmax, ahil gate, else none.
+DO_RULES = ("argmax", "gate", "none")
+ALGO_DO_RULE = {"ceil": "argmax", "ahil": "gate", "hil": "none", "fil": "none", "frl": "none"}
+# What an exploratory [do] (probability eps_do) does under do_rule 'argmax': 'take' executes there,
+# 'open' only lets [do] into that decision's argmax.
+DO_EXPLORES = ("take", "open")
+# The execution classifier's labels (SPEC 7c): 'hindsight' (every instance of an intention the
+# learner held, labelled when it is popped, at the state where it was pushed, plus the outcomes of
+# [do]) or 'outcomes' (SPEC 6: the outcomes of [do] only).
+SUCCESS_LABELS = ("hindsight", "outcomes")
+# What the margin (and self-imitation) terms move (SPEC 7c's known risk): 'both' (SPEC 6: the
+# label's Q-value up and the best competitor's down) or 'down' (only the competitor down, the
+# label's value held, so that TD alone sets the values [do] is compared with; algorithms with TD
+# only: without it nothing would set the labels' values).
+MARGIN_PUSHES = ("both", "down")
 
 # Presets (SPEC 6b), one table: for each preset, the values that fields left None at
 # construction take (``fields``, and per algorithm ``algo_fields`` on top), and the ``Values``
@@ -216,15 +233,20 @@ class ProtocolConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ActingConfig:
-    """How many conversations a learner holds and how they are stepped (SPEC 8).
+    """How many conversations a learner holds, how they are stepped (SPEC 8) and how its
+    decisions are taken (SPEC 7c).
 
     n_worlds: conversations per learner advancing in lock step; bank_size: fresh layouts held for
     auto-reset, regenerated between chunks (None: 4 * n_worlds); chunk: micro-steps per jitted
-    acting chunk."""
+    acting chunk.  do_rule: DO_RULES, how [do] is decided (None: the algorithm's, ALGO_DO_RULE;
+    ceil may take 'gate', SPEC 6's rule, to compare; ahil keeps 'gate'); do_explore: DO_EXPLORES,
+    what an exploratory [do] does under 'argmax'."""
 
     n_worlds: int = 32
     bank_size: int | None = None
     chunk: int = 32
+    do_rule: str | None = None
+    do_explore: str = "take"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -261,13 +283,18 @@ class LossConfig:
     opposite orders and TD on costs is left to rank them; self-imitation keeps 'all'); grad_clip:
     global gradient-norm clipping per learner (0: none); exec_noops: EXEC_NOOPS, whether
     self-imitation copies an execution's primitives that change nothing ('imitate', SPEC 6) or gives
-    them weight 0 ('drop'; ceil and ahil only)."""
+    them weight 0 ('drop'; ceil and ahil only); success_labels: SUCCESS_LABELS, what the execution
+    classifier learns from (SPEC 7c hindsight labels, or SPEC 6's [do] outcomes only);
+    margin_push: MARGIN_PUSHES, what the margin and self-imitation terms move ('down': only the
+    competitors, the labels' values left to TD; ceil only)."""
 
     imitation_loss: str | None = None
     td_corrected: bool | None = None
     margin_over: str | None = None
     grad_clip: float | None = None
     exec_noops: str = "imitate"
+    success_labels: str = "hindsight"
+    margin_push: str = "both"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -493,6 +520,21 @@ class Config:
         if not isinstance(self.td_corrected, bool):
             raise ValueError(f"td_corrected must be True or False, got {self.td_corrected!r}")
         _choice("exec_noops", self.exec_noops, EXEC_NOOPS)
+        _choice("success_labels", self.success_labels, SUCCESS_LABELS)
+        _choice("margin_push", self.margin_push, MARGIN_PUSHES)
+        if self.margin_push != "both" and self.algo != "ceil":
+            raise ValueError(f"margin_push {self.margin_push!r} is only for ceil: {self.algo} has no TD term to set "
+                             "the labels' values (its value must stay 'both')")
+        _choice("do_explore", self.do_explore, DO_EXPLORES)
+        own_rule = ALGO_DO_RULE[self.algo]
+        if self.do_rule is None:
+            self._put("do_rule", own_rule)
+        _choice("do_rule", self.do_rule, DO_RULES)
+        allowed_rules = {"ceil": ("argmax", "gate"), "ahil": ("gate",)}.get(self.algo, ("none",))
+        if self.do_rule not in allowed_rules:
+            raise ValueError(f"do_rule {self.do_rule!r} is not for {self.algo}; allowed: {', '.join(allowed_rules)} "
+                             "(ceil: 'argmax', SPEC 7c, or 'gate', SPEC 6's rule; ahil, the ablation, keeps 'gate'; "
+                             "hil, fil and frl have no [do])")
         if self.exec_noops != "imitate" and self.algo not in HAS_EXECUTIONS:
             raise ValueError(f"exec_noops {self.exec_noops!r} is only for {' and '.join(HAS_EXECUTIONS)}: "
                              f"{self.algo} writes no execution records (its value must stay 'imitate')")

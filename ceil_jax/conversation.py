@@ -10,7 +10,7 @@ from flax import struct
 from . import tasks as T
 from . import world as W
 from .decisions import DEPTH, N_DECISIONS
-from .records import Snapshot, Transition, empty_transition
+from .records import Snapshot, Transition, empty_transition, snapshot
 
 
 @struct.dataclass
@@ -28,6 +28,8 @@ class Conversation:
     do_obs: Snapshot
     do_intention: jax.Array
     pending: Transition  # the last talking decision, waiting for its next talking state
+    push_obs: Snapshot  # [8] the state where each stack entry was pushed (the main task: the start)
+    clean: jax.Array  # bool [8] no greedy mistake and no failed execution yet inside each entry
     decisions: jax.Array  # int32 this episode
     requests: jax.Array  # int32 this episode
     cost: jax.Array  # float32 this episode
@@ -49,11 +51,13 @@ def new(w: W.WorldState, main: int, silent: bool) -> Conversation:
     ``silent`` algorithm, already executing it)."""
     empty = empty_transition()
     stack_task = jnp.full(DEPTH, -1, jnp.int32).at[0].set(main)
+    push_obs = jax.tree.map(lambda x: jnp.broadcast_to(x, (DEPTH,) + x.shape), snapshot(w))
     return Conversation(
         world=w, stack_task=stack_task, stack_base=jnp.zeros(DEPTH, jnp.int32), depth=jnp.int32(1),
         executing=jnp.array(silent), exec_depth=jnp.int32(1 if silent else 0),
         exec_id=jnp.int32(-1), exec_start=jnp.int32(0), do_obs=empty.obs, do_intention=jnp.int32(main),
-        pending=empty, decisions=jnp.int32(0), requests=jnp.int32(0), cost=jnp.float32(0))
+        pending=empty, push_obs=push_obs, clean=jnp.ones(DEPTH, bool), decisions=jnp.int32(0),
+        requests=jnp.int32(0), cost=jnp.float32(0))
 
 
 def legal(c: Conversation, known, talk_mask, exec_mask):

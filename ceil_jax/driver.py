@@ -212,13 +212,16 @@ class Run:
                 self.counters["next_eval"][lane] = (int(req[lane]) // c.eval_every + 1) * c.eval_every
 
     def _evaluations(self, lanes: list[int]) -> np.ndarray:
-        """[len(lanes), 4]: unseen success, root primitive share, held-out navigation and other
-        accuracy of each lane, each computed by the process that holds the lane and shared."""
-        out = np.full((len(lanes), 4), np.nan)
+        """[len(lanes), 5 + 3 * 19]: unseen success, root primitive share, held-out navigation and
+        other accuracy, the main task's mean estimate at the start states, and the calibration
+        sums per task (evaluation.Evaluation.calibration) of each lane, each computed by the
+        process that holds the lane and shared."""
+        out = np.full((len(lanes), 5 + 3 * T.N_TASKS), np.nan)
         for i, lane in enumerate(lanes):
             ev = self.trainer.evaluate(self.learner, self.values, lane)
             if ev is not None:
-                out[i] = (ev.rate, ev.root_primitive_share, *self.trainer.heldout(self.learner, lane))
+                out[i] = (ev.rate, ev.root_primitive_share, *self.trainer.heldout(self.learner, lane), ev.main_estimate,
+                          *np.asarray(ev.calibration).reshape(-1))
         return DV.share(out, [self.trainer.layout.lane_process(lane) for lane in lanes])
 
     def _record(self, lane, measured, req, host):
@@ -253,6 +256,18 @@ class Run:
             row[f"executions_{name}"] = int(n_exec[i])
         for i, name in enumerate(T.NAMES):
             row[f"exec_success_{name}"] = float(n_ok[i] / n_exec[i]) if n_exec[i] else float("nan")
+        n_do, n_open = acc["do_legal"], acc["do_open"]
+        row["do_legal"] = int(n_do)
+        row["do_mask_open_share"] = n_open / n_do if n_do else float("nan")
+        row["do_argmax_share"] = acc["do_greedy"] / n_open if n_open else float("nan")
+        row["do_q_gap_open"] = acc["do_q_gap_open"] / n_open if n_open else float("nan")
+        row["do_q_gap"] = acc["do_q_gap"] / n_do if n_do else float("nan")
+        row["calib_main_estimate"], row["calib_main_success"] = float(measured[4]), rate
+        est, won, pushes = np.asarray(measured[5:], float).reshape(3, T.N_TASKS)
+        for i, name in enumerate(T.NAMES):
+            row[f"calib_estimate_{name}"] = est[i] / pushes[i] if pushes[i] else float("nan")
+            row[f"calib_success_{name}"] = won[i] / pushes[i] if pushes[i] else float("nan")
+            row[f"calib_pushes_{name}"] = int(pushes[i]) if np.isfinite(pushes[i]) else 0
         row["wall_s"] = self.counters["wall_s"] + self.counters["compile_s"]
         self.rows.append(row)
         self.counters["acc_stats"][lane] = 0

@@ -1,13 +1,14 @@
 """The learner (SPEC 6): its state, its decision rule and its fused loss, for one lane.
 
 ``Learner`` is one learner's complete state (a leading lane axis L when batched); ``choose``
-turns Q-values into decisions (the [do] gate, epsilon-greedy over the legal decisions);
+turns Q-values into decisions ([do] by the argmax under the classifier's mask, or by the gate;
+epsilon-greedy over the legal decisions);
 ``lane_losses_for`` builds the fused Q-learning plus max-margin loss of one lane's batch for an
 algorithm's loss terms.  ``training`` compiles them into the trainer's programs.
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -40,30 +41,61 @@ class Learner:
     updates: jax.Array  # int32
 
 
-def choose(q, logit, legal, values: Values, eps, key, *, gated: bool, greedy: bool = False):
-    """Decisions [B] from Q-values [B, 30] over the legal mask [B, 30] (SPEC 6): for gated
-    algorithms [do] is *taken* wherever it is legal and the gate opens (sigmoid(logit) >= tau, or
-    with probability eps_do when exploring); otherwise the choice excludes [do] and is greedy on
-    Q with epsilon-greedy exploration (``eps`` [B]).  Returns (u int32 [B], gate bool [B])."""
+class Choice(NamedTuple):
+    """What ``choose`` returns for a batch: the decisions taken, the gate (where [do] was
+    available: the records' legal masks carry [do] only there) and the greedy decisions (what the
+    learner would have taken without exploration; the hindsight labels judge by them)."""
+
+    u: jax.Array  # int32 [B]
+    gate: jax.Array  # bool [B]
+    greedy: jax.Array  # int32 [B]
+
+
+def choose(q, logit, legal, values: Values, eps, key, *, rule: str, greedy: bool = False,
+           do_explore: str = "take") -> Choice:
+    """Decisions from Q-values [B, 30] and success logits [B] over the legal mask [B, 30].
+
+    ``rule`` (config.DO_RULES) says how [do] is decided where it is legal:
+    - 'argmax' (SPEC 7c, ceil): the classifier is a mask, [do] joins the argmax of Q where
+      sigmoid(logit) >= tau; exploration opens the mask with probability eps_do (``do_explore``
+      'take': that draw takes [do]; 'open': it only lets [do] into the argmax);
+    - 'gate' (SPEC 6, ahil): [do] is *taken* wherever sigmoid(logit) >= tau, or with
+      probability eps_do when exploring; elsewhere the choice excludes it;
+    - 'none': [do] is never taken.
+    The choice among the other candidates is greedy on Q with epsilon-greedy exploration (``eps``
+    [B], uniform over the candidates).  ``greedy``: no exploration at all (test time)."""
     k_gate, k_rand, k_eps = jax.random.split(key, 3)
     b = q.shape[0]
-    if gated:
-        gate = jax.nn.sigmoid(logit) >= values.tau
-        if not greedy:
-            gate = gate | (jax.random.uniform(k_gate, (b,)) < values.eps_do)
+    can_do = legal[:, DO]
+    if rule == "none":
+        mask_open = explored = jnp.zeros(b, bool)
     else:
-        gate = jnp.zeros(b, bool)
-    mask = legal & NOT_DO
-    u = jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1)
+        mask_open = jax.nn.sigmoid(logit) >= values.tau
+        explored = jnp.zeros(b, bool) if greedy else jax.random.uniform(k_gate, (b,)) < values.eps_do
+    gate = mask_open | explored
+    talk = legal & NOT_DO
+    if rule == "argmax":
+        with_do = lambda m: talk | (jnp.asarray(~NOT_DO) & (m & can_do)[:, None])  # noqa: E731
+        greedy_u = jnp.argmax(jnp.where(with_do(mask_open), q, -jnp.inf), axis=-1)
+        cand = with_do(gate if do_explore == "open" else mask_open)
+    else:
+        greedy_u = jnp.argmax(jnp.where(talk, q, -jnp.inf), axis=-1)
+        if rule == "gate":
+            greedy_u = jnp.where(mask_open & can_do, DO, greedy_u)
+        cand = talk
+    u = jnp.argmax(jnp.where(cand, q, -jnp.inf), axis=-1)
     if not greedy:
-        rand = jax.random.categorical(k_rand, jnp.where(mask, 0.0, -jnp.inf), axis=-1)
+        rand = jax.random.categorical(k_rand, jnp.where(cand, 0.0, -jnp.inf), axis=-1)
         u = jnp.where(jax.random.uniform(k_eps, (b,)) < eps, rand, u)
-    u = jnp.where(gate & legal[:, DO], DO, u)
-    return u.astype(jnp.int32), gate
+    if rule == "gate":
+        u = jnp.where(gate & can_do, DO, u)
+    elif rule == "argmax" and do_explore == "take":
+        u = jnp.where(explored & can_do, DO, u)
+    return Choice(u.astype(jnp.int32), gate, greedy_u.astype(jnp.int32))
 
 
 def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: bool = True,
-                    margin_over: str = "all"):
+                    margin_over: str = "all", margin_push: str = "both"):
     """The fused loss of one lane's batch for an algorithm's ``terms``:
     ``(q [B,30], logit [B], q_next_target [B,30], records, self-imitation weight [B], values,
     full=None) -> [td, margin, self_imitation, success, total, *DIAG_NAMES]``; every term is a mean
@@ -73,6 +105,8 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
     ``margin_over='wrong'`` only against those the teacher would not accept; EXEC, weighted by its
     execution's score, for self-imitation; OUTCOME for the success head).
     total = td_weight * td + margin + si_weight * self_imitation + success_weight * success.
+    ``margin_push`` 'down': the margin and self-imitation terms push only the competitors down
+    (the label's Q-value held), so TD alone sets the labels' values (``losses.margins``).
     Diagnostics: the spread of Q over the legal decisions, the margin against wrong decisions only
     (whichever margin is trained; its gap to the full margin is the part owed to other correct
     decisions), and the batch share of each record kind.
@@ -80,6 +114,8 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
     ``full``: the whole batch when ``records`` is one device's slice of it (``devices.Layout``'s
     batch splits): every mean then divides this slice's sum by the whole batch's count, so the
     slices' terms (and gradients) add up to the whole batch's."""
+
+    push = margin_push == "both"
 
     def lane_losses(q, logit, q_next, recs, weight, v: Values, full=None):
         """Loss terms [5] and diagnostics [5] of one lane's batch (or of its slice)."""
@@ -108,10 +144,10 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
         elif imitation_loss == "ce":
             margin = mean(L.cross_entropy(q, recs.label, recs.legal, accept), "labelled")
         else:
-            margin = mean(L.margins(q, recs.label, recs.legal, v.margin, accept), "labelled")
+            margin = mean(L.margins(q, recs.label, recs.legal, v.margin, accept, push), "labelled")
         vs_wrong = mean(L.margins(q, recs.label, recs.legal, v.margin, recs.accept), "labelled")
         if terms.self_imitation:
-            si = mean(weight * L.margins(q, recs.decision, recs.legal, v.margin), "x")
+            si = mean(weight * L.margins(q, recs.decision, recs.legal, v.margin, push_label=push), "x")
         else:
             si = zero
         succ = mean(L.bce(logit, recs.score), "o") if terms.success else zero

@@ -26,16 +26,20 @@ def td_errors(q, decision, reward, q_next_target, next_legal, terminal, gamma):
     return (q_sa - jax.lax.stop_gradient(target)) ** 2
 
 
-def margins(q, label, legal, lam, accept=None):
+def margins(q, label, legal, lam, accept=None, push_label=True):
     """Max-margin losses [B]: max(0, lam + max_{u in legal, u not in {[do], label}} Q(s,u) - Q(s,label));
     0 where no competitor is legal.  With ``accept`` (bool [B, 30], the decisions the teacher
     accepts at s) the other accepted decisions are no competitors either: the label only has to
-    beat the wrong ones (``Config.margin_over='wrong'``)."""
+    beat the wrong ones (``Config.margin_over='wrong'``).  ``push_label`` False: the same value,
+    but its gradient reaches only the competitor (Q(s,label) is held, ``Config.margin_push='down'``),
+    so the margin orders the decisions without moving the label's value, which TD alone sets."""
     comp = legal & (jnp.arange(N_DECISIONS) != DO) & (jnp.arange(N_DECISIONS)[None, :] != label[:, None])
     if accept is not None:
         comp = comp & ~accept
     best = jnp.max(jnp.where(comp, q, NEG), axis=1)
     q_label = jnp.take_along_axis(q, label[:, None], axis=1)[:, 0]
+    if not push_label:
+        q_label = jax.lax.stop_gradient(q_label)
     return jnp.where(jnp.any(comp, axis=1), jax.nn.relu(lam + best - q_label), 0.0)
 
 

@@ -33,7 +33,7 @@ from .algorithms import ALGORITHMS, Algorithm
 from .config import Config, Values
 from .conversation import Conversation
 from .decisions import DECISION_NAMES, DEPTH, DO, DONE, IS_DO, N_DECISIONS, PRIM0  # noqa: F401  (the protocol's decision space)
-from .records import Emission, EpisodeEnd, ExecRecord, Outcome, Transition, snapshot
+from .records import Emission, EpisodeEnd, ExecRecord, Hindsight, Outcome, Transition, snapshot
 
 
 @struct.dataclass
@@ -99,17 +99,19 @@ class Protocol(NamedTuple):
     banks: Callable  # (keys [L]) -> (starting layouts [L, n_worlds], layout banks [L, bank_size])
     start: Callable  # (starting layouts [B], bank [M]) -> ProtocolState (traceable)
     legal: Callable  # (ProtocolState) -> bool [B, 30] before the gate
-    micro_step: Callable  # (ProtocolState, u [B], gate [B], key, Values, limit=None) -> (ProtocolState, Emission)
+    micro_step: Callable  # (ProtocolState, u [B], gate [B], key, Values, limit=None, greedy=None) -> (ProtocolState, Emission)
     refresh_bank: Callable  # (ProtocolState, key) -> ProtocolState
     new_conversation: Callable  # (WorldState) -> Conversation
     legal_one: Callable  # (Conversation, known) -> bool [30] for one conversation, before the gate
-    advance: Callable  # (Conversation, u, gate, key, known, rho, values, beta=0) -> Advance
+    advance: Callable  # (Conversation, u, gate, key, known, rho, values, beta=0, greedy=None) -> Advance
 
 
-def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Values, beta=0.0) -> Advance:
+def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Values, beta=0.0, greedy=None) -> Advance:
     """One decision ``u`` of one conversation, with the gate ``gate`` (bool): the teacher judges
     a talking decision, a wrong one is replaced by the teacher's answer with probability
-    ``beta``, the decision is applied, an execution or the episode may end."""
+    ``beta``, the decision is applied, an execution or the episode may end.  ``greedy``: the
+    decision the learner would have taken greedily (default ``u``); the hindsight labels judge a
+    talking decision by it (SPEC 7c)."""
     algo = setup.algo
     product = jnp.asarray(T.PRODUCT)
     key, k_follow = jax.random.split(key)
@@ -147,6 +149,14 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     inv = w.inventory.astype(jnp.int32)
     stack_task = jnp.where(push, c.stack_task.at[slot].set(applied), c.stack_task)
     stack_base = jnp.where(push, c.stack_base.at[slot].set(inv[product[jnp.clip(applied, 0, T.N_TASKS - 1)]]), c.stack_base)
+    # hindsight (SPEC 7c): a talking decision whose greedy alternative the teacher would reject is
+    # a mistake inside every entry on the stack; a new entry starts clean, where it is pushed
+    idx = jnp.arange(DEPTH)
+    g = u if greedy is None else greedy
+    mistake = talking & ok & (g != DO) & ~accept[g] & (not algo.silent)
+    fresh = push & (idx == slot)
+    clean = jnp.where(fresh, True, c.clean & ~(mistake & (idx < d)))
+    push_obs = trees.where(fresh, jax.tree.map(lambda x: jnp.broadcast_to(x, (DEPTH,) + x.shape), obs), c.push_obs)
     w2 = W.step(w, jnp.where(is_prim, applied - PRIM0, -1))
     depth2 = d + push.astype(jnp.int32) - is_done.astype(jnp.int32)
     executing = c.executing | is_do
@@ -182,6 +192,10 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     depth3 = jnp.where(unwind, exec_depth - 1, depth2)
     score = sat_all[exec_depth - 1].astype(jnp.float32)
     outcome = Outcome(valid=exec_end, exec_id=c.exec_id, score=score, obs=do_obs, intention=do_intention)
+    # a failed execution (unsatisfied when it ended, or cut by a cap) is a mistake inside the
+    # executed entry and every entry below it
+    failed = exec_end & ((score == 0) | unwind)
+    clean = clean & ~(failed & (idx < exec_depth))
     executing = executing & ~exec_end
 
     # requests and costs of this step
@@ -209,12 +223,19 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     if algo.silent:
         ep_end = ep_end | success2
     pending = pending.replace(terminal=pending.terminal | (pending.valid & ep_end))
+    # hindsight labels of the entries popped here: by [done] (1 if satisfied and clean), unwound
+    # by an execution's cap or cut by the episode's end (0)
+    unwound = unwind & (idx >= exec_depth - 1) & (idx < depth2)
+    cut = ep_end & (idx < depth3)
+    hindsight = Hindsight(valid=(pop_mask | cut) & algo.terms.success, obs=push_obs, intention=stack_task,
+                          label=(clean & sat_all & ~unwound & ~cut).astype(jnp.float32))
     episode = EpisodeEnd(valid=ep_end, success=success2, requests=requests, cost=ep_cost, steps=steps2)
 
     c2 = c.replace(world=w2, stack_task=stack_task, stack_base=stack_base, depth=depth3, executing=executing,
                    exec_depth=exec_depth, exec_start=exec_start, do_obs=do_obs, do_intention=do_intention,
-                   pending=pending, decisions=decisions, requests=requests, cost=ep_cost)
-    emission = Emission(transition=out_t, exec=exec_rec, outcome=outcome, episode=episode,
+                   pending=pending, push_obs=push_obs, clean=clean, decisions=decisions, requests=requests,
+                   cost=ep_cost)
+    emission = Emission(transition=out_t, exec=exec_rec, outcome=outcome, hindsight=hindsight, episode=episode,
                         levels=levels.astype(jnp.int32), instructive=instructive,
                         accepted=(ask & correct).astype(jnp.int32), evaluative=evaluative,
                         rewards=rewards, cost=jnp.float32(cost), stepped=jnp.int32(1))
@@ -266,8 +287,8 @@ def make(config: Config) -> Protocol:
     def legal_one(c: Conversation, known):
         return CV.legal(c, known, algo.talk, algo.execute)
 
-    def advance_one(c: Conversation, u, gate, key, known, rho, values: Values, beta=0.0) -> Advance:
-        return advance(setup, c, u, gate, key, known, rho, values, beta)
+    def advance_one(c: Conversation, u, gate, key, known, rho, values: Values, beta=0.0, greedy=None) -> Advance:
+        return advance(setup, c, u, gate, key, known, rho, values, beta, greedy)
 
     def banks(keys):
         """The starting layouts [L, n_worlds] and the first layout banks [L, bank_size] of L
@@ -294,14 +315,15 @@ def make(config: Config) -> Protocol:
     def legal(s: ProtocolState):
         return jax.vmap(legal_one, in_axes=(0, None))(s.conv, s.known)
 
-    def micro_step(s: ProtocolState, u, gate, key, values: Values, limit=None):
+    def micro_step(s: ProtocolState, u, gate, key, values: Values, limit=None, greedy=None):
         """One decision per conversation.  ``limit`` (int32, optional): the learner's request
         budget; a conversation whose requests would take the total past it, and every
         conversation once the total has reached it, stands still (its state kept, its emission
-        empty), so the total stops at the limit exactly."""
+        empty), so the total stops at the limit exactly.  ``greedy`` [B]: the greedy decisions
+        (default ``u``), for the hindsight labels."""
         keys = jax.random.split(key, config.n_worlds)
-        a = jax.vmap(advance_one, in_axes=(0, 0, 0, 0, None, None, None, None))(s.conv, u, gate, keys, s.known, s.rho,
-                                                                              values, s.beta)
+        a = jax.vmap(advance_one, in_axes=(0, 0, 0, 0, None, None, None, None, 0))(
+            s.conv, u, gate, keys, s.known, s.rho, values, s.beta, u if greedy is None else greedy)
         if limit is not None:
             a = _within(a, s, limit)
         conv, em, started, ep_end = a.conv, a.emission, a.started, a.episode_end
@@ -365,6 +387,7 @@ def _within(a: Advance, s: ProtocolState, limit) -> Advance:
     em = em.replace(
         transition=em.transition.replace(valid=em.transition.valid & go),
         exec=em.exec.replace(valid=em.exec.valid & go), outcome=em.outcome.replace(valid=em.outcome.valid & go),
+        hindsight=em.hindsight.replace(valid=em.hindsight.valid & go[:, None]),
         episode=em.episode.replace(valid=em.episode.valid & go), levels=em.levels * go[:, None],
         instructive=em.instructive * go, accepted=em.accepted * go, evaluative=em.evaluative * go,
         rewards=em.rewards * go, cost=jnp.where(go, em.cost, 0.0), stepped=em.stepped * go)

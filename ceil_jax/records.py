@@ -6,6 +6,10 @@
               micro-step late, when the next state's legal mask (with its gate) exists;
   exec        a decision taken inside an execution, tagged with the execution id;
   outcome     an ended execution: id, score f and the (obs, intention) at its [do];
+  hindsight   the intention instances popped this step (SPEC 7c), one slot per stack entry: the
+              state and intention where each was pushed and its label (1: completed with no
+              greedy mistake of the learner's and no failed execution inside it; 0: otherwise,
+              or unwound by a cap, or cut by the episode's end);
   episode     a finished episode's success, requests, cost and primitive steps;
   levels      counts of utterance levels I..IV (SPEC 2) in this step.
 
@@ -74,6 +78,17 @@ class Outcome:
 
 
 @struct.dataclass
+class Hindsight:
+    """Hindsight labels of the instances popped in one step (SPEC 7c); every field has a
+    leading stack axis [8] (slot k: the entry at stack index k)."""
+
+    valid: jax.Array  # bool [8]: the entry was popped (or cut) this step
+    obs: Snapshot  # [8] where it was pushed
+    intention: jax.Array  # int32 [8]
+    label: jax.Array  # float32 [8] in {0, 1}
+
+
+@struct.dataclass
 class EpisodeEnd:
     valid: jax.Array
     success: jax.Array
@@ -87,6 +102,7 @@ class Emission:
     transition: Transition
     exec: ExecRecord
     outcome: Outcome
+    hindsight: Hindsight
     episode: EpisodeEnd
     levels: jax.Array  # int32 [4]: levels I, II, III, IV
     instructive: jax.Array  # int32 instructive requests this step

@@ -110,10 +110,13 @@ def nbytes(capacity: int, outcomes: int | None = None) -> int:
     return capacity * bytes_per_record() + 8 * (outcomes or capacity)
 
 
-def from_emission(em: Emission) -> Records:
-    """The three record kinds of an Emission batch (any leading shape) as one flat Records."""
+def from_emission(em: Emission, hindsight: bool = False) -> Records:
+    """The record kinds of an Emission batch (any leading shape) as one flat Records:
+    transitions, exec records, outcomes and, with ``hindsight``, the hindsight labels (SPEC 7c) as
+    OUTCOME records too (their exec_id -1: no execution's weight)."""
+    lead = em.levels.ndim - 1
     t, x, o = em.transition, em.exec, em.outcome
-    flat = lambda a: a.reshape((-1,) + a.shape[em.levels.ndim - 1:])  # noqa: E731
+    flat = lambda a: a.reshape((-1,) + a.shape[lead:])  # noqa: E731
     t, x, o = jax.tree.map(flat, t), jax.tree.map(flat, x), jax.tree.map(flat, o)
     n = t.valid.shape[0]
     i32, f32 = jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.float32)
@@ -131,7 +134,16 @@ def from_emission(em: Emission) -> Records:
                     xc, xa, xi, x.intention, nolegal, fls, fls, x.exec_id, f32, nolegal)
     outs = Records(kind(o.valid, OUTCOME), oc, oa, oi, o.intention, nolegal, i32 + DO, f32, i32, fls,
                    oc, oa, oi, o.intention, nolegal, fls, fls, o.exec_id, o.score, nolegal)
-    return jax.tree.map(lambda *a: jnp.concatenate(a), trans, execs, outs)
+    parts = [trans, execs, outs]
+    if hindsight:
+        h = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[lead + 1:]), em.hindsight)  # [n * 8]
+        m = h.valid.shape[0]
+        hi32, hf32 = jnp.zeros(m, jnp.int32), jnp.zeros(m, jnp.float32)
+        hfls, hno = jnp.zeros(m, bool), jnp.zeros((m, N_DECISIONS), bool)
+        hc, ha, hinv = snap(h.obs)
+        parts.append(Records(kind(h.valid, OUTCOME), hc, ha, hinv, h.intention, hno, hi32 + DO, hf32, hi32, hfls,
+                             hc, ha, hinv, h.intention, hno, hfls, hfls, hi32 - 1, h.label, hno))
+    return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
 
 
 def insert(replay: Replay, recs: Records, outcome_ids=None, outcome_scores=None, outcome_valid=None) -> Replay:
@@ -161,16 +173,18 @@ def insert(replay: Replay, recs: Records, outcome_ids=None, outcome_scores=None,
                           outcome_score=out_score)
 
 
-def insert_emission(replay: Replay, em: Emission) -> Replay:
+def insert_emission(replay: Replay, em: Emission, hindsight: bool = False) -> Replay:
+    """Insert an Emission batch's records (``from_emission``) and its ended executions' scores."""
     o = em.outcome
-    return insert(replay, from_emission(em), o.exec_id.reshape(-1), o.score.reshape(-1), o.valid.reshape(-1))
+    return insert(replay, from_emission(em, hindsight), o.exec_id.reshape(-1), o.score.reshape(-1),
+                  o.valid.reshape(-1))
 
 
 def exec_weight(replay: Replay, exec_id):
     """Score of execution ``exec_id`` once it has ended, 0 while pending (or forgotten)."""
     m = replay.outcome_id.shape[0]
     slot = exec_id % m
-    return jnp.where(replay.outcome_id[slot] == exec_id, replay.outcome_score[slot], 0.0)
+    return jnp.where((replay.outcome_id[slot] == exec_id) & (exec_id >= 0), replay.outcome_score[slot], 0.0)
 
 
 def changes_nothing(recs: Records):

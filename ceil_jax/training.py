@@ -37,7 +37,7 @@ from . import trees
 from . import world as W
 from .algorithms import Terms
 from .config import Config, Values
-from .decisions import N_DECISIONS, NOT_DO
+from .decisions import DO, N_DECISIONS, NOT_DO
 from .learner import DIAG_NAMES, LOSS_NAMES, Learner, choose, lane_losses_for
 
 
@@ -45,8 +45,12 @@ from .learner import DIAG_NAMES, LOSS_NAMES, Learner, choose, lane_losses_for
 # these names; the driver reads them back by name): episodes ended, of them successful, their
 # requests, cost and primitive steps; requests made (instructive + evaluative + frl's rewards), of
 # them instructive and evaluative; micro-steps taken; evaluative requests the teacher judged correct.
+# Then the [do] decision's diagnostics (SPEC 7c), over the talking decisions where [do] is legal:
+# their count, of them where the classifier's mask is open, of those where the greedy decision is
+# [do], and the sums of Q([do]) - max talking Q where the mask is open and over all of them.
 STAT_NAMES = ("episodes", "successes", "episode_requests", "episode_cost", "episode_steps", "requests",
-              "instructive", "evaluative", "micro_steps", "accepted")
+              "instructive", "evaluative", "micro_steps", "accepted", "do_legal", "do_open", "do_greedy",
+              "do_q_gap_open", "do_q_gap")
 
 
 
@@ -102,7 +106,10 @@ def _evaluation(config: Config):
         params, values = pv
         q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
                              conv.world.inventory, CV.intention(conv))
-        return choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, gated=algo.gated, greedy=True)
+        ch = choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, rule=config.do_rule, greedy=True)
+        if not algo.terms.success:  # no classifier to calibrate
+            return ch.u, ch.gate
+        return ch.u, ch.gate, jax.nn.sigmoid(logit)
 
     evaluator = EV.make_evaluator(proto, greedy_policy, config.eval_layouts)
     eval_keys = EV.eval_keys(config.eval_seed, config.eval_layouts)
@@ -215,6 +222,8 @@ def _act_program(c: _Parts) -> Callable:
     proto, net_lanes, planes = c.proto, c.net_lanes, c.planes
     algo = proto.algo
     nl, n_worlds, chunk = c.layout.lanes_per_group, c.config.n_worlds, c.config.chunk
+    pick = functools.partial(choose, rule=c.config.do_rule, do_explore=c.config.do_explore)
+    hindsight = c.config.success_labels == "hindsight" and algo.terms.success
 
     def act(learner: Learner, values: Values, eps_frl, beta, active, limit):
         """``eps_frl`` [L, 1]: frl's exploration rate; ``beta`` [L]: the follow-the-teacher
@@ -234,18 +243,28 @@ def _act_program(c: _Parts) -> Callable:
             else:
                 eps = jnp.where(conv.executing, values.eps_exec[:, None], values.eps_talk[:, None])
             ks = jax.vmap(jax.random.split)(k)
-            u, gate = jax.vmap(functools.partial(choose, gated=algo.gated))(q, logit, legal, values, eps, ks[:, 0])
-            ps, em = jax.vmap(proto.micro_step)(ps, u, gate, ks[:, 1], values, limit)
-            return ps, em
+            ch = jax.vmap(pick)(q, logit, legal, values, eps, ks[:, 0])
+            # [do]'s diagnostics: talking decisions where it is legal, the mask, Q([do]) - best talk
+            do_legal = legal[..., DO] & ~conv.executing
+            mask_open = do_legal & (jax.nn.sigmoid(logit) >= values.tau[:, None])
+            gap = q[..., DO] - jnp.max(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
+            gap = jnp.where(do_legal, gap, 0.0)
+            do_stats = jnp.stack([do_legal.sum(1), mask_open.sum(1), (mask_open & (ch.greedy == DO)).sum(1),
+                                  jnp.where(mask_open, gap, 0.0).sum(1), gap.sum(1)], axis=1).astype(jnp.float32)
+            ps, em = jax.vmap(proto.micro_step)(ps, ch.u, ch.gate, ks[:, 1], values, limit, ch.greedy)
+            em_active = jnp.sum(em.stepped, axis=1) > 0  # a lane held at its limit adds no diagnostics
+            return ps, (em, jnp.where(em_active[:, None], do_stats, 0.0))
 
         step_keys = jax.vmap(lambda k: jax.random.split(k, chunk))(k_roll).transpose(1, 0, 2)  # [chunk, L, 2]
-        ps, em = jax.lax.scan(body, learner.proto.replace(beta=beta), step_keys)
+        ps, (em, do_stats) = jax.lax.scan(body, learner.proto.replace(beta=beta), step_keys)
         em = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), em)  # [L, chunk, B, ...]
         # inactive lanes (budget spent) keep their state and write nothing
         em = em.replace(transition=em.transition.replace(valid=em.transition.valid & active[:, None, None]),
                         exec=em.exec.replace(valid=em.exec.valid & active[:, None, None]),
-                        outcome=em.outcome.replace(valid=em.outcome.valid & active[:, None, None]))
-        replay = jax.vmap(RB.insert_emission)(learner.replay, em)
+                        outcome=em.outcome.replace(valid=em.outcome.valid & active[:, None, None]),
+                        hindsight=em.hindsight.replace(valid=em.hindsight.valid & active[:, None, None, None]))
+        replay = jax.vmap(functools.partial(RB.insert_emission, hindsight=hindsight))(learner.replay, em)
+        do_sums = do_stats.sum(0)  # [L, 5]
         ps = jax.vmap(proto.refresh_bank)(ps, k_bank)
         ps = trees.where(active, ps, learner.proto)
         ep = em.episode
@@ -263,7 +282,7 @@ def _act_program(c: _Parts) -> Callable:
             "evaluative": lane_sum(f32(em.evaluative)),
             "micro_steps": lane_sum(f32(em.stepped)),
             "accepted": lane_sum(f32(em.accepted)),
-        }
+        } | dict(zip(STAT_NAMES[-5:], do_sums.T))
         stats = jnp.stack([named[n] for n in STAT_NAMES], axis=1)  # [L, STAT_NAMES], read back by name
         stats = jnp.where(active[:, None], stats, 0.0)  # a lane past its budget adds nothing
         levels = jnp.where(active[:, None], em.levels.sum((1, 2)), 0)
@@ -281,7 +300,8 @@ def _update_program(c: _Parts) -> Callable:
     config, terms, shares, adam = c.config, c.proto.algo.terms, c.shares, c.adam
     net_lanes, planes, local_batch = c.net_lanes, c.planes, c.local_batch
     batch, nl, splits = config.batch_size, c.layout.lanes_per_group, c.layout.batch_splits
-    lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over)
+    lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over,
+                                  config.margin_push)
     # kernels='fast' also leaves out arithmetic whose result no loss term reads, where a batch's
     # kinds sit at known places (fixed batch_shares: transitions, then executions, then outcomes,
     # and no batch split): the target network's forward pass on non-TRANSITION records, and the
@@ -389,4 +409,16 @@ def metric_columns() -> tuple[str, ...]:
             + tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES
             + tuple(f"rho_{n}" for n in T.NAMES) + ("executions", "exec_success")
             + tuple(f"executions_{n}" for n in T.NAMES) + tuple(f"exec_success_{n}" for n in T.NAMES)
+            + DO_COLUMNS + ("calib_main_estimate", "calib_main_success")
+            + tuple(f"calib_{part}_{n}" for part in CALIB_PARTS for n in T.NAMES)
             + ("wall_s",))
+
+
+# [do]'s diagnostics since the previous point (SPEC 7c; STAT_NAMES' do_*): talking decisions where
+# [do] was legal, the share of them where the classifier's mask was open, the share of those where
+# the greedy decision was [do], and the mean of Q([do]) - max talking Q where the mask was open and
+# over all of them.
+DO_COLUMNS = ("do_legal", "do_mask_open_share", "do_argmax_share", "do_q_gap_open", "do_q_gap")
+# Calibration at each evaluation (evaluation.Evaluation.calibration), per task over the instances
+# the greedy episodes pushed: the mean estimate where pushed, the share completed, their count.
+CALIB_PARTS = ("estimate", "success", "pushes")

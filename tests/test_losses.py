@@ -1,4 +1,5 @@
 """Loss terms on hand-made Q-values and masks (SPEC 6)."""
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ from ceil_jax import losses as L
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import learner as LR
-from ceil_jax.config import Config
+from ceil_jax.config import Config, Values
 
 
 def q_row(values):
@@ -225,3 +226,42 @@ def test_success_weight_scales_the_success_term_in_the_total():
     half = np.asarray(f(q, jnp.zeros(1), z, recs, w, values.replace(success_weight=jnp.float32(0.5))))
     assert one[3] == half[3] == pytest.approx(np.log(2), rel=1e-6)
     assert one[4] == pytest.approx(np.log(2), rel=1e-6) and half[4] == pytest.approx(0.5 * np.log(2), rel=1e-6)
+
+
+def test_margin_push_down_holds_the_labels_value_and_moves_only_the_competitor():
+    """margin_push='down' (SPEC 7c's known risk): the margin's value is unchanged, its gradient
+    reaches the best competitor (+1) and not the label (0), where 'both' (SPEC 6) moves the label
+    too (-1).  Q = (1, 0.5, [do] 9), label 0, margin 0.8: loss 0.3 either way; [do] is never a
+    competitor."""
+    q = jnp.zeros((1, P.N_DECISIONS)).at[0, 0].set(1.0).at[0, 1].set(0.5).at[0, P.DO].set(9.0)
+    legal = jnp.zeros((1, P.N_DECISIONS), bool).at[0, [0, 1, P.DO]].set(True)
+    for push, label_grad in ((True, -1.0), (False, 0.0)):
+        f = lambda q: L.margins(q, jnp.asarray([0]), legal, 0.8, push_label=push).sum()  # noqa: E731
+        assert float(f(q)) == pytest.approx(0.3, abs=1e-6)
+        g = np.asarray(jax.grad(f)(q))[0]
+        assert g[0] == label_grad and g[1] == 1.0 and g[P.DO] == 0.0
+    # through the fused loss: self-imitation holds the taken decision's value too
+    recs = _records_for_push()
+    for mode, label_grad in (("both", -1.0), ("down", 0.0)):
+        fn = LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, margin_push=mode)
+        total = lambda q: fn(q, jnp.zeros(2), jnp.zeros((2, P.N_DECISIONS)), recs, jnp.ones(2),  # noqa: E731
+                             Values.make(td_weight=0.0, si_weight=0.1))[4]
+        g = np.asarray(jax.grad(total)(jnp.zeros((2, P.N_DECISIONS)).at[:, 0].set(1.0).at[:, 1].set(0.5)))
+        assert g[0, 0] == label_grad and g[0, 1] == 1.0  # the labelled transition
+        assert g[1, 0] == label_grad * 0.1 and g[1, 1] == pytest.approx(0.1)  # the execution record (si_weight 0.1)
+    with pytest.raises(ValueError, match="margin_push 'down' is only for ceil"):
+        Config(algo="ahil", margin_push="down")
+
+
+def _records_for_push():
+    """A labelled TRANSITION (label 0) and an EXEC record (decision 0), legal {0, 1}."""
+    n = 2
+    legal = jnp.zeros((n, P.N_DECISIONS), bool).at[:, [0, 1]].set(True)
+    z = jnp.zeros(n, jnp.int32)
+    snap = dict(cells=jnp.zeros((n, 10, 10), jnp.uint8), agent=jnp.zeros((n, 2), jnp.uint8),
+                inventory=jnp.zeros((n, 19), jnp.uint8))
+    return RB.Records(kind=jnp.asarray([RB.TRANSITION, RB.EXEC], jnp.uint8), **snap, intention=z, legal=legal,
+                      decision=z, reward=jnp.zeros(n), label=z, has_label=jnp.asarray([True, False]),
+                      next_cells=snap["cells"], next_agent=snap["agent"], next_inventory=snap["inventory"],
+                      next_intention=z, next_legal=legal, terminal=jnp.ones(n, bool), corrected=jnp.zeros(n, bool),
+                      exec_id=z, score=jnp.zeros(n), accept=jnp.zeros((n, P.N_DECISIONS), bool))

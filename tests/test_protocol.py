@@ -218,7 +218,7 @@ def test_evaluation_is_deterministic_and_separates_policies():
     keys = EV.eval_keys(0, 64)
     ev = EV.make_evaluator(proto, Pol.oracle_executor(), 64)
     known = jnp.asarray(np.ones(T.N_TASKS, bool))
-    rate, ok, steps, roots, root_prims = ev(None, known, keys, jax.random.PRNGKey(0))
+    rate, ok, steps, roots, root_prims = ev(None, known, keys, jax.random.PRNGKey(0))[:5]
     assert rate == 1.0 and ok.all() and (steps > 0).all()
     # the executor walks flat: every primitive step is a root decision, and the root's other
     # decisions are at most one [done] per layout
@@ -371,6 +371,7 @@ def test_evaluator_treats_an_illegal_decision_as_a_no_op():
         return jnp.where(conv.decisions == 0, DO, u).astype(jnp.int32), gate
 
     # (the expert alone solves 100% of layouts: test_oracle.py and the oracle-executor test above)
-    rate, success, steps, _, _ = EV.make_evaluator(proto, illegal_first, 8)(None, _known(Config().known_tasks),
-                                                                     EV.eval_keys(0, 8), jax.random.PRNGKey(0))
+    ev = EV.make_evaluator(proto, illegal_first, 8)(None, _known(Config().known_tasks), EV.eval_keys(0, 8),
+                                                    jax.random.PRNGKey(0))
+    rate, success, steps = ev.rate, ev.success, ev.steps
     assert rate == 1.0, f"one illegal decision derailed the evaluation: success {success}, steps {steps}"

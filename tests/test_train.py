@@ -106,11 +106,15 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     rep = run.learner.replay
     # the metrics' execution counts are the outcome records written (no ring wrapped at this
     # budget), per executed intention, and their successes are those records' scores
-    n_out = int(np.asarray(rep.size)[0, 2])
-    assert n_out < cfg.replay_segments[2]
+    # (the outcome ring also holds the hindsight labels, SPEC 7c: execution id -1)
+    n_stored = int(np.asarray(rep.size)[0, 2])
+    assert n_stored < cfg.replay_segments[2]
     start = int(rep.start[2])
-    out_int = np.asarray(rep.records.intention[0, start:start + n_out])
-    out_score = np.asarray(rep.records.score[0, start:start + n_out])
+    of_do = np.asarray(rep.records.exec_id[0, start:start + n_stored]) >= 0
+    n_out = int(of_do.sum())
+    out_int = np.asarray(rep.records.intention[0, start:start + n_stored])[of_do]
+    out_score = np.asarray(rep.records.score[0, start:start + n_stored])[of_do]
+    assert (n_stored > n_out) == executes  # hindsight labels: ceil and ahil
     assert sum(r["executions"] for r in rows) == n_out
     assert (n_out > 0) == executes
     for t, name in enumerate(T.NAMES):

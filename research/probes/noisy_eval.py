@@ -54,7 +54,7 @@ def make(config: Config, n_layouts: int):
         params, eps = pe
         q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
                              conv.world.inventory, CV.intention(conv))
-        return choose(q, logit, legal, values, jnp.full(q.shape[0], eps), key, gated=gated, greedy=False)
+        return choose(q, logit, legal, values, jnp.full(q.shape[0], eps), key, rule=config.do_rule, greedy=False)[:2]
 
     evaluator = EV.make_evaluator(proto, policy, n_layouts)
     layouts = EV.eval_keys(config.eval_seed, n_layouts)

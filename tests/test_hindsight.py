@@ -1,0 +1,187 @@
+"""SPEC 7c's hindsight labels on hand-built conversations: every instance of an intention the
+learner held gives one label when it is popped, at the state where it was pushed: 1 if it was
+completed with no greedy mistake of the learner's and no failed execution inside it, else 0 (also
+when it is unwound by a cap or cut by the episode's end).  The old rule (success_labels='outcomes',
+SPEC 6) labels only the outcomes of [do]; its answer is checked beside each case."""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ceil_jax import protocol as P
+from ceil_jax import replay as RB
+from ceil_jax import rules as R
+from ceil_jax import tasks as T
+from ceil_jax.config import Config, Values
+from hand_built import PORK_OBJECTS, stack, state, world
+
+N = T.index
+PRIM0, DO, DONE = P.PRIM0, P.DO, P.DONE
+UP, PICKUP = PRIM0 + R.UP, PRIM0 + R.PICKUP
+GET_WOOD, MAKE_STICK = N("get_wood"), N("make_stick")
+VALUES = Values.make()
+
+
+def on_tree():
+    """make_stick's world: the agent stands on a tree (get_wood's a* is PICKUP; UP runs into the wall)."""
+    return world(PORK_OBJECTS, (1, 1), task="make_stick")
+
+
+@functools.lru_cache(maxsize=None)
+def _stepper(algo="ceil", **kw):
+    cfg = Config(algo=algo, teacher="top_down", task="make_stick", n_worlds=1, bank_size=2, exec_cap=2, beta=1.0,
+                 **kw)
+    proto = P.make(cfg)
+    return proto, jax.jit(proto.micro_step)
+
+
+def _run(script, algo="ceil", **kw):
+    """Scripted (decision, greedy decision, gate) per step from make_stick alone on the stack;
+    the hindsight emission of each step (world 0) and every step's emission."""
+    proto, step = _stepper(algo, **kw)
+    s = state(proto, stack([on_tree()]))
+    ems = []
+    for i, (u, g, gate) in enumerate(script):
+        s, em = step(s, jnp.asarray([u], jnp.int32), jnp.asarray([gate]), jax.random.PRNGKey(i), VALUES, None,
+                     jnp.asarray([g], jnp.int32))
+        ems.append(jax.device_get(em))
+    return ems
+
+
+def _labels(ems):
+    """[(step, stack slot, intention, label)] of every hindsight label emitted."""
+    out = []
+    for t, em in enumerate(ems):
+        h = em.hindsight
+        for k in np.flatnonzero(h.valid[0]):
+            out.append((t, int(k), int(h.intention[0, k]), float(h.label[0, k])))
+    return out
+
+
+def _outcomes(ems):
+    return [(t, int(em.outcome.intention[0]), float(em.outcome.score[0])) for t, em in enumerate(ems)
+            if em.outcome.valid[0]]
+
+
+def test_a_clean_subtree_gives_1_where_it_was_pushed():
+    ems = _run([(GET_WOOD, GET_WOOD, False), (PICKUP, PICKUP, False), (DONE, DONE, False)])
+    assert _labels(ems) == [(2, 1, GET_WOOD, 1.0)]
+    h = ems[2].hindsight
+    # the state where get_wood was pushed: the agent on the tree, the tree still there
+    assert h.obs.agent[0, 1].tolist() == [1, 1] and h.obs.cells[0, 1, 1, 1] == R.OBJECT_ID["tree"]
+    assert h.obs.inventory[0, 1, R.ITEM_ID["wood"]] == 0
+    # the old rule: no [do], no label
+    assert _outcomes(ems) == []
+
+
+def test_a_rejected_greedy_decision_gives_0_to_every_entry_it_was_inside():
+    # greedy UP under get_wood: the teacher rejects it (a* is PICKUP) and beta 1 applies its answer
+    ems = _run([(GET_WOOD, GET_WOOD, False), (UP, UP, False), (DONE, DONE, False)])
+    assert _labels(ems) == [(2, 1, GET_WOOD, 0.0)]
+    assert ems[1].instructive[0] == 1 and ems[1].accepted[0] == 0
+    assert _outcomes(ems) == []
+
+
+def test_an_explored_wrong_decision_whose_greedy_alternative_was_accepted_gives_1():
+    # the learner took UP by exploration, its greedy decision was PICKUP (accepted): no mistake
+    ems = _run([(GET_WOOD, GET_WOOD, False), (UP, PICKUP, False), (DONE, DONE, False)])
+    assert _labels(ems) == [(2, 1, GET_WOOD, 1.0)]
+    assert ems[1].accepted[0] == 0  # the teacher still counted the explored decision wrong
+    # the same script judged by the decision taken (greedy = u) is a mistake
+    ems = _run([(GET_WOOD, GET_WOOD, False), (UP, UP, False), (DONE, DONE, False)])
+    assert _labels(ems) == [(2, 1, GET_WOOD, 0.0)]
+
+
+def test_a_failed_inner_execution_gives_0_to_it_and_to_the_entries_below_it():
+    # get_wood executed: UP, UP (into the wall) hit exec_cap 2; the cap unwinds get_wood (label 0)
+    # and make_stick, below it, is no longer clean: pushed again, get_wood completes cleanly (1)
+    # but make_stick's own label, when the episode's decision cap cuts it, is 0
+    script = [(GET_WOOD, GET_WOOD, False), (DO, DO, True), (UP, UP, False), (UP, UP, False),
+              (GET_WOOD, GET_WOOD, False), (PICKUP, PICKUP, False), (DONE, DONE, False)]
+    ems = _run(script, decision_cap=7)
+    assert _labels(ems) == [(3, 1, GET_WOOD, 0.0), (6, 0, MAKE_STICK, 0.0), (6, 1, GET_WOOD, 1.0)]
+    assert ems[6].episode.valid[0]
+    assert _outcomes(ems) == [(3, GET_WOOD, 0.0)]  # the old rule: the [do]'s outcome alone
+    # an execution popped unsatisfied by the learner's own [done] fails too
+    ems = _run([(GET_WOOD, GET_WOOD, False), (DO, DO, True), (DONE, DONE, False)])
+    assert _labels(ems) == [(2, 1, GET_WOOD, 0.0)]
+    assert _outcomes(ems) == [(2, GET_WOOD, 0.0)]
+
+
+def test_a_successful_execution_keeps_its_entry_clean():
+    ems = _run([(GET_WOOD, GET_WOOD, False), (DO, DO, True), (PICKUP, PICKUP, False), (DONE, DONE, False)])
+    assert _labels(ems) == [(3, 1, GET_WOOD, 1.0)]
+    assert _outcomes(ems) == [(3, GET_WOOD, 1.0)]
+
+
+def test_entries_cut_by_the_episodes_end_give_0():
+    # the decision cap (2) ends the episode with make_stick and a satisfied get_wood on the stack
+    ems = _run([(GET_WOOD, GET_WOOD, False), (PICKUP, PICKUP, False)], decision_cap=2)
+    assert _labels(ems) == [(1, 0, MAKE_STICK, 0.0), (1, 1, GET_WOOD, 0.0)]
+    assert _outcomes(ems) == []
+
+
+def test_hindsight_labels_enter_the_replay_as_outcome_records_and_only_for_the_classifier():
+    ems = _run([(GET_WOOD, GET_WOOD, False), (PICKUP, PICKUP, False), (DONE, DONE, False)])
+    em = jax.tree.map(lambda *x: np.stack(x), *ems)  # [steps, 1, ...]
+    with_h = RB.from_emission(em, hindsight=True)
+    out = with_h.kind == RB.OUTCOME
+    assert int(out.sum()) == 1 and float(with_h.score[out][0]) == 1.0 and int(with_h.intention[out][0]) == GET_WOOD
+    assert int(with_h.exec_id[out][0]) == -1
+    assert int((RB.from_emission(em).kind == RB.OUTCOME).sum()) == 0  # success_labels='outcomes'
+    # ahil labels the same way; hil, which has no classifier, emits none
+    assert _labels(_run([(GET_WOOD, GET_WOOD, False), (PICKUP, PICKUP, False), (DONE, DONE, False)], "ahil")) == \
+        [(2, 1, GET_WOOD, 1.0)]
+    assert _labels(_run([(GET_WOOD, GET_WOOD, False), (PICKUP, PICKUP, False), (DONE, DONE, False)], "hil")) == []
+
+
+def _evaluate(policy, n=32):
+    from ceil_jax import evaluation as EV
+    proto = P.make(Config(algo="ceil", n_worlds=8))
+    return EV.make_evaluator(proto, policy, n)(None, jnp.asarray(np.ones(T.N_TASKS, bool)), EV.eval_keys(0, n),
+                                                 jax.random.PRNGKey(0))
+
+
+def test_calibration_compares_the_estimate_where_pushed_with_the_instances_label():
+    """The evaluator's calibration (SPEC 7c): the expert executing bake_pork flat, reporting a
+    fixed estimate 0.25, solves every layout: the main task's mean estimate at the start states is
+    0.25 and its row holds 0.25 x n, n completed, n pushed; no other task is pushed.  A policy that
+    pushes get_wood at every root decision (estimates by intention: 0.6 for get_wood, 0.3
+    otherwise) records get_wood at 0.6 and each of its instances with its label."""
+    from ceil_jax import policies as Pol
+    executor = Pol.oracle_executor()
+    BAKE = N("bake_pork")
+
+    def fixed(params, key, conv, legal):
+        u, gate = executor(params, key, conv, legal)
+        return u, gate, jnp.full(u.shape, 0.25)
+
+    ev = _evaluate(fixed)
+    assert ev.rate == 1.0 and ev.main_estimate == 0.25
+    cal = ev.calibration
+    np.testing.assert_allclose(cal[:, BAKE], [0.25 * 32, 32, 32])
+    assert cal[2].sum() == 32
+    np.testing.assert_array_equal(ev.reliability[:, 2], [32, 32])  # 0.25 falls in the third tenth
+    assert ev.reliability.sum() == 64
+
+    def pusher(params, key, conv, legal):
+        u, gate = executor(params, key, conv, legal)
+        top = jnp.take_along_axis(conv.stack_task, (conv.depth - 1)[:, None], 1)[:, 0]
+        u = jnp.where(conv.depth == 1, GET_WOOD, u).astype(jnp.int32)
+        return u, gate, jnp.where(top == GET_WOOD, 0.6, 0.3)
+
+    ev = _evaluate(pusher)
+    cal = ev.calibration
+    assert ev.rate == 0.0 and ev.main_estimate == np.float32(0.3)
+    assert cal[2, GET_WOOD] >= 32  # at least one instance a layout, each with its estimate
+    np.testing.assert_allclose(cal[0, GET_WOOD], 0.6 * cal[2, GET_WOOD], rtol=1e-5)
+    assert 0 < cal[1, GET_WOOD] <= cal[2, GET_WOOD]  # the completed ones labelled 1 (the last may be cut)
+    np.testing.assert_allclose(cal[:, BAKE], [0.3 * 32, 0, 32], rtol=1e-6)  # never completed
+    np.testing.assert_array_equal(ev.reliability[:, 6], cal[1:, GET_WOOD][::-1])  # get_wood's 0.6: its tenth
+    np.testing.assert_array_equal(ev.reliability[:, 3], [32, 0])
+    # a policy without an estimate measures no calibration
+    ev = _evaluate(executor)
+    assert np.isnan(ev.main_estimate) and ev.calibration[2].sum() == 0
