@@ -64,6 +64,19 @@ DO_EXPLORES = ("take", "open")
 # learner held, labelled when it is popped, at the state where it was pushed, plus the outcomes of
 # [do]) or 'outcomes' (SPEC 6: the outcomes of [do] only).
 SUCCESS_LABELS = ("hindsight", "outcomes")
+# What a greedy talking decision must be, in a hindsight label, not to count as a mistake:
+# 'teacher' (SPEC 7c as written: one the teacher accepts, a* alone among the primitives) or
+# 'shortest' (also any other move on a shortest path to a*'s target: a tie the expert breaks by
+# UP, DOWN, LEFT, RIGHT does not stop the learner's own policy from completing the intention).
+HINDSIGHT_JUDGES = ("teacher", "shortest")
+# Where the communication objective's values live (SPEC 7c's known risk, measured on the get_coal
+# proxy: the margin lifts the talking decisions' Q-values and TD's bootstrap carries the lift up
+# the tree, 1.3 above Q([do]) at the start states where J_com's values differ by ~0.1):
+# 'shared' (SPEC 6: one Q trained by TD and the margin, [do] in its argmax) or 'head' (a second
+# head Q_com over the decisions trained by TD alone; Q, trained by the margin and self-imitation,
+# picks the talking decision, and [do] is taken where the mask is open and Q_com([do]) is above
+# Q_com of that decision: the argmax of J_com's values over [do] and what the learner would say).
+JCOMS = ("shared", "head")
 # What the margin (and self-imitation) terms move (SPEC 7c's known risk): 'both' (SPEC 6: the
 # label's Q-value up and the best competitor's down) or 'down' (only the competitor down, the
 # label's value held, so that TD alone sets the values [do] is compared with; algorithms with TD
@@ -260,12 +273,15 @@ class NetworkConfig:
     starts at -3 whatever it is); kernels: KERNELS, how the layers are computed (it changes how,
     never what, the network computes; docs/performance.md); encoder: the channels of every
     convolution in order (a 1x1, the stride-2 3x3, any number of 3x3 layers on the 4x4 map, a last
-    1x1; at least 3 entries; the paper's is network.PAPER_ENCODER, (16, 32, 64, 96, 128, 64))."""
+    1x1; at least 3 entries; the paper's is network.PAPER_ENCODER, (16, 32, 64, 96, 128, 64));
+    jcom: JCOMS, whether J_com's values are Q's own ('shared') or a separate head ('head': ceil
+    with do_rule 'argmax' only)."""
 
     intention_input: str | None = None
     norm: str | None = None
     success_head: str | None = None
     encoder: tuple[int, ...] | None = None
+    jcom: str = "shared"
     kernel_init: str = "lecun_normal"
     kernels: str = "fast"
 
@@ -285,6 +301,8 @@ class LossConfig:
     self-imitation copies an execution's primitives that change nothing ('imitate', SPEC 6) or gives
     them weight 0 ('drop'; ceil and ahil only); success_labels: SUCCESS_LABELS, what the execution
     classifier learns from (SPEC 7c hindsight labels, or SPEC 6's [do] outcomes only);
+    hindsight_judge: HINDSIGHT_JUDGES, which greedy talking decisions a hindsight label counts as
+    no mistake (the teacher's accepted set, or also every move on a shortest path);
     margin_push: MARGIN_PUSHES, what the margin and self-imitation terms move ('down': only the
     competitors, the labels' values left to TD; ceil only)."""
 
@@ -294,6 +312,7 @@ class LossConfig:
     grad_clip: float | None = None
     exec_noops: str = "imitate"
     success_labels: str = "hindsight"
+    hindsight_judge: str = "teacher"
     margin_push: str = "both"
 
 
@@ -522,6 +541,7 @@ class Config:
         _choice("exec_noops", self.exec_noops, EXEC_NOOPS)
         _choice("success_labels", self.success_labels, SUCCESS_LABELS)
         _choice("margin_push", self.margin_push, MARGIN_PUSHES)
+        _choice("hindsight_judge", self.hindsight_judge, HINDSIGHT_JUDGES)
         if self.margin_push != "both" and self.algo != "ceil":
             raise ValueError(f"margin_push {self.margin_push!r} is only for ceil: {self.algo} has no TD term to set "
                              "the labels' values (its value must stay 'both')")
@@ -535,6 +555,10 @@ class Config:
             raise ValueError(f"do_rule {self.do_rule!r} is not for {self.algo}; allowed: {', '.join(allowed_rules)} "
                              "(ceil: 'argmax', SPEC 7c, or 'gate', SPEC 6's rule; ahil, the ablation, keeps 'gate'; "
                              "hil, fil and frl have no [do])")
+        _choice("jcom", self.jcom, JCOMS)
+        if self.jcom == "head" and (self.algo, self.do_rule) != ("ceil", "argmax"):
+            raise ValueError(f"jcom 'head' is only for ceil with do_rule 'argmax' (its Q_com decides [do]); "
+                             f"this is {self.algo} with do_rule {self.do_rule!r}")
         if self.exec_noops != "imitate" and self.algo not in HAS_EXECUTIONS:
             raise ValueError(f"exec_noops {self.exec_noops!r} is only for {' and '.join(HAS_EXECUTIONS)}: "
                              f"{self.algo} writes no execution records (its value must stay 'imitate')")

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from . import losses as L
+from . import network as N
 from . import protocol as P
 from . import replay as RB
 from .algorithms import Terms
@@ -52,7 +53,7 @@ class Choice(NamedTuple):
 
 
 def choose(q, logit, legal, values: Values, eps, key, *, rule: str, greedy: bool = False,
-           do_explore: str = "take") -> Choice:
+           do_explore: str = "take", q_com=None) -> Choice:
     """Decisions from Q-values [B, 30] and success logits [B] over the legal mask [B, 30].
 
     ``rule`` (config.DO_RULES) says how [do] is decided where it is legal:
@@ -63,7 +64,10 @@ def choose(q, logit, legal, values: Values, eps, key, *, rule: str, greedy: bool
       probability eps_do when exploring; elsewhere the choice excludes it;
     - 'none': [do] is never taken.
     The choice among the other candidates is greedy on Q with epsilon-greedy exploration (``eps``
-    [B], uniform over the candidates).  ``greedy``: no exploration at all (test time)."""
+    [B], uniform over the candidates).  ``greedy``: no exploration at all (test time).
+    ``q_com`` [B, 30] (``Config.jcom='head'``, rule 'argmax'): the communication objective's own
+    values decide [do] instead of Q's: where the mask lets it in, [do] is taken when Q_com([do])
+    is above Q_com of the talking decision Q picks."""
     k_gate, k_rand, k_eps = jax.random.split(key, 3)
     b = q.shape[0]
     can_do = legal[:, DO]
@@ -74,7 +78,13 @@ def choose(q, logit, legal, values: Values, eps, key, *, rule: str, greedy: bool
         explored = jnp.zeros(b, bool) if greedy else jax.random.uniform(k_gate, (b,)) < values.eps_do
     gate = mask_open | explored
     talk = legal & NOT_DO
-    if rule == "argmax":
+    if rule == "argmax" and q_com is not None:
+        say = jnp.argmax(jnp.where(talk, q, -jnp.inf), axis=-1)
+        better = q_com[:, DO] > jnp.take_along_axis(q_com, say[:, None], axis=1)[:, 0]
+        greedy_u = jnp.where(mask_open & can_do & better, DO, say)
+        cand_do = (gate if do_explore == "open" else mask_open) & can_do
+        cand = talk | (jnp.asarray(~NOT_DO) & cand_do[:, None])
+    elif rule == "argmax":
         with_do = lambda m: talk | (jnp.asarray(~NOT_DO) & (m & can_do)[:, None])  # noqa: E731
         greedy_u = jnp.argmax(jnp.where(with_do(mask_open), q, -jnp.inf), axis=-1)
         cand = with_do(gate if do_explore == "open" else mask_open)
@@ -83,7 +93,10 @@ def choose(q, logit, legal, values: Values, eps, key, *, rule: str, greedy: bool
         if rule == "gate":
             greedy_u = jnp.where(mask_open & can_do, DO, greedy_u)
         cand = talk
-    u = jnp.argmax(jnp.where(cand, q, -jnp.inf), axis=-1)
+    if rule == "argmax" and q_com is not None:
+        u = jnp.where(cand_do & better, DO, say)
+    else:
+        u = jnp.argmax(jnp.where(cand, q, -jnp.inf), axis=-1)
     if not greedy:
         rand = jax.random.categorical(k_rand, jnp.where(cand, 0.0, -jnp.inf), axis=-1)
         u = jnp.where(jax.random.uniform(k_eps, (b,)) < eps, rand, u)
@@ -105,6 +118,8 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
     ``margin_over='wrong'`` only against those the teacher would not accept; EXEC, weighted by its
     execution's score, for self-imitation; OUTCOME for the success head).
     total = td_weight * td + margin + si_weight * self_imitation + success_weight * success.
+    ``q`` and ``q_next`` may carry Q_com beside Q (``network.split_q``, ``Config.jcom='head'``):
+    then TD trains Q_com alone (``losses.policy_td_errors``) and the other terms Q.
     ``margin_push`` 'down': the margin and self-imitation terms push only the competitors down
     (the label's Q-value held), so TD alone sets the labels' values (``losses.margins``).
     Diagnostics: the spread of Q over the legal decisions, the margin against wrong decisions only
@@ -136,8 +151,16 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
             return jnp.sum(jnp.where(m[k], x, 0.0)) / jnp.maximum(jnp.sum(mf[k].astype(jnp.float32)), 1.0)
 
         zero = jnp.float32(0)
-        td = mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
-                  "td") if terms.td else zero
+        q, q_com = N.split_q(q)
+        q_next, q_com_next = N.split_q(q_next)
+        if not terms.td:
+            td = zero
+        elif q_com is not None:  # jcom 'head': TD trains Q_com alone, bootstrapped on what Q would say
+            td = mean(L.policy_td_errors(q_com, recs.decision, recs.reward, q_com_next, q_next, recs.next_legal,
+                                         recs.terminal, v.gamma), "td")
+        else:
+            td = mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
+                      "td")
         accept = recs.accept if margin_over == "wrong" else None
         if not terms.margin:
             margin = zero

@@ -26,6 +26,21 @@ def td_errors(q, decision, reward, q_next_target, next_legal, terminal, gamma):
     return (q_sa - jax.lax.stop_gradient(target)) ** 2
 
 
+def policy_td_errors(q_com, decision, reward, q_com_next, q_next, next_legal, terminal, gamma):
+    """Squared TD errors [B] of the communication objective's own values (``Config.jcom='head'``):
+    (Q_com(s,u) - (r + gamma * V(s')))^2 with V(s') Q_com's value of what the learner does at s':
+    the larger of Q_com(s', [do]) where [do] is in the next legal mask and Q_com(s', u') for u'
+    the talking decision the (target) Q picks there; 0 past the end or with no legal decision."""
+    q_sa = jnp.take_along_axis(q_com, decision[:, None], axis=1)[:, 0]
+    talk = next_legal & (jnp.arange(N_DECISIONS) != DO)
+    say = jnp.argmax(jnp.where(talk, q_next, NEG), axis=1)
+    v_say = jnp.where(jnp.any(talk, axis=1), jnp.take_along_axis(q_com_next, say[:, None], axis=1)[:, 0], NEG)
+    v_do = jnp.where(next_legal[:, DO], q_com_next[:, DO], NEG)
+    has_next = jnp.any(next_legal, axis=1) & ~terminal
+    target = reward + gamma * jnp.where(has_next, jnp.maximum(v_say, v_do), 0.0)
+    return (q_sa - jax.lax.stop_gradient(target)) ** 2
+
+
 def margins(q, label, legal, lam, accept=None, push_label=True):
     """Max-margin losses [B]: max(0, lam + max_{u in legal, u not in {[do], label}} Q(s,u) - Q(s,label));
     0 where no competitor is legal.  With ``accept`` (bool [B, 30], the decisions the teacher

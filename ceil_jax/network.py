@@ -100,7 +100,8 @@ class PatchConv(nn.Module):
 
 class QNetwork(nn.Module):
     """(grid uint8 [B, 10, 10, 16], inventory uint8 [B, 19], intention int32 [B]) ->
-    (q float32 [B, 30], success logit float32 [B])."""
+    (q float32 [B, 30], success logit float32 [B]); with ``jcom='head'`` q is [B, 60], Q and then
+    Q_com (``split_q``)."""
 
     success_bias: float = -3.0  # starts by predicting failure, so an untrained learner talks
     kernel_init: str = "lecun_normal"  # a name in config.KERNEL_INITS (the SPEC leaves it open)
@@ -109,6 +110,7 @@ class QNetwork(nn.Module):
     success_head: str = "shared"  # config.SUCCESS_HEADS: 'shared' (paper) or 'detached'
     kernels: str = "flax"  # config.KERNELS: 'flax' (flax.linen's layers) or 'fast' (PatchConv, FastLayerNorm)
     encoder: tuple[int, ...] = PAPER_ENCODER  # channels of the convolutions: 1x1, stride-2 3x3, 3x3 ..., 1x1
+    jcom: str = "shared"  # config.JCOMS: 'head' adds Q_com over the 30 decisions (q's last 30 columns)
 
     @nn.compact
     def __call__(self, grid, inventory, intention):
@@ -144,6 +146,8 @@ class QNetwork(nn.Module):
         # its loss reaches the layers below it)
         zs = jax.lax.stop_gradient(z) if self.success_head == "detached" else z
         logit = dense(1, bias_init=nn.initializers.constant(self.success_bias))(zs)[..., 0]
+        if self.jcom == "head":  # the communication objective's own values (trained by TD alone)
+            q = jnp.concatenate([q, dense(N_DECISIONS, name="Dense_com")(z)], axis=-1)
         return q, logit
 
 
@@ -151,7 +155,15 @@ def for_config(config) -> QNetwork:
     """The network a ``Config`` asks for (its kernel_init, intention_input, norm, success_head, kernels,
     encoder)."""
     return QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm,
-                    success_head=config.success_head, kernels=config.kernels, encoder=tuple(config.encoder))
+                    success_head=config.success_head, kernels=config.kernels, encoder=tuple(config.encoder),
+                    jcom=config.jcom)
+
+
+def split_q(q):
+    """(Q [..., 30], Q_com [..., 30] or None) of a network's q output (``jcom='head'``: 60 columns)."""
+    if q.shape[-1] == 2 * N_DECISIONS:
+        return q[..., :N_DECISIONS], q[..., N_DECISIONS:]
+    return q, None
 
 
 def dummy_inputs(batch: int = 1):

@@ -46,7 +46,13 @@ def distance_field(cells, target_code):
 
 def nearest_move(cells, agent, target_code):
     """The move (0..3) to the agent's neighbour nearest to a ``target_code`` cell; ties go to the
-    first of UP, DOWN, LEFT, RIGHT; 0 (UP) when no target is reachable.
+    first of UP, DOWN, LEFT, RIGHT; 0 (UP) when no target is reachable (``nearest_moves``)."""
+    return jnp.argmax(nearest_moves(cells, agent, target_code)).astype(jnp.int32)
+
+
+def nearest_moves(cells, agent, target_code):
+    """bool [4] (UP, DOWN, LEFT, RIGHT): the moves to the agent's neighbours nearest to a
+    ``target_code`` cell, every move on a shortest path; all False when no target is reachable.
 
     Same relaxation as ``distance_field`` grown from the targets, stopped as soon as it reaches
     one of the four neighbours (the first neighbours reached are exactly the nearest), when it
@@ -70,7 +76,7 @@ def nearest_move(cells, agent, target_code):
         return nxt, k + 1, jnp.any(nxt != reach)
 
     reach, _, _ = jax.lax.while_loop(cond, body, (reach0, jnp.int32(0), jnp.array(True)))
-    return jnp.argmax(hits(reach)).astype(jnp.int32)
+    return hits(reach)
 
 
 def expert_primitive(cells, agent, task):
@@ -105,6 +111,21 @@ def chain_of(inventory, task):
         length = length + found.astype(jnp.int32)
         walking = found
     return chain, length, cur
+
+
+def shortest_moves(cells, agent, task):
+    """(bool [9] over the primitives, int32 a*): the expert's primitive a* for ``task``'s own step
+    (``expert_primitive``) and the primitives on a shortest path to it: on the target the own
+    action alone, off it every move to a nearest neighbour (a* is the first of them by UP, DOWN,
+    LEFT, RIGHT; UP alone when no target is reachable)."""
+    code = _OWN_OBJECT[task]
+    on_target = cells[agent[0], agent[1]] == code
+    near = nearest_moves(cells, agent, code)
+    move = jnp.argmax(near).astype(jnp.int32)
+    a_star = jnp.where(on_target, _OWN_ACTION[task], move)
+    idx = jnp.arange(R.N_ACTIONS)
+    moves = jnp.concatenate([near, jnp.zeros(R.N_ACTIONS - 4, bool)]) | (idx == move)
+    return jnp.where(on_target, idx == a_star, moves), a_star
 
 
 def valid_chain(state: W.WorldState, task, base_count):

@@ -63,6 +63,7 @@ class Setup(NamedTuple):
     exec_caps: np.ndarray  # int32 [19] primitive steps an execution of each task may take
     rho_floor: float
     task_levels: np.ndarray | None  # int32 [19] level of each task (level_rule 'tree'), None: 'depth'
+    judge_paths: bool = False  # hindsight_judge 'shortest': any move on a shortest path is no mistake
 
 
 class Pops(NamedTuple):
@@ -153,7 +154,8 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     # a mistake inside every entry on the stack; a new entry starts clean, where it is pushed
     idx = jnp.arange(DEPTH)
     g = u if greedy is None else greedy
-    mistake = talking & ok & (g != DO) & ~accept[g] & (not algo.silent)
+    fine = j.on_path if setup.judge_paths else accept
+    mistake = talking & ok & (g != DO) & ~fine[g] & (not algo.silent)
     fresh = push & (idx == slot)
     clean = jnp.where(fresh, True, c.clean & ~(mistake & (idx < d)))
     push_obs = trees.where(fresh, jax.tree.map(lambda x: jnp.broadcast_to(x, (DEPTH,) + x.shape), obs), c.push_obs)
@@ -279,7 +281,8 @@ def make(config: Config) -> Protocol:
     known0[[T.index(k) for k in config.known_tasks]] = True
     setup = Setup(algo=algo, teacher=config.teacher, main=main, t_star=t_star, episode_cap=episode_cap,
                   decision_cap=decision_cap, exec_caps=exec_caps, rho_floor=config.rho_floor,
-                  task_levels=T.tree_levels(main) if config.level_rule == "tree" else None)
+                  task_levels=T.tree_levels(main) if config.level_rule == "tree" else None,
+                  judge_paths=config.hindsight_judge == "shortest")
 
     def new_conversation(w: W.WorldState) -> Conversation:
         return CV.new(w, main, algo.silent)

@@ -32,9 +32,9 @@ from .network import PAPER_ENCODER
 FOLDER = os.path.join("checkpoints", "evals")
 INDEX = "index.jsonl"
 # the Config fields a policy's parameters depend on (they must match to load them)
-NETWORK_FIELDS = ("intention_input", "norm", "encoder")
+NETWORK_FIELDS = ("intention_input", "norm", "encoder", "jcom")
 # what a run folder or policy file from before a network field existed was trained with
-_BEFORE = {"encoder": PAPER_ENCODER}
+_BEFORE = {"encoder": PAPER_ENCODER, "jcom": "shared"}
 
 
 def _network_field(cfg: dict, name: str):

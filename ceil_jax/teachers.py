@@ -33,18 +33,25 @@ class Judgement(NamedTuple):
     length: jax.Array  # int32 entries of the chain
     a_star: jax.Array  # int32 the expert's next primitive (0..8)
     satisfied: jax.Array  # bool: the intention is done ([done] is the only correct decision)
+    on_path: jax.Array  # bool [30]: ``accept`` with every primitive on a shortest path to a*'s target
 
 
 def judge(w, top, base, u) -> Judgement:
     """Judge decision ``u`` of one conversation at intention ``top`` (pushed when its product
     count was ``base``): correct when it is [done] on a satisfied intention, otherwise a task of
     the valid chain or a*."""
-    chain, length, a_star, satisfied = O.valid_chain(w, top, base)
+    top = jnp.asarray(top, jnp.int32)
+    chain, length, deepest = O.chain_of(w.inventory, top)
+    prims, a_star = O.shortest_moves(w.cells, w.agent, deepest)
+    satisfied = w.inventory[jnp.asarray(T.PRODUCT)[top]].astype(jnp.int32) > base
     in_chain = jnp.any(chain == u)
     correct = jnp.where(satisfied, u == DONE, in_chain | (u == PRIM0 + a_star))
     dec = jnp.arange(N_DECISIONS)
-    accept = jnp.where(satisfied, dec == DONE, jnp.any(dec[None, :] == chain[:, None], axis=0) | (dec == PRIM0 + a_star))
-    return Judgement(correct, accept, chain, length, a_star, satisfied)
+    tasks = jnp.any(dec[None, :] == chain[:, None], axis=0)
+    accept = jnp.where(satisfied, dec == DONE, tasks | (dec == PRIM0 + a_star))
+    on_path = jnp.where(satisfied, dec == DONE, tasks | jnp.concatenate(
+        [jnp.zeros(PRIM0, bool), prims, jnp.zeros(N_DECISIONS - PRIM0 - prims.shape[0], bool)]))
+    return Judgement(correct, accept, chain, length, a_star, satisfied, on_path)
 
 
 def answer(teacher: str, teacher_tasks: bool, key, j: Judgement, u, full, tstar, rho, rho_floor: float):

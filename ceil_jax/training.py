@@ -106,7 +106,8 @@ def _evaluation(config: Config):
         params, values = pv
         q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
                              conv.world.inventory, CV.intention(conv))
-        ch = choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, rule=config.do_rule, greedy=True)
+        q, q_com = N.split_q(q)
+        ch = choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, rule=config.do_rule, greedy=True, q_com=q_com)
         if not algo.terms.success:  # no classifier to calibrate
             return ch.u, ch.gate
         return ch.u, ch.gate, jax.nn.sigmoid(logit)
@@ -122,6 +123,7 @@ def _evaluation(config: Config):
     @jax.jit
     def heldout_accuracy(params, cells, agent, inventory, intention, legal, correct, nav):
         q, _ = net.apply({"params": params}, jax.vmap(W.planes)(cells, agent), inventory, intention)
+        q = N.split_q(q)[0]
         choice = jnp.argmax(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
         hit = jnp.take_along_axis(correct, choice[:, None], axis=1)[:, 0]
         return L.masked_mean(hit.astype(jnp.float32), nav), L.masked_mean(hit.astype(jnp.float32), ~nav)
@@ -243,11 +245,17 @@ def _act_program(c: _Parts) -> Callable:
             else:
                 eps = jnp.where(conv.executing, values.eps_exec[:, None], values.eps_talk[:, None])
             ks = jax.vmap(jax.random.split)(k)
-            ch = jax.vmap(pick)(q, logit, legal, values, eps, ks[:, 0])
+            q, q_com = N.split_q(q)
+            ch = jax.vmap(pick)(q, logit, legal, values, eps, ks[:, 0], q_com=q_com)
             # [do]'s diagnostics: talking decisions where it is legal, the mask, Q([do]) - best talk
             do_legal = legal[..., DO] & ~conv.executing
             mask_open = do_legal & (jax.nn.sigmoid(logit) >= values.tau[:, None])
-            gap = q[..., DO] - jnp.max(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
+            # (jcom 'head': Q_com([do]) against Q_com of the talking decision Q picks)
+            if q_com is None:
+                gap = q[..., DO] - jnp.max(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
+            else:
+                say = jnp.argmax(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
+                gap = q_com[..., DO] - jnp.take_along_axis(q_com, say[..., None], axis=-1)[..., 0]
             gap = jnp.where(do_legal, gap, 0.0)
             do_stats = jnp.stack([do_legal.sum(1), mask_open.sum(1), (mask_open & (ch.greedy == DO)).sum(1),
                                   jnp.where(mask_open, gap, 0.0).sum(1), gap.sum(1)], axis=1).astype(jnp.float32)

@@ -49,9 +49,18 @@ run proxy_coal_ceil "${PROXY[@]}" --algo ceil "${C64[@]}"
 # both seeds, the argmax picks [do] at 0-23% of the few states where the mask opens.  Remedies
 # that keep the paper's objective: the margin pushing only the competitors down (margin_push=down,
 # the labels' values left to TD), and TD at weight 1 (SPEC 6's plain sum).
-run proxy_coal_ceil_down "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" margin_push=down
+# Measured (docs/results.md, session 31): margin_push=down diverges within 10K (TD loss 134, live
+# accuracy 0.11-0.15; stopped at 10K); TD at weight 1 keeps the gap (do_q_gap -0.82 at 70K) and
+# learns slower.  The lift is structural: a bias b the margin adds at every state comes back
+# through TD's bootstrap as b / (1 - gamma), while a [do] of the root ends the episode and has no
+# bootstrap.  So J_com's values get a head of their own (jcom=head: trained by TD alone, on what
+# the learner would do next), and [do] is decided by them; then the same with the hindsight
+# judge that counts every move on a shortest path as no mistake (the classifier's estimate was
+# 0.10-0.13 at the start states where the greedy success was 0.59-0.62, at 120K).
+# (stopped at 10K: run proxy_coal_ceil_down "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" margin_push=down)
 run proxy_coal_ceil_td1 "${PROXY[@]}" --algo ceil --td-weight 1 "${C64[@]}"
-run proxy_coal_ceil_down_td1 "${PROXY[@]}" --algo ceil --td-weight 1 --set "encoder=(16,32,64,64)" margin_push=down
+run proxy_coal_ceil_head "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head
+run proxy_coal_ceil_head_paths "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=shortest
 run proxy_coal_ceil_gate "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" do_rule=gate
 run proxy_coal_hil "${PROXY[@]}" --algo hil "${C64[@]}"
 run shape_hil_c64x2 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64,64)"

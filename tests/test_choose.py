@@ -158,3 +158,28 @@ def test_ahil_keeps_the_gate_and_ceil_takes_the_argmax_by_default():
         Config(do_explore="sometimes")
     with pytest.raises(ValueError, match="allowed: hindsight, outcomes"):
         Config(success_labels="mine")
+
+
+def test_a_separate_jcom_head_decides_do_against_the_decision_q_picks():
+    """jcom='head': Q picks the talking decision (argmax over the talking candidates); where the
+    mask lets [do] in, Q_com([do]) against Q_com of that decision decides.  Row 0: Q_com prefers
+    [do]; row 1: Q_com prefers the talk; row 2: the mask is shut; Q([do]) is never read."""
+    q = np.zeros((3, P.N_DECISIONS))
+    q[:, 3] = 1.0  # Q picks decision 3
+    q[:, P.DO] = -9.0
+    q_com = np.zeros((3, P.N_DECISIONS))
+    q_com[:, 3] = -0.5
+    q_com[:, 7] = 5.0  # Q_com's largest talking value is not what Q says: it does not count
+    q_com[[0, 2], P.DO] = -0.2
+    q_com[1, P.DO] = -0.9
+    legal = np.zeros((3, P.N_DECISIONS), bool)
+    legal[:, [3, 7, P.DO]] = True
+    logit = np.array([3.0, 3.0, -3.0])
+    ch = LR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
+                   Values.make(tau=0.5, eps_do=0.0), jnp.zeros(3), jax.random.PRNGKey(0), rule="argmax",
+                   q_com=jnp.asarray(q_com, jnp.float32))
+    assert np.asarray(ch.u).tolist() == [P.DO, 3, 3] and np.asarray(ch.greedy).tolist() == [P.DO, 3, 3]
+    # without the head, Q's own [do] value (-9) decides: never
+    ch = LR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
+                   Values.make(tau=0.5, eps_do=0.0), jnp.zeros(3), jax.random.PRNGKey(0), rule="argmax")
+    assert np.asarray(ch.u).tolist() == [3, 3, 3]

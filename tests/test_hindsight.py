@@ -185,3 +185,24 @@ def test_calibration_compares_the_estimate_where_pushed_with_the_instances_label
     # a policy without an estimate measures no calibration
     ev = _evaluate(executor)
     assert np.isnan(ev.main_estimate) and ev.calibration[2].sum() == 0
+
+
+def test_a_tie_the_expert_breaks_otherwise_is_a_mistake_only_under_the_teachers_judge():
+    """hindsight_judge: from (3, 3) the tree at (1, 1) is 4 steps away by UP or LEFT first; a* is
+    UP (the tie-break).  A greedy LEFT is rejected by the teacher: under 'teacher' (SPEC 7c as
+    written) it taints get_wood and make_stick, under 'shortest' it does not; a greedy DOWN (away
+    from the tree) taints them under both."""
+    from ceil_jax import teachers as TE
+    w = world(PORK_OBJECTS, (3, 3), task="make_stick")
+    j = TE.judge(w, jnp.int32(GET_WOOD), jnp.int32(0), jnp.int32(0))
+    on = np.flatnonzero(np.asarray(j.on_path)).tolist()
+    assert int(j.a_star) == R.UP and on == [UP, PRIM0 + R.LEFT]
+    assert np.flatnonzero(np.asarray(j.accept)).tolist() == [UP]
+    for judge, greedy, clean in (("teacher", PRIM0 + R.LEFT, False), ("shortest", PRIM0 + R.LEFT, True),
+                                 ("teacher", PRIM0 + R.DOWN, False), ("shortest", PRIM0 + R.DOWN, False)):
+        proto, step = _stepper(hindsight_judge=judge)
+        s = state(proto, stack([w]))
+        for i, (u, g) in enumerate(((GET_WOOD, GET_WOOD), (greedy, greedy))):
+            s, _ = step(s, jnp.asarray([u], jnp.int32), jnp.asarray([False]), jax.random.PRNGKey(i), VALUES, None,
+                        jnp.asarray([g], jnp.int32))
+        assert np.asarray(s.conv.clean[0, :2]).tolist() == [clean, clean], (judge, greedy)

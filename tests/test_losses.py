@@ -265,3 +265,29 @@ def _records_for_push():
                       next_cells=snap["cells"], next_agent=snap["agent"], next_inventory=snap["inventory"],
                       next_intention=z, next_legal=legal, terminal=jnp.ones(n, bool), corrected=jnp.zeros(n, bool),
                       exec_id=z, score=jnp.zeros(n), accept=jnp.zeros((n, P.N_DECISIONS), bool))
+
+
+def test_policy_td_bootstraps_on_what_the_learner_would_do_next():
+    """jcom='head': Q_com's target is r + gamma * max(Q_com(s', [do]) where legal, Q_com(s', u')
+    with u' Q's talking argmax at s') -- not Q_com's own max over the talking decisions."""
+    q_com = jnp.zeros((3, P.N_DECISIONS))
+    q_next = jnp.zeros((3, P.N_DECISIONS)).at[:, 4].set(1.0)  # Q says decision 4 at s'
+    q_com_next = jnp.zeros((3, P.N_DECISIONS)).at[:, 4].set(-0.3).at[:, 5].set(9.0).at[:, P.DO].set(-0.1)
+    legal = jnp.zeros((3, P.N_DECISIONS), bool).at[:, [4, 5]].set(True).at[0, P.DO].set(True)
+    terminal = jnp.asarray([False, False, True])
+    err = np.asarray(L.policy_td_errors(q_com, jnp.zeros(3, jnp.int32), jnp.full(3, -0.01), q_com_next, q_next, legal,
+                                        terminal, 0.5))
+    # row 0: [do] legal, max(-0.1, -0.3) = -0.1; row 1: -0.3; row 2: terminal
+    np.testing.assert_allclose(err, [(-0.01 - 0.05) ** 2, (-0.01 - 0.15) ** 2, 0.01 ** 2], rtol=1e-5)
+    # through the fused loss, TD moves Q_com only and the margin Q only
+    fn = LR.lane_losses_for(A.ALGORITHMS["ceil"].terms)
+    recs = _records_for_push()
+    q60 = jnp.zeros((2, 2 * P.N_DECISIONS)).at[:, 1].set(0.5)
+    g_td = np.asarray(jax.grad(lambda q: fn(q, jnp.zeros(2), jnp.zeros((2, 2 * P.N_DECISIONS)), recs, jnp.ones(2),
+                                            Values.make(td_weight=1.0))[0])(q60.at[0, P.N_DECISIONS].set(1.0)))
+    assert np.abs(g_td[:, :P.N_DECISIONS]).sum() == 0 and g_td[0, P.N_DECISIONS] != 0
+    g_m = np.asarray(jax.grad(lambda q: fn(q, jnp.zeros(2), jnp.zeros((2, 2 * P.N_DECISIONS)), recs, jnp.ones(2),
+                                           Values.make())[1])(q60))
+    assert np.abs(g_m[:, P.N_DECISIONS:]).sum() == 0 and g_m[0, 0] != 0
+    with pytest.raises(ValueError, match="jcom 'head' is only for ceil with do_rule 'argmax'"):
+        Config(algo="ceil", do_rule="gate", jcom="head")
