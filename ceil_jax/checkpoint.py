@@ -30,7 +30,10 @@ from .config import Config
 
 
 def _manager(directory: str, max_to_keep: int | None = 2, read_only: bool = False) -> ocp.CheckpointManager:
-    opts = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=not read_only, read_only=read_only,
+    """An orbax manager of ``directory``; ``read_only``: one that only lists and restores (it
+    creates nothing and keeps every step).  Not orbax's own ``read_only`` option: with it orbax logs
+    a WARNING for the directory and for each option it changes, lines that tell a user nothing."""
+    opts = ocp.CheckpointManagerOptions(max_to_keep=None if read_only else max_to_keep, create=not read_only,
                                         enable_async_checkpointing=False)
     return ocp.CheckpointManager(os.path.abspath(directory), options=opts, item_names=("state", "meta"))
 
