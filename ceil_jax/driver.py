@@ -6,6 +6,7 @@ and for each chunk; the command line (``experiment``) and the research drivers u
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from typing import Callable
 
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import devices as DV
+from . import progress as PG
 from . import replay as RB
 from . import tasks as T
 from . import world as W
@@ -36,8 +38,9 @@ class Run:
     the end of its budget.  Everything needed to continue exactly is in ``learner``, ``rows``
     and ``counters`` (what ``checkpoint.save`` writes).  ``counters``, JSON-able by design:
       chunks, updates: chunks run and updates made (the most any lane made in a chunk, summed);
-      wall_s, compile_s, init_s, eval_s: seconds running chunks, compiling (the first chunk),
-        building the learners, evaluating;
+      wall_s, compile_s, init_s, eval_s: seconds running chunks, compiling (the first chunk each
+        process that drove the run ran: it compiles, so a resumed run's first chunk counts here,
+        not in wall_s), building the learners, evaluating;
       next_eval [L]: requests at which each lane is next evaluated (None once it is finished);
       done [L]: whether each lane has spent its budget; update_credit [L]: each lane's fraction
         of an update carried to the next chunk (update_unit 'request');
@@ -75,6 +78,7 @@ class Run:
             "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))), "update_credit": [0.0] * self.lanes,
         }
         self.rows: list[dict] = []
+        self._stepped = False  # whether this process has run a chunk of this run (the first compiles)
 
     lane_keys = staticmethod(lane_keys)  # the module function, for Run.lane_keys(key, lanes)
 
@@ -128,7 +132,7 @@ class Run:
         if self.finished():
             return
         t0 = time.perf_counter()
-        first = self.counters["chunks"] == 0
+        first = not self._stepped
         if first:
             self.log("compiling the acting chunk and the update (the first chunk)")
         stats = self._act()
@@ -136,6 +140,7 @@ class Run:
             self._learn(self.updates_due(stats))
         jax.block_until_ready(self.learner.params)
         self.counters["compile_s" if first else "wall_s"] += time.perf_counter() - t0
+        self._stepped = True
         self.counters["chunks"] += 1
         for lane, spent in enumerate(self.requests() >= self.config.budget):
             if spent:
@@ -343,21 +348,40 @@ class TrainResult:
         return last.reshape(self.eval_success.shape[:-1])
 
 
-def train(config: Config, key, values: Values | None = None, progress=None) -> TrainResult:
+def _printer(progress, config: Config, lanes: int):
+    """(progress callback, stage log, end) of ``train`` and ``sweep``: ``progress`` True prints
+    what the run is doing and its live progress line on stderr, as experiments/run.py does; a
+    callable gets ``Run.progress()`` after each chunk; None or False: nothing."""
+    if progress is not True:
+        return (None if progress is False else progress), None, lambda: None
+    log = PG.stage_log(time.perf_counter())
+    log(f"{config.algo}, {config.teacher} teacher, {config.task}, {lanes} lane(s) x {config.budget:,} requests: "
+        "building the protocol and the trainer (progress=False: silent)")
+    return (lambda p: print(PG.line(p), end="", file=sys.stderr, flush=True)), log, \
+        (lambda: print(file=sys.stderr, flush=True))
+
+
+def train(config: Config, key, values: Values | None = None, progress=True) -> TrainResult:
     """Train ``config.seeds`` independent learners (one compiled program) until each has spent
-    ``config.budget`` requests.  Curves have shape [seeds, points]."""
-    run = Run(config, key, values).run(progress)
+    ``config.budget`` requests.  Curves have shape [seeds, points].  ``progress``: True prints
+    what the run is doing and a live progress line on stderr; False or None nothing; a callable
+    gets ``Run.progress()`` (a dict) after each chunk."""
+    show, log, end = _printer(progress, config, config.seeds)
+    run = Run(config, key, values, log=log).run(show)
+    end()
     req, succ = run.curves()
     return TrainResult(config=config, requests=req, eval_success=succ, table=run.rows, run=run)
 
 
 def sweep(config: Config, costs, seeds: int | None = None, key=None, values: Values | None = None,
-          progress=None) -> TrainResult:
+          progress=True) -> TrainResult:
     """Sweep cost coefficients x seeds in one compiled program (lanes = costs x seeds).
 
     ``costs``: a list of (cost_correct, cost_wrong, cost_evaluate) triples or dicts of Values
     fields.  Seed s of every cost setting starts from the same key (common random numbers).
-    Curves have shape [len(costs), seeds, points]; ``table`` rows carry cost and seed columns."""
+    Curves have shape [len(costs), seeds, points]; ``table`` rows carry cost and seed columns.
+    ``progress`` as ``train``'s; printing, it ends with a note where the cost settings have made
+    no difference yet (``progress.same_so_far``)."""
     seeds = seeds or config.seeds
     key = jax.random.PRNGKey(0) if key is None else key
     if not costs:
@@ -372,8 +396,13 @@ def sweep(config: Config, costs, seeds: int | None = None, key=None, values: Val
         v = Values.make(**({f.name: float(getattr(base, f.name)) for f in dataclasses.fields(Values)} | kw))
         lane_values += [v] * seeds
     n = len(costs)
+    show, log, end = _printer(progress, config, n * seeds)
     # lane = cost_index * seeds + seed; seed s shares its key across cost settings
-    run = Run(config, key, lane_values, keys=jnp.concatenate([Run.lane_keys(key, seeds)] * n)).run(progress)
+    run = Run(config, key, lane_values, keys=jnp.concatenate([Run.lane_keys(key, seeds)] * n), log=log).run(show)
+    end()
+    note = PG.no_difference_note(run.rows, lane_values, seeds, f"the {n} cost settings", "a larger budget")
+    if progress is True and note:
+        print(note, file=sys.stderr)
     req, succ = run.curves()
     for r in run.rows:
         ci, s = divmod(r["lane"], seeds)

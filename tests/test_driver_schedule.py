@@ -78,3 +78,33 @@ def test_updates_per_request_follow_the_requests_made():
     micro.step()
     micro.step()
     assert micro.counters["updates"] == 2 * micro.updates_per_chunk == 2 * int(3.0 * 4 * 8 / 16)
+
+
+def test_a_resumed_runs_first_chunk_counts_as_compiling_not_as_training(tmp_path, monkeypatch):
+    """summary.json's requests_per_s (requests / wall_s) was 107 after a resume against 206 for
+    the same run uninterrupted: the resumed process's first chunk, which compiles, went into
+    wall_s.  The first chunk any process runs counts as compile_s; the chunks after it as wall_s."""
+    import time
+
+    from ceil_jax import checkpoint as CK
+    cfg = tiny(budget=256)  # (a driver field: the tiny program)
+    run = DR.Run(cfg, jax.random.PRNGKey(5), trainer=trainer(cfg, 1))
+    run.step()
+    run.step()
+    CK.save(str(tmp_path / "ck"), run)
+    resumed = CK.restore(str(tmp_path / "ck"), DR.Run(cfg, jax.random.PRNGKey(5), trainer=trainer(cfg, 1)))
+    assert resumed.counters["chunks"] == 2
+    real_act = DR.Run._act
+
+    def slow_act(self):  # every chunk takes 0.5 s more (here the program is compiled already)
+        time.sleep(0.5)
+        return real_act(self)
+
+    monkeypatch.setattr(DR.Run, "_act", slow_act)
+    before = dict(resumed.counters)
+    resumed.step()  # the first chunk of this process: compiling
+    assert resumed.counters["compile_s"] - before["compile_s"] >= 0.5
+    assert resumed.counters["wall_s"] == before["wall_s"]
+    resumed.step()  # then training
+    assert not resumed.finished() and resumed.counters["chunks"] == 4
+    assert resumed.counters["wall_s"] - before["wall_s"] >= 0.5

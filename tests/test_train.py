@@ -370,3 +370,38 @@ def test_exec_noops_drop_leaves_out_the_self_imitation_of_decisions_that_change_
             got[mode, name] = float(np.asarray(terms)[0, si])
     assert got["imitate", "wall"] > 0 and got["drop", "wall"] == 0.0, got
     assert got["imitate", "floor"] > 0 and np.isclose(got["drop", "floor"], got["imitate", "floor"], rtol=1e-6), got
+
+
+def test_train_says_what_it_does_unless_told_not_to(capsys):
+    """ceil_jax.train and sweep printed nothing for minutes: by default they print their stages and
+    the command line's progress line on stderr; progress=False keeps them silent."""
+    cfg = tiny()
+    DR.train(cfg, jax.random.PRNGKey(0))
+    err = capsys.readouterr().err
+    stages = ["building the protocol and the trainer", "evaluating on 4 unseen layouts", "compiling the acting chunk",
+              "requests 96 / 96 "]
+    at = [err.find(s) for s in stages]
+    assert all(i >= 0 for i in at) and at == sorted(at), err
+    DR.train(cfg, jax.random.PRNGKey(0), progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_a_sweep_that_has_made_no_difference_yet_says_so_and_why(capsys):
+    """The README's sweep (cost_evaluate 0.2 against 1.0) was identical in every column at a
+    budget that runs in minutes, and nothing said why: cost_evaluate enters only through [do]
+    decisions, none of which were taken.  Here [do] is never taken (eps_do 0, tau 1), and sweep's
+    last line says so."""
+    cfg = tiny(lane_map="unroll", update_unit="micro_step", replay_ratio=0.5)  # the sweep test's program
+    never = cfg.values(eps_do=0.0, tau=1.0)
+    res = ceil_jax.sweep(cfg, costs=[(0.01, 0.05, 0.2), (0.01, 0.05, 1.0)], seeds=1, key=jax.random.PRNGKey(2),
+                         values=never)
+    err = capsys.readouterr().err
+    assert not any(r["evaluative_requests"] for r in res.table) and res.run.counters["updates"] > 0
+    strip = lambda ci: [{k: v for k, v in r.items() if k not in ("lane", "wall_s", "cost_index", "cost_evaluate")}  # noqa: E731
+                        for r in res.table if r["cost_index"] == ci]
+    assert len(strip(0)) == len(strip(1)) >= 3
+    for a, b in zip(strip(0), strip(1)):  # alike to float32 rounding (the two lanes' own arithmetic)
+        assert a == pytest.approx(b, rel=1e-5, abs=1e-7, nan_ok=True)
+    note = err.strip().splitlines()[-1]
+    assert note.startswith("note: the 2 cost settings have made no difference yet") and \
+        "cost_evaluate enters only through the [do] decisions" in note and "evaluative_requests 0" in note, err
