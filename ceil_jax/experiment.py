@@ -1,4 +1,4 @@
-"""The experiment runner behind ``experiments/run.py`` (SPEC 7): settings, run folders, progress,
+"""The experiment runner behind ``experiments/run.py`` (docs/usage.md): settings, run folders, progress,
 outputs, checkpoints with exact resume, and adaptation from a pre-trained checkpoint.
 
 A run folder holds config.json, metrics.csv, summary.json, curves.png, levels.png and
@@ -17,6 +17,7 @@ import platform
 import shutil
 import sys
 import time
+from collections import Counter
 from importlib import metadata
 
 import jax
@@ -26,13 +27,14 @@ import numpy as np
 from . import checkpoint as CK
 from . import devices as DV
 from . import plotting as PL
+from . import progress as PG
 from . import snapshots as SN
 from . import tasks as T
 from . import training as TR
 from . import driver as DR
 from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LEVEL_RULES, NORMS, PRESETS,
                      RHO_RULES, TEACHERS, UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, DEFAULTS, FIELDS,
-                     PRESET_TABLE, MAX_LANES)
+                     PRESET_TABLE, MAX_LANES, preset_fields, preset_values)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 # what --init-reset can start afresh (the learner's own initial value) instead of carrying it over.
@@ -113,58 +115,126 @@ def _per_setting(d: dict) -> str:
 
 
 class _Help(argparse.HelpFormatter):
-    """--help with each option's default appended once, where it has one and its help does not
-    already say it."""
+    """--help with each option's default appended once, where its help does not already say it:
+    a switch's is 'off', an option without a default value has its help say what it is."""
 
     def _get_help_string(self, action):
         h = action.help or ""
-        if action.default not in (None, False, argparse.SUPPRESS) and "default" not in h and action.option_strings:
+        if not action.option_strings or "default:" in h or action.default is argparse.SUPPRESS:
+            return h
+        if action.nargs == 0:  # a switch
+            return h + " (default: off)"
+        if action.default is not None:
             h += " (default: %(default)s)"
         return h
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors (a bad choice or type) are one line, like the runner's own."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message} (see --help)\n")
 
 
 class RunError(Exception):
     """A user error: printed as one line, exit status 2, nothing on disk touched."""
 
 
+class _Stopped(Exception):
+    """Raised at the end of a chunk after a Ctrl-C: the run stops there (``progress.Interrupt``)."""
+
+
+# what each sweepable value is (ceil_jax.config.Values)
+VALUE_HELP = {
+    "cost_correct": "cost of an instructive request on a correct decision",
+    "cost_wrong": "cost of an instructive request on a wrong decision",
+    "cost_evaluate": "cost of an evaluative request (one per ended execution)",
+    "lr": "Adam's learning rate", "gamma": "discount", "margin": "the max-margin lambda",
+    "eps_talk": "epsilon-greedy rate when talking", "eps_exec": "epsilon-greedy rate when executing",
+    "eps_do": "chance to open the [do] gate anyway", "tau": "the [do] gate's threshold on sigmoid(success logit)",
+    "td_weight": "weight of the TD term in the fused loss", "si_weight": "weight of the self-imitation term",
+    "success_weight": "weight of the success head's term",
+}
+
+
+def _by_algo(per: dict) -> str:
+    """'V' where every algorithm has the value V, else 'ceil/ahil V, others W'."""
+    texts = {a: _fmt(v) for a, v in per.items()}
+    common = Counter(texts.values()).most_common(1)[0][0]
+    odd = {}
+    for a, t in texts.items():
+        if t != common:
+            odd.setdefault(t, []).append(a)
+    return "".join(f"{'/'.join(algos)} {t}, " for t, algos in odd.items()) + ("others " if odd else "") + common
+
+
+def preset_default(name: str) -> str:
+    """The default of an option that the --preset sets (a Config field of the preset table, or a
+    Values field), as --help shows it: "the preset's: V under default, W under paper"."""
+    value_default = {f.name: f.default for f in dataclasses.fields(Values)}
+    per = {p: _by_algo({a: preset_values(p, a).get(name, value_default.get(name)) if name in value_default
+                        else preset_fields(p, a)[name] for a in ALGOS}) for p in PRESETS}
+    if len(set(per.values())) == 1:
+        return f"the preset's: {next(iter(per.values()))} under every preset"
+    return "the preset's: " + "; ".join(f"{v} under {p}" for p, v in per.items())
+
+
+def _value_default(name: str) -> str:
+    value_default = {f.name: f.default for f in dataclasses.fields(Values)}
+    if all(name not in preset_values(p, a) for p in PRESETS for a in ALGOS):
+        return _fmt(float(value_default[name]))
+    return preset_default(name)
+
+
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="experiments/run.py", description="Train CEIL or a baseline in the Mining world (SPEC 7).",
-        formatter_class=_Help)
-    ap.add_argument("--algo", choices=ALGOS, default="ceil")
+    ap = _Parser(
+        prog="experiments/run.py", formatter_class=_Help,
+        description="Train CEIL or a baseline in the Mining world: from scratch, or adapting a pre-trained "
+                    "policy (docs/usage.md; the experiments: docs/design.md, section 7).")
+    ap.add_argument("--algo", choices=ALGOS, default="ceil", help="the learner (docs/design.md, section 6)")
     ap.add_argument("--teacher", choices=TEACHERS, default=None,
-                    help="default: top_down for scratch, performance for the adaptation settings (P)")
+                    help="default: top_down from scratch, performance in the adaptation settings (the paper's)")
     ap.add_argument("--seeds", type=int, default=_D["seeds"], help="independent learners, trained in one program")
     ap.add_argument("--budget", type=int, default=None,
                     help=f"feedback requests per seed (default: {_per_setting(DEFAULT_BUDGET)})")
-    ap.add_argument("--setting", choices=SETTINGS, default="scratch")
+    ap.add_argument("--setting", choices=SETTINGS, default="scratch",
+                    help="learn from scratch, or adapt an --init policy to shifted layouts (env_adapt) or to a new "
+                         "main task (task_adapt)")
     ap.add_argument("--task", choices=SCRATCH_TASKS, default=None, metavar="TASK",
                     help=f"main task: for task_adapt one of {', '.join(ADAPT_TASKS)}; for scratch any task with "
-                         f"subtasks ({', '.join(SCRATCH_TASKS)}; default bake_pork); not for env_adapt")
+                         f"subtasks ({', '.join(SCRATCH_TASKS)}); not for env_adapt (default: bake_pork, or for task_adapt "
+                         "none: it needs one)")
     ap.add_argument("--init", default=None,
                     help="what an adaptation starts from: a policy file (.npz, e.g. policies/*.npz) or a "
-                         "bake_pork run folder (then its snapshot is chosen by --init-success and --init-lane)")
+                         "bake_pork run folder (then its snapshot is chosen by --init-success and --init-lane) "
+                         "(default: none; the adaptation settings need one)")
     ap.add_argument("--init-success", type=float, default=None,
-                    help="with a run folder: start from the snapshot whose unseen success is closest to this")
+                    help="with a run folder: start from the snapshot whose unseen success is closest to this "
+                         "(default: none; a run folder needs it)")
     ap.add_argument("--init-lane", type=int, default=None,
-                    help="with a run folder of several seeds: the seed (lane) whose snapshot to start from")
+                    help="with a run folder of several seeds: the seed (lane) whose snapshot to start from "
+                         "(default: the run's only lane)")
     ap.add_argument("--init-unchecked", action="store_true",
                     help="start from the --init policy even if its algorithm or teacher differ from this "
-                         "run's or its success is 0 (SPEC 7b refuses both otherwise)")
+                         "run's or its success is 0 (refused otherwise: docs/design.md, section 7b)")
     ap.add_argument("--init-reset", default="", metavar="PARTS",
                     help=f"comma-separated, of {', '.join(INIT_RESETS)}: start these afresh (rho at 0, as a fresh "
                          "learner's) instead of carrying them over from the --init policy (default: none; the "
                          "parameters and known set are always carried)")
-    ap.add_argument("--eval-every", type=int, default=None, help="requests between evaluations")
+    ap.add_argument("--eval-every", type=int, default=None,
+                    help="requests per seed between evaluations; each falls at the end of the first chunk that "
+                         "reaches its multiple, up to --worlds x --chunk requests past it (default: the smaller of "
+                         f"--budget / 10 and {_per_setting(DEFAULT_EVAL_EVERY)})")
     ap.add_argument("--eval-layouts", type=int, default=_D["eval_layouts"], help="fixed unseen layouts per evaluation")
     ap.add_argument("--checkpoint-every", type=int, default=None,
                     help="requests per seed between resumable checkpoints (default: 5 x --eval-every)")
     ap.add_argument("--out", default=None, help="run folder (default: runs/<setting>-<algo>-<teacher>)")
-    ap.add_argument("--resume", action="store_true", help="continue the interrupted run in --out")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the interrupted run in --out, given its arguments")
     ap.add_argument("--extend", default=None, metavar="RUN_FOLDER",
                     help="continue a finished scratch run folder to a larger --budget in a new --out, with its "
                          "arguments otherwise (its metrics, snapshots and final state are carried over; the "
-                         "folder itself is left as it is)")
+                         "folder itself is left as it is) (default: none)")
     ap.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
     ap.add_argument("--first-seed", type=int, default=0,
                     help="the index of this run's first seed in --key's stream: seeds N .. N + --seeds - 1, "
@@ -172,93 +242,96 @@ def parser() -> argparse.ArgumentParser:
                          "numbers them so; the evaluation layouts are --key's whatever N)")
     ap.add_argument("--worlds", type=int, default=_D["n_worlds"], help="conversations per learner")
     ap.add_argument("--chunk", type=int, default=_D["chunk"], help="micro-steps per jitted chunk")
-    ap.add_argument("--batch-size", type=int, default=None, help="records per update (default: the preset's)")
+    ap.add_argument("--batch-size", type=int, default=None,
+                    help=f"records per update (default: {preset_default('batch_size')})")
     ap.add_argument("--replay-ratio", type=float, default=None,
-                    help="gradient samples per micro-step (default: the preset's)")
+                    help=f"gradient samples per micro-step or request, --update-unit (default: "
+                         f"{preset_default('replay_ratio')})")
     ap.add_argument("--replay-capacity", type=int, default=_D["replay_capacity"], help="records per learner")
     ap.add_argument("--kernel-init", choices=KERNEL_INITS, default=_D["kernel_init"],
-                    help="the Q-network's kernel initialiser (the SPEC leaves it open)")
+                    help="the Q-network's kernel initialiser (the paper leaves it open)")
     ap.add_argument("--devices", type=int, default=None,
-                    help="local devices the seeds spread over (default: all; README 'Performance')")
+                    help="local devices the seeds spread over (default: all; docs/performance.md, 'Lanes over "
+                         "devices')")
     ap.add_argument("--host-devices", type=int, default=None,
                     help="CPU devices JAX starts with (default: JAX's one; applied by experiments/run.py "
                     "before JAX starts, or set CEIL_JAX_HOST_DEVICES)")
     ap.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                     help="several processes (hosts) training one run: the address of process 0's coordinator; "
                     "with --num-processes and --process-id, applied by experiments/run.py before JAX starts "
-                    "(docs/performance.md 'Multi-host')")
-    ap.add_argument("--num-processes", type=int, default=None, help="processes of the run (with --coordinator)")
-    ap.add_argument("--process-id", type=int, default=None, help="this process's index, 0-N-1 (with --coordinator)")
+                    "(docs/performance.md, 'Lanes over devices': several processes) (default: none, one process)")
+    ap.add_argument("--num-processes", type=int, default=None,
+                    help="processes of the run, with --coordinator (default: none, one process)")
+    ap.add_argument("--process-id", type=int, default=None,
+                    help="this process's index, 0-N-1, with --coordinator (default: none, one process)")
     ap.add_argument("--kernels", choices=KERNELS, default=_D["kernels"],
                     help="how the network's layers are computed (the same function either way)")
-    ap.add_argument("--quiet", action="store_true", help="no live progress line")
+    ap.add_argument("--quiet", action="store_true", help="no stage lines and no live progress line")
     ap.add_argument("--set", nargs="+", default=None, metavar="FIELD=VALUE",
                     help="any Config field (docs/usage.md), applied after the options above, e.g. --set exec_cap=40 "
-                         "known=\"('get_wood','make_stick')\"")
+                         "known=\"('get_wood','make_stick')\" (default: none)")
     p = ap.add_argument_group(
-        "SPEC 6b options (default: the --preset's value; " + "; ".join(
-            f"{name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in fields.items()) + f", lr={_lr_text(name)}"
-            + "".join(f", {a} {k}={v:g}" for a, vs in _non_lr_values(name).items() for k, v in vs.items())
-            + "".join(f"; {a}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in vs.items())
-                      for a, vs in PRESET_TABLE[name]["algo_fields"].items())
-            for name, fields in ((n, p["fields"]) for n, p in PRESET_TABLE.items())) + ")")
+        "the recipe (docs/presets.md); each option defaults to the --preset's value for the --algo")
     p.add_argument("--preset", choices=PRESETS, default="default",
-                   help="'paper': SPEC 6 read literally; 'default': the measured recipe (README Results)")
-    p.add_argument("--intention-input", choices=INTENTION_INPUTS, default=None)
-    p.add_argument("--norm", choices=NORMS, default=None)
-    p.add_argument("--imitation-loss", choices=IMITATION_LOSSES, default=None, help="hil and fil only")
+                   help="'paper': the paper's recipe read literally; 'default': the measured recipe (docs/presets.md)")
+    p.add_argument("--intention-input", choices=INTENTION_INPUTS, default=None,
+                   help="the intention enters after the encoder only (late) or also as input planes (early) "
+                        f"(default: {preset_default('intention_input')})")
+    p.add_argument("--norm", choices=NORMS, default=None,
+                   help=f"LayerNorm before every ReLU (default: {preset_default('norm')})")
+    p.add_argument("--imitation-loss", choices=IMITATION_LOSSES, default=None,
+                   help=f"the imitation loss; ce for hil and fil only (default: {preset_default('imitation_loss')})")
     p.add_argument("--beta", type=float, default=None, help="chance that a wrong talking decision is replaced "
-                   "by the teacher's answer (0: follow the learner, Algorithm 1; 1: follow the teacher)")
-    p.add_argument("--beta-end", type=float, default=None, help="beta at the end of its linear schedule")
+                   "by the teacher's answer (0: follow the learner, the paper's Algorithm 1; 1: follow the teacher) "
+                   f"(default: {preset_default('beta')})")
+    p.add_argument("--beta-end", type=float, default=None,
+                   help=f"beta at the end of its linear schedule (default: {preset_default('beta_end')})")
     p.add_argument("--beta-decay", type=float, default=None, help="fraction of the budget over which beta "
-                   "goes from --beta to --beta-end")
+                   f"goes from --beta to --beta-end (default: {preset_default('beta_decay')})")
     p.add_argument("--td-corrected", choices=("yes", "no"), default=None,
-                   help="whether corrected decisions enter the TD term")
-    p.add_argument("--grad-clip", type=float, default=None, help="global gradient-norm clip (0: none)")
+                   help=f"whether corrected decisions enter the TD term (default: {preset_default('td_corrected')})")
+    p.add_argument("--grad-clip", type=float, default=None,
+                   help=f"global gradient-norm clip, 0: none (default: {preset_default('grad_clip')})")
     p.add_argument("--exec-cap-scale", type=float, default=None, metavar="K",
-                   help="an execution of a subtask i ends after K x T*(i) primitive steps (default: none, SPEC 4: "
-                   "what is left of the episode's)")
+                   help="an execution of a subtask i ends after K x T*(i) primitive steps (default: none: what is "
+                        "left of the episode's, docs/design.md, section 4)")
     p.add_argument("--batch-shares", default=None, metavar="uniform|T,X,O",
-                   help="'uniform' or the fractions of transition, exec and outcome records per batch")
+                   help="'uniform' or the fractions of transition, exec and outcome records per batch "
+                        f"(default: {preset_default('batch_shares')})")
     p.add_argument("--update-unit", choices=UPDATE_UNITS, default=None,
-                   help="--replay-ratio counts gradient samples per micro-step or per request")
+                   help="--replay-ratio counts gradient samples per micro-step or per request "
+                        f"(default: {preset_default('update_unit')})")
     p.add_argument("--success-head", choices=SUCCESS_HEADS, default=None,
-                   help="whether the success head's loss trains the shared layers (shared) or the head alone")
+                   help="whether the success head's loss trains the shared layers (shared) or the head alone "
+                        f"(default: {preset_default('success_head')})")
     p.add_argument("--margin-over", choices=MARGIN_OVER, default=None,
                    help="competitors of a label in the imitation term: all other legal decisions, or the "
-                        "ones the teacher would reject")
+                        f"ones the teacher would reject (default: {preset_default('margin_over')})")
     p.add_argument("--rho-rule", choices=RHO_RULES, default=_D["rho_rule"],
-                   help="what moves the performance teacher's rho: the learner's executions (SPEC 7b) or every "
-                        "popped instance (before 7b)")
+                   help="what moves the performance teacher's rho: the learner's executions (docs/design.md, "
+                        "section 7b) or every popped instance (the rule before it)")
     p.add_argument("--level-rule", choices=LEVEL_RULES, default=_D["level_rule"],
-                   help="an utterance's level: the uttered task's distance to the root (SPEC 7b) or the stack "
-                        "depth (before 7b)")
+                   help="an utterance's level: the uttered task's distance to the root (docs/design.md, section "
+                        "7b) or the stack depth (the rule before it)")
     p.add_argument("--target-every", type=int, default=None,
                    help=f"updates between target-network copies (default: {_per_setting(DEFAULT_TARGET_EVERY)})")
-    g = ap.add_argument_group("sweepable values (SPEC 6 defaults; lr and PRESET_VALUES: the preset's, see above)")
+    g = ap.add_argument_group("sweepable values (docs/design.md, section 6)")
     for name, flag in VALUE_FLAGS.items():
-        g.add_argument(f"--{flag}", dest=name, type=float, default=None)
+        g.add_argument(f"--{flag}", dest=name, type=float, default=None,
+                       help=f"{VALUE_HELP.get(name, name)} (default: {_value_default(name)})")
     g.add_argument("--sweep", default=None, metavar="NAME=V1,V2,...",
                    help="one lane per value of a sweepable value NAME (times --seeds) in the same compiled program; "
-                        "seed s of every value starts from the same key; metrics.csv gains a 'sweep' column")
+                        "seed s of every value starts from the same key; metrics.csv gains a 'sweep' column "
+                        "(default: none)")
     return ap
 
 
 def _fmt(v):
-    return ",".join(f"{x:g}" for x in v) if isinstance(v, tuple) else (f"{v:g}" if isinstance(v, float) else str(v))
-
-
-def _non_lr_values(preset):
-    """{algo: the preset's Values other than lr} for the algorithms that have some."""
-    out = {a: {k: v for k, v in vs.items() if k != "lr"} for a, vs in PRESET_TABLE[preset]["values"].items()}
-    return {a: vs for a, vs in out.items() if vs}
-
-
-def _lr_text(preset):
-    lrs = {a: vs["lr"] for a, vs in PRESET_TABLE[preset]["values"].items()}
-    if len(set(lrs.values())) == 1:
-        return f"{next(iter(lrs.values())):g}"
-    return " ".join(f"{a} {v:g}" for a, v in lrs.items())
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (np.floating, float)):
+        return f"{float(v):g}"
+    return ",".join(f"{x:.3g}" for x in v) if isinstance(v, tuple) else str(v)
 
 
 def _shares(text):
@@ -279,27 +352,28 @@ def build(args) -> tuple[Config, Values, dict]:
         raise RunError(f"--setting task_adapt: --task must be one of {', '.join(ADAPT_TASKS)}, got {args.task!r}")
     if setting == "env_adapt" and args.task is not None:
         raise RunError("--task is not for --setting env_adapt (it continues bake_pork on shifted layouts)")
-    if setting != "scratch" and not args.init:
-        raise RunError(f"--setting {setting} needs --init, a bake_pork run folder to adapt from")
-    if setting == "scratch" and args.init:
+    if setting != "scratch" and args.init is None:
+        raise RunError(f"--setting {setting} needs --init, a policy file or a bake_pork run folder to adapt from")
+    if setting == "scratch" and args.init is not None:
         raise RunError("--init is only for the adaptation settings (env_adapt, task_adapt)")
     if args.extend is not None and setting != "scratch":
         raise RunError("--extend continues a finished scratch run; an adaptation run cannot be extended")
     if args.init_success is not None and not 0.0 < args.init_success <= 1.0:
         raise RunError(f"--init-success must lie in (0, 1] (the unseen success to match), got {args.init_success}")
-    if not args.init and (args.init_success is not None or args.init_lane is not None or args.init_unchecked):
+    if args.init is None and (args.init_success is not None or args.init_lane is not None or args.init_unchecked):
         raise RunError("--init-success, --init-lane and --init-unchecked choose the --init policy; pass --init")
-    init_reset = tuple(x for x in args.init_reset.split(",") if x)
+    init_reset = tuple(args.init_reset.split(",")) if args.init_reset else ()
     if set(init_reset) - set(INIT_RESETS) or len(set(init_reset)) != len(init_reset):
         raise RunError(f"--init-reset takes a comma-separated list of {', '.join(INIT_RESETS)} (each once), "
                        f"got {args.init_reset!r}")
-    if init_reset and not args.init:
+    if init_reset and args.init is None:
         raise RunError("--init-reset says what an adaptation does not carry over from --init; pass --init")
-    teacher = args.teacher or ("top_down" if setting == "scratch" else "performance")
+    # an option left out takes its default; a value given is checked by its field's own rule (Config)
+    teacher = ("top_down" if setting == "scratch" else "performance") if args.teacher is None else args.teacher
     budget = DEFAULT_BUDGET[setting] if args.budget is None else args.budget
-    eval_every = args.eval_every or min(DEFAULT_EVAL_EVERY[setting], max(budget // 10, 1))
+    eval_every = min(DEFAULT_EVAL_EVERY[setting], max(budget // 10, 1)) if args.eval_every is None else args.eval_every
     try:
-        fields = dict(algo=args.algo, teacher=teacher, task=args.task or "bake_pork",
+        fields = dict(algo=args.algo, teacher=teacher, task="bake_pork" if args.task is None else args.task,
                       layout="shifted" if setting == "env_adapt" else "train", seeds=args.seeds, budget=budget,
                       n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch_size,
                       replay_ratio=args.replay_ratio, replay_capacity=args.replay_capacity,
@@ -309,7 +383,8 @@ def build(args) -> tuple[Config, Values, dict]:
                       imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
                       beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
                       td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
-                      target_every=args.target_every or DEFAULT_TARGET_EVERY[setting], update_unit=args.update_unit,
+                      target_every=DEFAULT_TARGET_EVERY[setting] if args.target_every is None else args.target_every,
+                      update_unit=args.update_unit,
                       margin_over=args.margin_over, success_head=args.success_head,
                       exec_cap_scale=args.exec_cap_scale, kernels=args.kernels, devices=args.devices,
                       rho_rule=args.rho_rule, level_rule=args.level_rule)
@@ -356,14 +431,47 @@ def build(args) -> tuple[Config, Values, dict]:
     if not 0 <= args.first_seed <= 2 ** 31 - config.seeds:
         raise RunError(f"--first-seed must be an integer in 0-{2 ** 31 - config.seeds:,} (with --seeds "
                        f"{config.seeds}), got {args.first_seed}")
-    ckpt_every = args.checkpoint_every or 5 * eval_every
+    ckpt_every = 5 * config.eval_every if args.checkpoint_every is None else args.checkpoint_every
     if ckpt_every <= 0:
-        raise RunError("--checkpoint-every must be positive")
-    out = args.out or os.path.join("runs", f"{setting}-{args.algo}-{teacher}")
+        raise RunError(f"--checkpoint-every must be a positive integer, got {ckpt_every}")
+    out = os.path.join("runs", f"{setting}-{args.algo}-{teacher}") if args.out is None else args.out
     return config, values, {"setting": setting, "out": out, "checkpoint_every": ckpt_every, "key": args.key,
                             "first_seed": args.first_seed, "extend": args.extend,
                             "init": args.init, "init_success": args.init_success, "init_lane": args.init_lane,
                             "init_unchecked": args.init_unchecked, "init_reset": init_reset, "sweep": sweep}
+
+
+def _path_kind(path: str) -> str:
+    return "a folder" if os.path.isdir(path) else "a file" if os.path.isfile(path) else \
+        "neither a file nor a folder" if os.path.exists(path) else "missing"
+
+
+def check_paths(args, opts: dict):
+    """Every path an option names exists, or may be made, and is of the kind the option takes,
+    checked before anything is built: --out a folder or a new one under a folder (with --resume an
+    existing folder), --init a policy file or a run folder, --extend a run folder (the last two
+    are read only when a run starts, not on --resume).  RunError naming the option otherwise."""
+    named = [("--out", opts["out"])] + [(f, opts[k]) for f, k in (("--init", "init"), ("--extend", "extend"))
+                                        if opts[k] is not None and not args.resume]
+    for flag, path in named:
+        if not path.strip():
+            raise RunError(f"{flag} {path!r}: names no path")
+    out = opts["out"]
+    if args.resume and not os.path.exists(out):
+        raise RunError(f"--resume: --out {out!r}: no such folder (it names the run folder to continue)")
+    first = os.path.abspath(out)  # the nearest existing folder on the way must be a folder
+    while not os.path.exists(first):
+        first = os.path.dirname(first)
+    if not os.path.isdir(first):
+        where = "" if first == os.path.abspath(out) else f": {first!r}"
+        raise RunError(f"--out {out!r}{where} is {_path_kind(first)}, not a folder")
+    for flag, path in named[1:]:
+        kind = _path_kind(path)
+        if kind == "missing":
+            raise RunError(f"{flag} {path!r}: no such {'file or folder' if flag == '--init' else 'folder'}")
+        if kind != "a folder" and (flag == "--extend" or kind != "a file"):
+            raise RunError(f"{flag} {path!r} is {kind}, not {'a policy file or ' if flag == '--init' else ''}"
+                           "a run folder")
 
 
 def extension(src: str, config: Config, values: Values, opts: dict) -> dict:
@@ -527,38 +635,61 @@ def _sweep_summary(sweep: dict, per: list, seeds: int, stat) -> dict:
 
 # --- the run --------------------------------------------------------------------------------------
 
-def _progress_line(p: dict, t0: float) -> str:
-    req = p["requests"]
-    ev = " ".join("-" if e is None else f"{e:.2f}" for e in p["eval_success"])
-    rate = p["requests_per_s"]
-    eta = p["eta_s"]
-    eta_s = "?" if eta != eta else time.strftime("%H:%M:%S", time.gmtime(eta))
-    return (f"\rrequests {min(req):,}-{max(req):,} / {p['budget']:,}  "
-            f"{'?' if rate != rate else f'{rate:,.0f}'} req/s  eval success [{ev}]  ETA {eta_s}  ")
+def _per_seed(requests) -> str:
+    """Requests per seed as a line says them: one count where the seeds agree, else min-max."""
+    lo, hi = int(min(requests)), int(max(requests))
+    return f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}"
+
+
+def interrupted_line(where: dict) -> str:
+    """The one line a run stopped by Ctrl-C prints: where it was, where its last checkpoint is
+    (``where``: what ``_main`` has reached; "run", "saved", "out"), and what continues it."""
+    if "run" not in where:
+        return "interrupted before training started; nothing was written"
+    try:
+        req = where["run"].requests()
+        at = f"at {_per_seed(req)} requests{' per seed' if len(req) > 1 else ''}"
+    except Exception:  # (stopped inside a compiled call that had taken over the state's buffers)
+        at = "inside a chunk"
+    if "saved" not in where:
+        return (f"interrupted {at}, before the first checkpoint: nothing to resume; remove {where['out']} to start "
+                "the run again")
+    return f"interrupted {at}; checkpoint at {where['saved']}; continue with --resume"
 
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    where = {}  # what _main has reached, for the line an interrupt prints
     try:
-        return _main(args)
+        return _main(args, where)
     except RunError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # a Ctrl-C outside the training loop, or a second one inside it
+        if jax.process_count() > 1:
+            raise  # (the processes of one run stop together: their collectives would wait for each other)
+        print(("\n" if where.get("speaking") else "") + interrupted_line(where), file=sys.stderr)
+        return 130
 
 
-def _main(args) -> int:
+def _main(args, where: dict) -> int:
     t_start = time.perf_counter()
     config, values, opts = build(args)
 
     quiet = args.quiet or not DV.writes()  # (several processes: process 0 speaks and writes)
+    where["speaking"] = not quiet
+
+    stage = PG.stage_log(t_start)
 
     def log(message: str):
         if not quiet:
-            print(f"\r[{time.perf_counter() - t_start:7.1f} s] {message}", file=sys.stderr, flush=True)
+            stage(message)
 
+    check_paths(args, opts)
     out = opts["out"]
     ckdir = os.path.join(out, "checkpoints", "state")
     exists = os.path.exists(os.path.join(out, "config.json"))
+    extend_hint = f"pass --extend {out} with a larger --budget and a new --out"
     if args.resume:
         if not exists:
             raise RunError(f"--resume: {out!r} holds no run (no config.json)")
@@ -571,24 +702,23 @@ def _main(args) -> int:
                 diff[k] = (saved.get(k, default), opts[k])
         if diff:
             said = "; ".join(f"{k} {a!r} there, {b!r} here" for k, (a, b) in list(diff.items())[:4])
+            hint = f"; to continue a finished run to a larger --budget, {extend_hint}" if "budget" in diff else ""
             raise RunError(f"--resume: the arguments differ from the run in {out!r} ({said}); "
-                           "resume with the same arguments (see its config.json)")
+                           f"resume with the same arguments (see its config.json){hint}")
+        if os.path.exists(os.path.join(out, "summary.json")):
+            raise RunError(f"--resume: the run in {out!r} is complete (it has a summary.json): nothing to resume; "
+                           f"to train it further, {extend_hint}")
         if not CK.steps(ckdir):
             raise RunError(f"--resume: no checkpoint in {ckdir!r}")
         resume_note = cpu_note(saved.get("versions") or {}, versions())
     elif exists or (os.path.isdir(out) and os.listdir(out)):
         raise RunError(f"{out!r} already holds a run; pass --resume to continue it or choose another --out")
-    first = os.path.abspath(out)  # the nearest existing folder on the way must be a folder
-    while not os.path.exists(first):
-        first = os.path.dirname(first)
-    if not os.path.isdir(first):
-        raise RunError(f"--out {out!r}: {first!r} is a file, not a folder")
     DV.barrier("ceil_jax: --out checked")  # (several processes: each has checked --out before process 0 writes)
     extend = None
-    if opts["extend"] and not args.resume:  # before building (compiling) anything
+    if opts["extend"] is not None and not args.resume:  # before building (compiling) anything
         extend = extension(opts["extend"], config, values, opts)
     init_path = init_info = None
-    if opts["init"] and not args.resume:  # before building (compiling) anything
+    if opts["init"] is not None and not args.resume:  # before building (compiling) anything
         try:
             init_path, init_info = SN.choose(opts["init"], config, opts["init_success"], opts["init_lane"],
                                              opts["init_unchecked"])
@@ -602,20 +732,27 @@ def _main(args) -> int:
     seed_keys = DR.lane_keys(key, config.seeds, opts["first_seed"])
     keys = jnp.concatenate([seed_keys] * (len(lanes) // config.seeds))
     run = DR.Run(config, key, lanes, keys=keys, log=log)
+
+    def save():  # a checkpoint of the run as it is
+        CK.save(ckdir, run)
+        where["saved"] = _per_seed(run.requests())
+
     if args.resume:
+        log(f"restoring the last checkpoint in {ckdir}")
         try:
             CK.restore(ckdir, run)
         except (ValueError, FileNotFoundError) as e:
             raise RunError(f"--resume: {e}") from None
-        if run.finished():
-            raise RunError(f"--resume: the run in {out!r} is complete (requests {run.requests().tolist()}); "
-                           "nothing to resume")
+        where["saved"] = _per_seed(run.requests())
+        if run.finished():  # stopped while writing its outputs (it has no summary.json): they are written now
+            log("the run has spent its budget: writing its outputs")
         at = run.requests().tolist()  # (several processes: a gather, so every process makes it)
         if DV.writes():
             print(f"resumed {out} at requests {at}", file=sys.stderr)
             if resume_note:
                 print(resume_note, file=sys.stderr)
     elif extend:
+        log(f"--extend: restoring the final checkpoint of {opts['extend']} ({extend['budget']:,} requests per seed)")
         try:
             CK.restore(os.path.join(opts["extend"], "checkpoints", "state"), run, other_budget=True)
         except (ValueError, FileNotFoundError) as e:
@@ -642,11 +779,13 @@ def _main(args) -> int:
                        "init_policy": init_info,
                        "extend": opts["extend"], "extended_from": extend,
                        "versions": versions(), "argv": sys.argv}, f, indent=2)
+    where.update(run=run, out=out)  # from here an interrupt leaves something in --out
     if extend:  # the source's policy snapshots, and a checkpoint to --resume from at once
+        log("--extend: carrying its metrics and policy snapshots over and writing the first checkpoint")
         if DV.writes():
             shutil.copytree(os.path.join(opts["extend"], SN.FOLDER), os.path.join(out, SN.FOLDER))
             write_metrics(out, run.rows, sweep, config.seeds, opts["first_seed"])
-        CK.save(ckdir, run)
+        save()
     t0 = time.perf_counter()
     setup_s = t0 - t_start
     before = {k: run.counters.get(k, 0.0) for k in ("compile_s", "wall_s", "eval_s")}
@@ -662,25 +801,38 @@ def _main(args) -> int:
             write_metrics(out, run.rows, sweep, config.seeds, opts["first_seed"])
         io["s"] += time.perf_counter() - t_io
 
+    interrupt = PG.Interrupt(jax.process_count())
+
     def after_chunk(_):  # a checkpoint every checkpoint_every requests of the slowest seed
         slowest = int(run.requests().min())
         if slowest >= io["next_ckpt"] and not run.finished():
             t_io = time.perf_counter()
-            CK.save(ckdir, run)
+            save()
             io["next_ckpt"] = (slowest // every + 1) * every
             io["s"] += time.perf_counter() - t_io
+        if interrupt.asked and not run.finished():
+            raise _Stopped  # at a chunk's end: the state is that of a completed chunk
 
     def progress(p):
         if not quiet:
-            print(_progress_line(p, t0), end="", file=sys.stderr, flush=True)
+            print(PG.line(p), end="", file=sys.stderr, flush=True)
 
-    run.run(progress=progress, on_rows=on_rows, after_chunk=after_chunk)
+    # Ctrl-C stops the loop after the chunk in flight: a checkpoint of that state, then one line
+    with interrupt:
+        try:
+            run.run(progress=progress, on_rows=on_rows, after_chunk=after_chunk)
+        except _Stopped:
+            if not quiet:
+                print(file=sys.stderr)
+            save()
+            print(interrupted_line(where), file=sys.stderr)
+            return 130
     io_s = io["s"]
     if not quiet:
         print(file=sys.stderr)
     log("writing the last checkpoint, metrics, summary and figures")
     t_io = time.perf_counter()
-    CK.save(ckdir, run)
+    save()
     summ = summary(run, run.counters["compile_s"], sweep)
     if not DV.writes():
         return 0
@@ -698,4 +850,8 @@ def _main(args) -> int:
     fs = summ["final_success"]
     print(f"done: final success {fs['mean']:.3f} +/- {fs['std']:.3f} over {run.lanes} "
           f"{'lanes' if sweep else 'seeds'}; outputs in {out}")
+    note = PG.no_difference_note(run.rows, lanes, config.seeds, f"the {len(lanes) // config.seeds} values of "
+                                 f"{sweep['name']}", "a larger --budget") if sweep else None
+    if note:
+        print(note, file=sys.stderr)
     return 0

@@ -229,3 +229,40 @@ def test_set_reaches_every_config_field_without_an_option_of_its_own():
 def test_a_bad_sweep_is_refused_naming_what_is_allowed(argv, says, cli_folders):
     rc, err = cli_outcome(["--out", str(_paths(cli_folders, next(_calls))["fresh"])] + argv)
     assert rc == 2 and says in err, err
+
+
+def test_help_names_the_docs_it_means_and_every_options_default():
+    """--help cited "SPEC 7", "(P)" and a README section that does not exist, showed no default
+    for --algo, --key or the costs, and headed a group with a 15-line block of preset values:
+    now it names docs files and sections, and each option says its default, the preset's per
+    preset where the --preset sets it."""
+    ap = EX.parser()
+    text = ap.format_help()
+    for gone in ("SPEC", "README Results", "(P)", "README 'Performance'"):
+        assert gone not in text, gone
+    for doc in ("docs/usage.md", "docs/presets.md", "docs/design.md, section 7b", "docs/performance.md"):
+        assert doc in text, doc
+    fmt = ap._get_formatter()
+    for action in ap._actions:
+        if action.option_strings and action.option_strings[0] != "-h":
+            entry = " ".join(fmt._format_action(action).split())
+            assert "default:" in entry, entry
+    flat = " ".join(text.split())
+    assert "--algo {ceil,ahil,hil,fil,frl} the learner (docs/design.md, section 6) (default: ceil)" in flat
+    assert "PRNG seed of the whole run (default: 0)" in flat and "(default: 0.2)" in flat  # --key, --cost-evaluate
+    assert "(default: off)" in flat  # a switch
+    # the preset's values, as config.PRESET_TABLE holds them
+    assert "records per update (default: the preset's: ceil/ahil 192, others 128 under default; 128 under paper)" in flat
+    assert "Adam's learning rate (default: the preset's: 0.001 under default; ceil/ahil 5e-05, others 0.0001 under " \
+           "paper)" in flat
+    assert EX.PRESET_TABLE["paper"]["values"]["ceil"]["lr"] == 5e-5 and EX.PRESET_TABLE["default"]["fields"]["norm"] \
+        == "layer" and "(default: the preset's: layer under default; none under paper)" in flat
+    headers = [g.title for g in ap._action_groups]
+    assert all(len(h) < 100 for h in headers), headers
+
+
+def test_a_bad_choice_is_one_line():
+    """A choice or type argparse refuses printed 44 lines of usage before its one line."""
+    for argv, words in ((["--algo", "ceill"], "invalid choice: 'ceill'"), (["--seeds", "two"], "invalid int value")):
+        rc, err = cli_outcome(argv)
+        assert rc == 2 and err.count("\n") == 1 and err.startswith("error: argument ") and words in err, err

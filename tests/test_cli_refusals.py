@@ -20,7 +20,9 @@ def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys)
     assert run_cli("--budget", "0", "--out", str(tmp_path / "b0")) == 2
     assert "budget must be a positive integer" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "b0")
-    # --resume without a run, and with a different configuration
+    # --resume without a run (a folder without config.json), and with a different configuration
+    os.makedirs(tmp_path / "none")
+    os.makedirs(tmp_path / "nothing")  # a folder without evaluated policies
     assert run_cli("--resume", "--out", str(tmp_path / "none")) == 2
     assert "holds no run" in capsys.readouterr().err
     assert run_cli("--algo", "hil", "--budget", "96", "--eval-every", "48", "--resume", "--out", pretrained) == 2
@@ -85,6 +87,7 @@ def test_extend_refuses_what_it_cannot_continue_exactly(pretrained, tmp_path, ca
     that does not depend on the budget; each refusal is one line, before anything is built."""
     from cli_helpers import TINY, write_run_folder
     before = snapshot_files(pretrained)
+    os.makedirs(tmp_path / "nothing")  # a folder without config.json
     same = ["--algo", "ceil", "--eval-every", "48"]
     decay = write_run_folder(tmp_path / "decay", [*same, "--budget", "96", "--beta-end", "0", "--beta-decay", "0.5", *TINY], [])
     frl = write_run_folder(tmp_path / "frl", ["--algo", "frl", "--eval-every", "48", "--budget", "96", *TINY], [])
@@ -153,7 +156,10 @@ _DAMAGE = {
 
 def _resume_error(copy, capsys):
     """--resume of the run folder ``copy``: its one-line error (asserting exit 2, one line, and
-    the folder untouched)."""
+    the folder untouched).  Its summary.json is removed first: a finished run is refused before
+    its checkpoint is read, so these stand for runs stopped before they wrote it."""
+    if os.path.exists(os.path.join(copy, "summary.json")):
+        os.remove(os.path.join(copy, "summary.json"))
     before = snapshot_files(copy)
     capsys.readouterr()
     rc = run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume", "--out", copy)
@@ -212,3 +218,72 @@ def test_resume_of_a_complete_run_is_refused(pretrained, tmp_path, capsys):
     assert snapshot_files(copy) == before
 
 
+# --- issue 46: what a new user tripped over ------------------------------------------------------
+
+@pytest.mark.parametrize("flag, field", [("--eval-every", "eval_every"), ("--target-every", "target_every"),
+                                         ("--checkpoint-every", "--checkpoint-every")])
+def test_a_value_given_is_checked_by_its_own_rule_never_replaced_by_the_default(flag, field):
+    """``--eval-every 0`` started the whole default run (0 read as "not given"), while -5 was
+    refused: every value given is checked by the one rule of its field, 0 like -5."""
+    for value in ("0", "-5"):
+        with pytest.raises(EX.RunError, match=f"^{field} must be a positive integer, got {value}$"):
+            EX.build(EX.parser().parse_args([flag, value]))
+    config, _, opts = EX.build(EX.parser().parse_args([flag, "7"]))
+    assert (opts["checkpoint_every"] if flag == "--checkpoint-every" else getattr(config, field)) == 7
+
+
+def _no_run(monkeypatch):
+    """Building a Run (and so compiling) fails the test: a refusal must come before it."""
+    from ceil_jax import driver as DR
+
+    def refused(*a, **k):
+        raise AssertionError("a Run was built before the refusal")
+    monkeypatch.setattr(DR, "Run", refused)
+
+
+def test_every_path_an_option_names_is_checked_for_existence_and_kind_first(pretrained, tmp_path, capsys,
+                                                                            monkeypatch):
+    """A missing --init file was called a run folder ("choose its snapshot with --init-success");
+    each path an option names is checked for existence and kind, in one line, before a Run is
+    built."""
+    _no_run(monkeypatch)
+    afile = tmp_path / "notes.txt"
+    afile.write_text("not a run\n")
+    nope = str(tmp_path / "policies" / "nope.npz")
+    cases = [(["--setting", "env_adapt", "--init", nope], ["--init", "no such file or folder"], "--init-success"),
+             (["--setting", "env_adapt", "--init", nope, "--init-success", "0.5"], ["no such file or folder"], "lanes"),
+             (["--budget", "160", "--extend", str(tmp_path / "gone")], ["--extend", "no such folder"], "config.json"),
+             (["--budget", "160", "--extend", str(afile)], ["--extend", "is a file, not a run folder"], "config.json"),
+             (["--resume", "--out", str(tmp_path / "gone")], ["--resume", "no such folder"], "config.json"),
+             (["--out", str(afile)], ["--out", "is a file, not a folder"], "already"),
+             (["--out", str(afile / "run")], ["--out", "is a file, not a folder"], "already"),
+             (["--out", ""], ["--out", "names no path"], "already")]
+    for argv, words, not_said in cases:
+        out = [] if "--out" in argv else ["--out", str(tmp_path / "new")]
+        assert run_cli(*argv, *out) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and all(w in err for w in words) and not_said not in err, (argv, err)
+    assert not os.path.exists(tmp_path / "new")
+
+
+def test_a_finished_runs_refusals_name_extend_and_say_nothing_else(pretrained, tmp_path, capsys, caplog):
+    """--resume of a finished run, with its arguments or a larger --budget, is refused naming
+    --extend (what continues it), before anything is built; orbax's read_only WARNING lines,
+    which told a user nothing, are gone from the checkpoint reads."""
+    import logging
+    import shutil
+
+    from ceil_jax import checkpoint as CK
+    copy = str(tmp_path / "copy")
+    shutil.copytree(pretrained, copy)
+    before = snapshot_files(copy)
+    same = ["--algo", "ceil", "--eval-every", "48", "--resume", "--out", copy]
+    for budget, words in (("96", "is complete"), ("160", "budget 96 there, 160 here")):
+        assert run_cli("--budget", budget, *same) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err and f"--extend {copy}" in err, err
+    assert snapshot_files(copy) == before
+    ckdir = os.path.join(copy, "checkpoints", "state")
+    with caplog.at_level(logging.WARNING):
+        assert CK.steps(ckdir) and CK.read_meta(ckdir)["config"]["budget"] == 96
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.text

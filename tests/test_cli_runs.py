@@ -120,8 +120,10 @@ def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, m
         return real_step(self)
 
     monkeypatch.setattr(DR.Run, "step", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        run_cli(*args, "--out", part)
+    capsys.readouterr()
+    # a KeyboardInterrupt inside a chunk (not a deferred SIGINT): the last checkpoint is where it goes on
+    assert run_cli(*args, "--out", part) == 130
+    assert capsys.readouterr().err == "interrupted at 64 requests; checkpoint at 64; continue with --resume\n"
     monkeypatch.setattr(DR.Run, "step", real_step)
     assert not os.path.exists(os.path.join(part, "summary.json"))
     cfg_path = os.path.join(part, "config.json")
@@ -447,3 +449,75 @@ def test_a_sweep_trains_one_lane_per_value_from_common_keys_and_resumes_only_its
     assert run_cli(*other, "--cost-wrong", "0.1", "--out", pretrained) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cost_wrong 0.05" in err[0], err
+
+
+def test_ctrl_c_checkpoints_the_last_chunk_and_resume_ends_as_an_uninterrupted_run(tmp_path):
+    """SIGINT to experiments/run.py mid-way printed a 77-line traceback and lost everything
+    since the last checkpoint: now the chunk in flight ends, a checkpoint of that state is
+    written, one line says where and what continues it, the exit status is 130, and --resume
+    ends where the uninterrupted run does (no periodic checkpoint here: only the interrupt's)."""
+    import re
+    import signal
+    import time
+    budget = 2048
+    args = ["--algo", "ceil", "--budget", str(budget), "--eval-every", "256", "--checkpoint-every", str(10 * budget),
+            "--replay-ratio", "1"]
+    whole, part = str(tmp_path / "whole"), str(tmp_path / "part")
+    assert run_cli(*args, "--out", whole) == 0  # (first: the T* table is then on disk for the subprocess)
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "experiments", "run.py"), *args, *TINY, "--out", part],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    index = os.path.join(part, "checkpoints", "evals", "index.jsonl")
+    deadline = time.monotonic() + 600
+    while not (os.path.exists(index) and any(json.loads(line)["requests"] >= 256 for line in open(index))):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)  # mid-way: an evaluation past 0 is written, the budget far off
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    m = re.fullmatch(r"interrupted at ([\d,]+) requests; checkpoint at \1; continue with --resume\n", err)
+    assert m, err  # one line, no traceback, no library warnings
+    at = int(m[1].replace(",", ""))
+    assert 256 <= at < budget
+    ckdir = os.path.join(part, "checkpoints", "state")
+    assert CK.steps(ckdir) == [at]  # the state of the last chunk run: nothing of it lost
+    assert CK.read_meta(ckdir)["rows"][-1]["requests"] <= at and not os.path.exists(os.path.join(part, "summary.json"))
+    assert run_cli(*args, "--out", part, "--resume") == 0
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    a = list(csv.DictReader(open(os.path.join(whole, "metrics.csv"))))
+    b = list(csv.DictReader(open(os.path.join(part, "metrics.csv"))))
+    assert len(a) == 9 and strip(a) == strip(b)
+    sa, sb = (json.load(open(os.path.join(p, "summary.json"))) for p in (whole, part))
+    for k in ("final_success", "best_success", "requests", "updates", "updates_per_seed"):
+        assert sa[k] == sb[k], k
+    assert sa["updates"] > 0
+
+
+def test_extend_and_resume_say_what_they_do(pretrained, tmp_path, capsys):
+    """--extend ran ~40 s without a stage line: it says when it restores the source's final
+    checkpoint and carries its outputs over, before the first chunk compiles."""
+    out = str(tmp_path / "extended")
+    assert run_cli("--algo", "ceil", "--eval-every", "48", "--budget", "128", "--extend", pretrained, "--out", out,
+                   quiet=False) == 0
+    err = capsys.readouterr().err
+    stages = [f"--extend: restoring the final checkpoint of {pretrained} (96 requests per seed)",
+              "--extend: carrying its metrics and policy snapshots over", "compiling the acting chunk"]
+    at = [err.find(s) for s in stages]
+    assert all(i >= 0 for i in at) and at == sorted(at), err
+
+
+def test_evaluations_land_on_the_chunk_grain_and_the_docs_say_so(pretrained):
+    """Evaluations asked every 10,000 requests landed at 10,240: each falls at the end of the
+    first chunk reaching its multiple of --eval-every, at most --worlds x --chunk requests past
+    it; --help and docs/usage.md say so where they describe --eval-every."""
+    rows = list(csv.DictReader(open(os.path.join(pretrained, "metrics.csv"))))
+    grain = 4 * 8  # TINY: --worlds 4, --chunk 8 (a chunk makes at most one request per world and micro-step)
+    at = [int(r["requests"]) for r in rows]
+    assert at[0] == 0 and at[-1] == 96
+    for k, r in enumerate(at[1:-1], start=1):
+        assert k * 48 <= r < k * 48 + grain, at
+    assert at[1] != 48  # (here the grain shows: 64)
+    helped = " ".join(EX.parser().format_help().split())
+    assert "each falls at the end of the first chunk that reaches its multiple, up to --worlds x --chunk requests " \
+           "past it" in helped
+    row, = [line for line in open(os.path.join(ROOT, "docs", "usage.md")) if line.startswith("| `--eval-every`")]
+    assert "chunk" in row and "10,240" in row, row
