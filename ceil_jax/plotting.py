@@ -24,6 +24,7 @@ import numpy as np
 
 LEVELS = ("I", "II", "III", "IV")
 TEACHER_FREE = ("fil", "frl")  # their curves do not depend on the teacher
+RUN_FIGURE_SIZE = (6.5, 4)  # inches, a run folder's curves.png and each panel of its levels.png
 # fields that say how a run was driven or laid out, not what learner it is
 _NOT_IN_LABEL = ("budget", "seeds", "eval_every", "eval_layouts", "eval_seed", "heldout_states", "devices", "kernels",
                  "lane_map", "chunk")
@@ -198,15 +199,17 @@ def run_figures(folder: str, title: str | None = None) -> list[str]:
     runs = variants(run)
     c = run.config["config"]
     title = title or f"{run.config['setting']}: {c['algo']}, {c['teacher']} teacher, {c['task']}"
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, ax = plt.subplots(figsize=RUN_FIGURE_SIZE)
     _success_axes(ax, runs, seeds_thin=len(runs) == 1)
-    ax.set_title(title)
+    if any(len({int(r["seed"]) for r in v.rows}) > 1 for v in runs):  # what the band is
+        title += "\n(line: mean over seeds, band: min-max" + (", thin lines: each seed)" if len(runs) == 1 else ")")
+    ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     paths = [os.path.join(folder, "curves.png"), os.path.join(folder, "levels.png")]
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
-    fig, axes = plt.subplots(1, len(runs), figsize=(6.5 * len(runs), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(runs), figsize=(RUN_FIGURE_SIZE[0] * len(runs), RUN_FIGURE_SIZE[1]), squeeze=False)
     for ax, r in zip(axes[0], runs):
         if _levels_axes(ax, r):
             ax.legend(loc="upper left", fontsize=8)
@@ -297,6 +300,7 @@ def distinct_parts(runs: list[RunData]) -> list[list[str]]:
 
 LEVEL_COLUMNS = 4  # level panels per row of a comparison figure
 PANEL_FONT = 7  # points, the level panels' titles
+LEGEND_INCHES = 0.35  # the strip below a comparison's level panels that holds their legend
 PANEL_CHARS = 52  # characters per line of a level panel's title: a 7-point line this long fits a 3.3-inch panel
 
 
@@ -334,7 +338,9 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
         # one panel per run, LEVEL_COLUMNS to a row (a row of 9 panels is unreadable)
         ncol = min(LEVEL_COLUMNS, len(talkers))
         nrow = -(-len(talkers) // ncol)
-        fig, grid = plt.subplots(nrow, ncol, figsize=(3.3 * ncol, 3.4 * nrow), squeeze=False)
+        # never narrower than a run folder's own levels.png (one 3.3-inch panel clipped its title)
+        width = max(3.3 * ncol, RUN_FIGURE_SIZE[0])
+        fig, grid = plt.subplots(nrow, ncol, figsize=(width, 3.4 * nrow + LEGEND_INCHES), squeeze=False)
         axes = list(grid.flat)
         drawn = [_levels_axes(ax, r) for ax, r in zip(axes, talkers)]
         for ax, (r, p) in zip(axes, [(r, p) for r, p in zip(rs, parts) if r.config["config"]["algo"] != "frl"]):
@@ -343,10 +349,12 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
             ax.set_visible(False)
         for row in grid:
             row[0].set_ylabel("fraction of utterances")
-        if drawn[-1]:
-            axes[len(talkers) - 1].legend(loc="upper right", fontsize=7)
-        fig.suptitle(f"utterance levels: {setting}, {task}, {teacher} teacher", fontsize=9)
-        fig.tight_layout()
+        if any(drawn):  # one legend, below the panels (inside one it covers the top of the fractions)
+            handles, names = axes[drawn.index(True)].get_legend_handles_labels()
+            fig.legend(handles, names, loc="lower center", ncol=len(names), fontsize=7, frameon=False)
+        fig.suptitle(textwrap.fill(f"utterance levels: {setting}, {task}, {teacher} teacher", int(width * 14)),
+                     fontsize=9)
+        fig.tight_layout(rect=(0, LEGEND_INCHES / fig.get_figheight(), 1, 1))
         written.append(os.path.join(out, f"levels_{tag}.png"))
         fig.savefig(written[-1], dpi=110)
         plt.close(fig)

@@ -134,7 +134,7 @@ def test_level_panels_wrap_four_to_a_row_and_ticks_read_as_requests(tmp_path):
     levels = [p for p in written if os.path.basename(p).startswith("levels_")]
     height, width = mpimg.imread(levels[0]).shape[:2]
     cols = PL.LEVEL_COLUMNS
-    assert (width, height) == (round(3.3 * cols * 110), round(3.4 * 2 * 110))  # figsize x dpi 110
+    assert (width, height) == (round(3.3 * cols * 110), round((3.4 * 2 + PL.LEGEND_INCHES) * 110))  # figsize x dpi 110
     plt = PL._plt()
     fig, ax = plt.subplots()
     ax.plot([0, 600_000], [0, 1])
@@ -166,3 +166,53 @@ def test_a_long_level_panel_title_is_wrapped_to_fit_its_panel(tmp_path):
     assert max(widths) <= panel, (widths, panel)
     flat_wide = len(text) * widths[0] / max(len(line) for line in PL.panel_title(text).split("\n"))
     assert flat_wide > panel  # unwrapped, it would not have fitted (so the check can fail)
+
+
+def _drawn_figures(monkeypatch):
+    """The figures saved from here on and the renderer that drew them (their texts' extents), by
+    file name."""
+    from matplotlib.figure import Figure
+    saved, real = {}, Figure.savefig
+
+    def keep(fig, path, *a, **k):
+        real(fig, path, *a, **k)
+        saved[os.path.basename(str(path))] = fig, fig.canvas.get_renderer()
+    monkeypatch.setattr(Figure, "savefig", keep)
+    return saved
+
+
+def test_one_runs_comparison_levels_figure_is_as_wide_as_its_own_and_keeps_its_title_and_plot(tmp_path, monkeypatch):
+    """plot.py on one run drew a 363-px levels figure whose title was clipped ("tterance levels:
+    ...") and whose legend covered the top of the plot: it is at least as wide as the run folder's
+    own levels.png, its title lies inside it, and its legend outside every panel."""
+    import matplotlib.image as mpimg
+    saved = _drawn_figures(monkeypatch)
+    folder = _folder(tmp_path / "stick", ["--algo", "hil", "--task", "make_stick"],
+                     _rows(2, 3, levels=lambda s, i: (3, 1, 1, 1)))
+    own = PL.run_figures(folder)[1]
+    written = PL.comparison_figures([folder], str(tmp_path / "figs"))
+    levels, = [p for p in written if os.path.basename(p).startswith("levels_")]
+    assert mpimg.imread(levels).shape[1] >= mpimg.imread(own).shape[1] >= 700
+    fig, renderer = saved[os.path.basename(levels)]
+    box = fig.bbox
+    title = fig._suptitle.get_window_extent(renderer)
+    assert fig._suptitle.get_text().startswith("utterance levels: scratch, make_stick, top_down teacher")
+    assert box.x0 <= title.x0 and title.x1 <= box.x1 and title.y1 <= box.y1, (title, box)
+    legend, = fig.legends
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert panels and not any(legend.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer))
+                               for ax in panels)
+
+
+def test_a_runs_curves_say_what_their_band_is(tmp_path, monkeypatch):
+    """docs/usage.md said curves.png shows mean +/- std, it drew a min-max band, and the figure
+    did not say which: its title says so (where there is a band: several seeds)."""
+    saved = _drawn_figures(monkeypatch)
+    two = _folder(tmp_path / "two", ["--algo", "ceil"], _rows(2, 3))
+    PL.run_figures(two)
+    assert "band: min-max" in saved["curves.png"][0].axes[0].get_title()
+    one = _folder(tmp_path / "one", ["--algo", "ceil"], _rows(1, 3))
+    PL.run_figures(one)
+    assert "band" not in saved["curves.png"][0].axes[0].get_title()  # one seed: no band drawn
+    usage = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "usage.md")).read()
+    assert "mean +/- std" not in usage and "min-max, as its title says" in usage
