@@ -27,6 +27,7 @@ import orbax.checkpoint as ocp
 
 from . import devices as DV
 from .config import Config
+from .network import PAPER_ENCODER
 
 
 def _manager(directory: str, max_to_keep: int | None = 2, read_only: bool = False) -> ocp.CheckpointManager:
@@ -95,14 +96,25 @@ def config_dict(config: Config) -> dict:
 # Config fields added after runs were written, with the value that reproduces what those runs
 # did: a saved configuration without the field ran with that value.
 # (kernels: runs before issue 21's fast kernels computed the network with flax's layers.)
-ADDED_FIELDS = {"rho_rule": "pops", "level_rule": "depth", "kernels": "flax", "exec_noops": "imitate"}
+# (encoder, jcom: the paper's network; SPEC 7c's fields: a ceil run before them took [do] by the
+# gate and its classifier learnt from the outcomes of [do] alone.)
+ADDED_FIELDS = {"rho_rule": "pops", "level_rule": "depth", "kernels": "flax", "exec_noops": "imitate",
+                "encoder": list(PAPER_ENCODER), "jcom": "shared", "do_explore": "take", "hindsight_judge": "teacher",
+                "margin_push": "both"}
+
+
+def added_fields(saved: dict) -> dict:
+    """ADDED_FIELDS, with the fields whose value before them depended on the algorithm."""
+    executes = saved.get("algo") in ("ceil", "ahil")
+    return ADDED_FIELDS | {"do_rule": "gate" if executes else "none",
+                           "success_labels": "outcomes" if executes else "hindsight"}
 
 
 def config_differences(saved: dict, config: Config) -> dict:
     """{field: (saved value, given value)} where a saved configuration (a run's config.json or a
-    checkpoint's meta) and ``config`` differ; fields the saved one predates take ADDED_FIELDS."""
+    checkpoint's meta) and ``config`` differ; fields the saved one predates take ``added_fields``."""
     given = json.loads(json.dumps(config_dict(config)))
-    saved = ADDED_FIELDS | saved
+    saved = added_fields(saved) | saved
     return {k: (saved.get(k), given.get(k)) for k in sorted(set(saved) | set(given)) if saved.get(k) != given.get(k)}
 
 
