@@ -96,7 +96,11 @@ def measure(args, lanes: int) -> dict:
     import numpy as np
 
     from ceil_jax import Config
-    from ceil_jax.config import FIELDS
+    try:
+        from ceil_jax.config import FIELDS
+    except ImportError:  # a commit before the configuration had concerns: its fields are Config's own
+        import dataclasses
+        FIELDS = tuple(f.name for f in dataclasses.fields(Config))
     from ceil_jax import network as N
     from ceil_jax import training as TR
     from ceil_jax import driver as DR
@@ -151,6 +155,12 @@ def measure(args, lanes: int) -> dict:
     eval_per = (split["evaluate"] + split["heldout"]) / max(evals, 1)
     train_s = wall - compile_s - split["evaluate"] - split["heldout"]
     main_rate = requests / (train_s + eval_per * lanes * 41 * requests / (lanes * 600_000))
+    # the same at the schedule's steady number of updates (replay_ratio / batch per lane and unit),
+    # whenever learning_starts lets the first one happen (a short run's count depends on that)
+    per_unit = micro if getattr(config, "update_unit", "micro_step") == "micro_step" else requests
+    steady_updates = per_unit / lanes * config.replay_ratio / config.batch_size
+    steady_rate = requests / (split["act"] + split["host"] + split["sync_target"] + steady_updates * per_update_call
+                              + eval_per * lanes * 41 * requests / (lanes * 600_000))
     return {"benchmark": "learning_throughput", "label": args.label, "algo": args.algo, "lanes": lanes,
             "encoder": list(getattr(config, "encoder", None) or (16, 32, 64, 96, 128, 64)),
             "devices": trainer.layout.devices if hasattr(trainer, "layout") else 1, "host_devices": len(jax.devices()),
@@ -161,7 +171,7 @@ def measure(args, lanes: int) -> dict:
             "compile": {n: times[n]["compile"] for n in names},
             "split_s": split, "split_share": {n: v / (wall - compile_s) for n, v in split.items()},
             "requests_per_s": requests / (wall - compile_s),
-            "main_command_requests_per_s": main_rate,
+            "main_command_requests_per_s": main_rate, "main_command_steady_requests_per_s": steady_rate,
             "s_per_update_call": per_update_call, "eval_s_per_evaluation": eval_per,
             "forward_mflop_per_sample": fwd_flops / 1e6, "update_gflop_per_call": upd_flops / 1e9,
             "mflop_per_request": flops / requests / 1e6,
