@@ -26,6 +26,14 @@ def _first_at(requests: np.ndarray, success: np.ndarray, rate: float):
     return int(requests[hit[0]]) if len(hit) else None
 
 
+def _num(v) -> float:
+    """A metric cell as a float (NaN where it is empty or not a number)."""
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
 def run_table(run: RunData) -> list[dict]:
     """One dict per seed (see the module docstring); NaN where a column was never measured."""
     task = run.config["config"]["task"]
@@ -45,7 +53,12 @@ def run_table(run: RunData) -> list[dict]:
         row |= {"requests_per_episode": last.get("requests_per_episode", math.nan),
                 "cost_per_episode": last.get("cost_per_episode", math.nan),
                 "live_accuracy": last.get("live_accuracy", math.nan),
-                "evaluative_share": evaluative / asked if asked else math.nan}
+                "evaluative_share": evaluative / asked if asked else math.nan,
+                # SPEC 7c's calibration at the last evaluation: the classifier's mean estimate for
+                # the main task at the unseen start states (beside final_success, the greedy
+                # success from them), and Q([do]) against the best talk over the last interval
+                "start_estimate": _num(last.get("calib_main_estimate", math.nan)),
+                "do_q_gap": _num(last.get("do_q_gap", math.nan))}
         row |= {f"level_{k}": (levels[i] / n_levels if n_levels else math.nan) for i, k in enumerate(LEVELS)}
         row |= {f"rho_{name}": last.get(f"rho_{name}", math.nan) for name in tree}
         out.append(row)
@@ -103,7 +116,7 @@ def markdown(runs: list[RunData]) -> str:
     folders as one): the outcome per seed with each experiment's mean (and min-max of the success
     columns over seeds), and rho per task of the main task's tree at the end."""
     cols = ["requests", "start_success", "final_success", "best_success", "requests_to_50", "requests_to_70", "requests_per_episode",
-            "cost_per_episode", "live_accuracy", "evaluative_share"] + [f"level_{k}" for k in LEVELS]
+            "cost_per_episode", "live_accuracy", "evaluative_share", "start_estimate", "do_q_gap"] + [f"level_{k}" for k in LEVELS]
     lines = ["| run | setting, task, teacher | seed | " + " | ".join(cols) + " |", "|---|---|---|" + "---|" * len(cols)]
     tables = [(run, sorted(run_table(run), key=lambda r: r["seed"])) for run in ordered(runs)]
     for run, rows in tables:

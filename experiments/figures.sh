@@ -18,7 +18,10 @@ RUNS=research/runs
   echo "mean over seeds (and, for the success columns, the min-max).  Columns: unseen success at request 0"
   echo "(an adaptation's transfer point), at the end and at best; requests to the first point at 50% and"
   echo "70%; and over the last evaluation interval: requests and cost per training episode, live"
-  echo "accuracy, the evaluative share of the requests, and the fraction of the learner's utterances at"
+  echo "accuracy, the evaluative share of the requests, SPEC 7c's calibration (start_estimate: the"
+  echo "classifier's mean estimate for the main task at the unseen start states, beside final_success, the"
+  echo "greedy success from them; do_q_gap: Q([do]) - the best talking Q where [do] was legal; '-' for runs"
+  echo "from before they were measured), and the fraction of the learner's utterances at"
   echo "each level (by tree distance; levels I-IV, \`design.md\`, section 7b).  The commentary is in"
   echo "\`results.md\` and \`reproduction.md\`."
   echo

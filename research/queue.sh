@@ -61,6 +61,10 @@ run proxy_coal_ceil "${PROXY[@]}" --algo ceil "${C64[@]}"
 run proxy_coal_ceil_td1 "${PROXY[@]}" --algo ceil --td-weight 1 "${C64[@]}"
 run proxy_coal_ceil_head "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head
 run proxy_coal_ceil_head_paths "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=shortest
+# the mask at tau 0.9 was open at 0-8% of the talking decisions where [do] was legal (jcom=head,
+# 80K): the gate SPEC 6's recipe chose for executions that succeed 95% of the time, against an
+# estimate that the hindsight labels hold low; tau 0.5 with the same labels
+run proxy_coal_ceil_head_paths_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=shortest
 run proxy_coal_ceil_gate "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" do_rule=gate
 run proxy_coal_hil "${PROXY[@]}" --algo hil "${C64[@]}"
 run shape_hil_c64x2 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64,64)"
