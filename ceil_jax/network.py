@@ -184,7 +184,8 @@ def encoder_alive(params, grid, inventory, intention, net: QNetwork | None = Non
     """How many of the encoder's last-layer channels (the final 1x1 conv, 64 in the paper's) are positive on at
     least one cell of at least one of these inputs (int32 scalar).  0 means a dead encoder: every
     ReLU of that layer is off, no gradient reaches the convolutions any more, and the Q-values no
-    longer depend on the grid (what a large learning rate does to the margin loss, see README)."""
+    longer depend on the grid (what a large learning rate does to the margin loss without LayerNorm:
+    docs/presets.md, SPEC 6b)."""
     net = net or QNetwork()
     _, st = net.apply({"params": params}, grid, inventory, intention, capture_intermediates=True)
     n = len(net.encoder) - 1  # the last conv
