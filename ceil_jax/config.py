@@ -227,7 +227,10 @@ class ProtocolConfig:
     'tree': by the uttered task's distance to the root of the main task's tree (0 IV, 1 III, 2 II;
     3 or more, tasks outside the tree and primitives I); a push counts the pushed task, [do] the task
     it executes, [done] is not an utterance.  'depth' (before 7b): a push by the stack index it
-    lands on, [do] by its intention's index."""
+    lands on, [do] by its intention's index.
+    hindsight_judge: HINDSIGHT_JUDGES (SPEC 7c), which greedy talking decisions the hindsight
+    labels the conversations emit count as no mistake: the teacher's accepted set ('teacher'), or
+    also every move on a shortest path ('shortest')."""
 
     algo: str = "ceil"
     teacher: str = "top_down"
@@ -242,6 +245,7 @@ class ProtocolConfig:
     rho_floor: float = 0.01
     rho_rule: str = "executions"
     level_rule: str = "tree"
+    hindsight_judge: str = "teacher"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -301,8 +305,6 @@ class LossConfig:
     self-imitation copies an execution's primitives that change nothing ('imitate', SPEC 6) or gives
     them weight 0 ('drop'; ceil and ahil only); success_labels: SUCCESS_LABELS, what the execution
     classifier learns from (SPEC 7c hindsight labels, or SPEC 6's [do] outcomes only);
-    hindsight_judge: HINDSIGHT_JUDGES, which greedy talking decisions a hindsight label counts as
-    no mistake (the teacher's accepted set, or also every move on a shortest path);
     margin_push: MARGIN_PUSHES, what the margin and self-imitation terms move ('down': only the
     competitors, the labels' values left to TD; ceil only)."""
 
@@ -312,7 +314,6 @@ class LossConfig:
     grad_clip: float | None = None
     exec_noops: str = "imitate"
     success_labels: str = "hindsight"
-    hindsight_judge: str = "teacher"
     margin_push: str = "both"
 
 

@@ -464,7 +464,12 @@ def test_ctrl_c_checkpoints_the_last_chunk_and_resume_ends_as_an_uninterrupted_r
             "--replay-ratio", "1"]
     whole, part = str(tmp_path / "whole"), str(tmp_path / "part")
     assert run_cli(*args, "--out", whole) == 0  # (first: the T* table is then on disk for the subprocess)
-    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "experiments", "run.py"), *args, *TINY, "--out", part],
+    # (Python's SIGINT handler installed in the child before run.py starts: a suite started in the
+    # background, as a CI job may be, passes SIGINT on ignored, and Python then installs none)
+    script = os.path.join(ROOT, "experiments", "run.py")
+    boot = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')")
+    proc = subprocess.Popen([sys.executable, "-c", boot, script, *args, *TINY, "--out", part],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     index = os.path.join(part, "checkpoints", "evals", "index.jsonl")
     deadline = time.monotonic() + 600

@@ -60,7 +60,8 @@ def test_every_config_field_the_protocol_reads_keys_the_held_out_sets():
     derived = {"task_id": "task", "layout_params": "layout", "known_tasks": "known"}
     collection = HO.collection_config(Config(algo="fil", beta=0.0, n_worlds=3))
     fixed = {f.name for f in dataclasses.fields(ActingConfig)} | {"beta"}
-    assert all(getattr(collection, f) == getattr(Config(), f) for f in fixed - {"n_worlds", "bank_size"})
+    # (do_rule's default is the algorithm's own)
+    assert all(getattr(collection, f) == getattr(Config(algo="fil"), f) for f in fixed - {"n_worlds", "bank_size"})
     root = pathlib.Path(ceil_jax.__file__).parent
     read = set()
     for name in ("protocol.py", "conversation.py", "teachers.py", "records.py", "decisions.py", "algorithms.py",
