@@ -65,6 +65,7 @@ run proxy_coal_ceil_head_paths "${PROXY[@]}" --algo ceil --set "encoder=(16,32,6
 # 80K): the gate SPEC 6's recipe chose for executions that succeed 95% of the time, against an
 # estimate that the hindsight labels hold low; tau 0.5 with the same labels
 run proxy_coal_ceil_head_paths_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=shortest
+# (the gate reference ran with 7c's hindsight labels: success_labels was left at its default)
 run proxy_coal_ceil_gate "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" do_rule=gate
 run proxy_coal_hil "${PROXY[@]}" --algo hil "${C64[@]}"
 run shape_hil_c64x2 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64,64)"
