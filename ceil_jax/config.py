@@ -67,8 +67,13 @@ SUCCESS_LABELS = ("hindsight", "outcomes")
 # What a greedy talking decision must be, in a hindsight label, not to count as a mistake:
 # 'teacher' (SPEC 7c as written: one the teacher accepts, a* alone among the primitives) or
 # 'shortest' (also any other move on a shortest path to a*'s target: a tie the expert breaks by
-# UP, DOWN, LEFT, RIGHT does not stop the learner's own policy from completing the intention).
-HINDSIGHT_JUDGES = ("teacher", "shortest")
+# UP, DOWN, LEFT, RIGHT does not stop the learner's own policy from completing the intention), or
+# 'outcome' (a greedy decision applied as the learner took it is judged by what followed: the
+# instance's completion; one that was not applied, explored past or replaced by the teacher's
+# answer, as 'shortest' judges it).  Under beta 1 every rejected decision is replaced, so
+# 'outcome' labels as 'shortest' does; at beta 0 a talked instance is the learner's own policy
+# but for exploration, and 'outcome' labels whether that policy completes it.
+HINDSIGHT_JUDGES = ("teacher", "shortest", "outcome")
 # Where the communication objective's values live (SPEC 7c's known risk, measured on the get_coal
 # proxy: the margin lifts the talking decisions' Q-values and TD's bootstrap carries the lift up
 # the tree, 1.3 above Q([do]) at the start states where J_com's values differ by ~0.1):
@@ -229,8 +234,9 @@ class ProtocolConfig:
     it executes, [done] is not an utterance.  'depth' (before 7b): a push by the stack index it
     lands on, [do] by its intention's index.
     hindsight_judge: HINDSIGHT_JUDGES (SPEC 7c), which greedy talking decisions the hindsight
-    labels the conversations emit count as no mistake: the teacher's accepted set ('teacher'), or
-    also every move on a shortest path ('shortest')."""
+    labels the conversations emit count as no mistake: the teacher's accepted set ('teacher'),
+    also every move on a shortest path ('shortest'), or every greedy decision applied as taken,
+    the instance's completion judging it ('outcome'; the same as 'shortest' where beta is 1)."""
 
     algo: str = "ceil"
     teacher: str = "top_down"

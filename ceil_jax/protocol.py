@@ -63,7 +63,7 @@ class Setup(NamedTuple):
     exec_caps: np.ndarray  # int32 [19] primitive steps an execution of each task may take
     rho_floor: float
     task_levels: np.ndarray | None  # int32 [19] level of each task (level_rule 'tree'), None: 'depth'
-    judge_paths: bool = False  # hindsight_judge 'shortest': any move on a shortest path is no mistake
+    judge: str = "teacher"  # hindsight_judge (config.HINDSIGHT_JUDGES)
 
 
 class Pops(NamedTuple):
@@ -151,11 +151,17 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     stack_task = jnp.where(push, c.stack_task.at[slot].set(applied), c.stack_task)
     stack_base = jnp.where(push, c.stack_base.at[slot].set(inv[product[jnp.clip(applied, 0, T.N_TASKS - 1)]]), c.stack_base)
     # hindsight (SPEC 7c): a talking decision whose greedy alternative the teacher would reject is
-    # a mistake inside every entry on the stack; a new entry starts clean, where it is pushed
+    # a mistake inside every entry on the stack; a new entry starts clean, where it is pushed.
+    # 'shortest' also accepts every move on a shortest path; 'outcome' judges a greedy decision
+    # that was applied as taken by what followed (the instance's completion), and only the greedy
+    # decisions not applied (explored past, or replaced by the teacher's answer) as 'shortest' does
     idx = jnp.arange(DEPTH)
     g = u if greedy is None else greedy
-    fine = j.on_path if setup.judge_paths else accept
-    mistake = talking & ok & (g != DO) & ~fine[g] & (not algo.silent)
+    fine = accept if setup.judge == "teacher" else j.on_path
+    judged = ~fine[g]
+    if setup.judge == "outcome":
+        judged = judged & (applied != g)
+    mistake = talking & ok & (g != DO) & judged & (not algo.silent)
     fresh = push & (idx == slot)
     clean = jnp.where(fresh, True, c.clean & ~(mistake & (idx < d)))
     push_obs = trees.where(fresh, jax.tree.map(lambda x: jnp.broadcast_to(x, (DEPTH,) + x.shape), obs), c.push_obs)
@@ -282,7 +288,7 @@ def make(config: Config) -> Protocol:
     setup = Setup(algo=algo, teacher=config.teacher, main=main, t_star=t_star, episode_cap=episode_cap,
                   decision_cap=decision_cap, exec_caps=exec_caps, rho_floor=config.rho_floor,
                   task_levels=T.tree_levels(main) if config.level_rule == "tree" else None,
-                  judge_paths=config.hindsight_judge == "shortest")
+                  judge=config.hindsight_judge)
 
     def new_conversation(w: W.WorldState) -> Conversation:
         return CV.new(w, main, algo.silent)

@@ -69,4 +69,22 @@ run proxy_coal_ceil_head_paths_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "
 run proxy_coal_ceil_gate "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" do_rule=gate
 run proxy_coal_hil "${PROXY[@]}" --algo hil "${C64[@]}"
 run shape_hil_c64x2 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64,64)"
+# Session 32: the hindsight labels under-rate the learner because under beta 1 (the default
+# recipe: a wrong talking decision is replaced by the teacher's answer) a talked instance never
+# shows whether the learner's own policy would have recovered from a rejected decision.  With
+# beta falling 1 -> 0 over the first half and the 'outcome' judge (a greedy decision applied as
+# taken is judged by the instance's completion), the second half's talked instances are the
+# learner's own policy: their labels measure what the test measures.  hil with the same schedule
+# is the reference for what the schedule costs in learning.
+DECAY="beta_end=0 beta_decay=0.5"
+run proxy_coal_ceil_head_outcome_decay "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome $DECAY
+run proxy_coal_ceil_head_outcome_decay_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome $DECAY
+run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" $DECAY
+# Issue 48, item 3 on the cheapest shape: hil, performance teacher, 4 seeds x 600K (the committed
+# paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
+# 0.00 at every point, a dormant encoder under get_stone))
+run perf_hil_c64 --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}"
+# Issue 48's shape screen, ceil's half: section 6's ceil (the rule of the committed reference
+# research/runs/bake_pork_ceil_defaults, same key and seeds), so only the shape differs
+run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64)" do_rule=gate success_labels=outcomes
 run shape_hil_no128 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,96,64)"

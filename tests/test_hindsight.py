@@ -32,8 +32,8 @@ def on_tree():
 
 @functools.lru_cache(maxsize=None)
 def _stepper(algo="ceil", **kw):
-    cfg = Config(algo=algo, teacher="top_down", task="make_stick", n_worlds=1, bank_size=2, exec_cap=2, beta=1.0,
-                 **kw)
+    kw.setdefault("beta", 1.0)
+    cfg = Config(algo=algo, teacher="top_down", task="make_stick", n_worlds=1, bank_size=2, exec_cap=2, **kw)
     proto = P.make(cfg)
     return proto, jax.jit(proto.micro_step)
 
@@ -206,3 +206,35 @@ def test_a_tie_the_expert_breaks_otherwise_is_a_mistake_only_under_the_teachers_
             s, _ = step(s, jnp.asarray([u], jnp.int32), jnp.asarray([False]), jax.random.PRNGKey(i), VALUES, None,
                         jnp.asarray([g], jnp.int32))
         assert np.asarray(s.conv.clean[0, :2]).tolist() == [clean, clean], (judge, greedy)
+
+
+def test_the_outcome_judge_lets_what_followed_judge_a_greedy_decision_applied_as_taken():
+    """hindsight_judge='outcome': at beta 0 the learner's greedy UP under get_wood (into the wall,
+    rejected: a* is PICKUP) is applied, the learner then picks the wood and pops get_wood
+    satisfied: its own policy completed the instance, label 1; the teacher's judge (SPEC 7c as
+    written) gives 0 for the same conversation, and the old rule no label at all."""
+    script = [(GET_WOOD, GET_WOOD, False), (UP, UP, False), (PICKUP, PICKUP, False), (DONE, DONE, False)]
+    for judge, label in (("outcome", 1.0), ("shortest", 0.0), ("teacher", 0.0)):
+        ems = _run(script, hindsight_judge=judge, beta=0.0)
+        assert ems[1].instructive[0] == 1 and ems[1].accepted[0] == 0, judge
+        assert _labels(ems) == [(3, 1, GET_WOOD, label)], judge
+        assert _outcomes(ems) == []
+    # at beta 1 the teacher's answer (PICKUP) replaces the rejected UP: the decision was not
+    # applied as taken, so it is judged as 'shortest' judges it (UP is on no shortest path): 0
+    ems = _run([(GET_WOOD, GET_WOOD, False), (UP, UP, False), (DONE, DONE, False)], hindsight_judge="outcome")
+    assert _labels(ems) == [(2, 1, GET_WOOD, 0.0)]
+
+
+def test_the_outcome_judge_judges_an_explored_decision_by_its_greedy_alternative():
+    """Under 'outcome' a decision drawn by exploration is judged by the greedy decision it
+    replaced: greedy PICKUP (accepted) explored past by UP keeps get_wood clean (1); greedy UP
+    (rejected) explored past by PICKUP taints it (0) although the instance completed; an
+    instance the learner's own decisions did not complete (the decision cap cuts it) gives 0."""
+    base = dict(hindsight_judge="outcome", beta=0.0)
+    ems = _run([(GET_WOOD, GET_WOOD, False), (UP, PICKUP, False), (PICKUP, PICKUP, False), (DONE, DONE, False)],
+               **base)
+    assert _labels(ems) == [(3, 1, GET_WOOD, 1.0)]
+    ems = _run([(GET_WOOD, GET_WOOD, False), (PICKUP, UP, False), (DONE, DONE, False)], **base)
+    assert _labels(ems) == [(2, 1, GET_WOOD, 0.0)]
+    ems = _run([(GET_WOOD, GET_WOOD, False), (UP, UP, False), (UP, UP, False)], decision_cap=3, **base)
+    assert _labels(ems) == [(2, 0, MAKE_STICK, 0.0), (2, 1, GET_WOOD, 0.0)]
