@@ -16,7 +16,7 @@ import time
 
 import jax
 
-from ceil_jax import Config, Values
+from ceil_jax import Config
 from ceil_jax import policies as Pol
 from ceil_jax import protocol as P
 
@@ -24,7 +24,7 @@ from ceil_jax import protocol as P
 def measure(policy_name, n_worlds, chunk, repeats):
     policy = {"oracle_talker": Pol.oracle_talker(), "random": Pol.random_policy()}[policy_name]
     proto = P.make(Config(algo="ceil", teacher="top_down", n_worlds=n_worlds))
-    values = Values.make()
+    values = Config(preset="paper").values()
     roll = jax.jit(functools.partial(P.rollout, proto, policy, None), static_argnums=(3,))
     refresh = jax.jit(proto.refresh_bank)
     t0 = time.perf_counter()

@@ -88,9 +88,16 @@ JCOMS = ("shared", "head")
 # only: without it nothing would set the labels' values).
 MARGIN_PUSHES = ("both", "down")
 
-# Presets (SPEC 6b), one table: for each preset, the values that fields left None at
-# construction take (``fields``, and per algorithm ``algo_fields`` on top), and the ``Values``
-# defaults it sets (``values``: the learning rate and others, per algorithm).  "paper" is SPEC 6
+# SPEC 6's numbers, the Values every preset starts from (P: the paper's): costs 0.01 / 0.05 / 0.2
+# (P), gamma 0.99, lambda 0.8 (DQfD's margin), eps_talk 0.05, eps_exec 0.03, eps_do 0.03, tau 0.5,
+# and the fused loss's plain sum (every weight 1); each preset adds its learning rates.
+SPEC_VALUES = dict(cost_correct=0.01, cost_wrong=0.05, cost_evaluate=0.2, gamma=0.99, margin=0.8, eps_talk=0.05,
+                   eps_exec=0.03, eps_do=0.03, tau=0.5, td_weight=1.0, si_weight=1.0, success_weight=1.0)
+
+# Presets (SPEC 6b), one table and the only home of every default: for each preset, the values that
+# fields left None at construction take (``fields``, and per algorithm ``algo_fields`` on top), and
+# every ``Values`` number per algorithm (``values``: SPEC_VALUES with the preset's learning rate and
+# others; ``Values`` itself has no defaults, a run's come from ``Config.values()``).  "paper" is SPEC 6
 # read literally (Algorithm 1 follows the learner, the intention enters after the encoder, no
 # normalisation, uniform replay, the paper's rates); "default" is the measured recipe
 # (docs/presets.md gives the measurements behind every value).
@@ -120,7 +127,7 @@ PRESET_TABLE = {
                        update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared",
                        encoder=PAPER_ENCODER),
         "algo_fields": {},
-        "values": {a: {"lr": PAPER_LR[a]} for a in ALGOS},
+        "values": {a: SPEC_VALUES | {"lr": PAPER_LR[a]} for a in ALGOS},
     },
     "default": {
         "fields": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
@@ -128,14 +135,13 @@ PRESET_TABLE = {
                        update_unit="request", margin_over="all", batch_size=128, success_head="shared",
                        encoder=PAPER_ENCODER),
         "algo_fields": {"ceil": _GATED_FIELDS, "ahil": _GATED_FIELDS},
-        "values": {a: {"lr": 1e-3} for a in ALGOS}
-                  | {"ceil": {"lr": 1e-3, "td_weight": 0.03, "si_weight": 0.1} | _GATE,
-                     "ahil": {"lr": 1e-3, "si_weight": 0.1} | _GATE},
+        "values": {a: SPEC_VALUES | {"lr": 1e-3} for a in ALGOS}
+                  | {"ceil": SPEC_VALUES | {"lr": 1e-3, "td_weight": 0.03, "si_weight": 0.1} | _GATE,
+                     "ahil": SPEC_VALUES | {"lr": 1e-3, "si_weight": 0.1} | _GATE},
     },
 }
 PRESETS = ("default", "paper")
 assert set(PRESETS) == set(PRESET_TABLE)
-PRESET_FIELDS = {name: p["fields"] for name, p in PRESET_TABLE.items()}  # the fields every preset sets
 
 
 def preset_fields(preset: str, algo: str) -> dict:
@@ -145,7 +151,7 @@ def preset_fields(preset: str, algo: str) -> dict:
 
 
 def preset_values(preset: str, algo: str) -> dict:
-    """The ``Values`` defaults that ``preset`` sets for ``algo`` (the learning rate and others)."""
+    """Every ``Values`` number that ``preset`` gives ``algo`` ({name: float})."""
     return dict(PRESET_TABLE[preset]["values"][algo])
 
 
@@ -623,8 +629,20 @@ class Config:
         return Config(**(parts | kw))
 
     def values(self, **kw) -> "Values":
-        """Default Values for this algorithm (the preset's, ``preset_values``), with overrides."""
+        """This configuration's Values (its preset's for its algorithm, ``preset_values``), with
+        ``kw`` overriding some; the one way to get a run's values."""
         return Values.make(**(preset_values(self.preset, self.algo) | kw))
+
+
+def as_written(x) -> float:
+    """The shortest decimal float that reads back as the float32 of ``x`` (a value as written)."""
+    return float(str(np.float32(x)))
+
+
+def same_float32(a, b) -> bool:
+    """Whether two numbers are one float32 (a saved value, written as a decimal or as float32
+    noise, against one given now)."""
+    return a is not None and b is not None and np.float32(a) == np.float32(b)
 
 
 @struct.dataclass
@@ -637,28 +655,39 @@ class Values:
     talking / executing; eps_do: chance to open the [do] gate anyway; tau: the gate's threshold
     on sigmoid(success logit); td_weight: the weight of the TD term in the fused loss (SPEC 6b: the
     relative weight of J_com; 1 is SPEC 6's plain sum); si_weight / success_weight: the
-    weights of the self-imitation and success-head terms (1 is SPEC 6's plain sum)."""
+    weights of the self-imitation and success-head terms (1 is SPEC 6's plain sum).  No field has
+    a default: ``Config.values()`` gives a run's (the preset table's, ``preset_values``), and
+    ``Values.make`` checks a complete set."""
 
-    cost_correct: jnp.ndarray = np.float32(0.01)
-    cost_wrong: jnp.ndarray = np.float32(0.05)
-    cost_evaluate: jnp.ndarray = np.float32(0.2)
-    lr: jnp.ndarray = np.float32(5e-5)
-    gamma: jnp.ndarray = np.float32(0.99)
-    margin: jnp.ndarray = np.float32(0.8)
-    eps_talk: jnp.ndarray = np.float32(0.05)
-    eps_exec: jnp.ndarray = np.float32(0.03)
-    eps_do: jnp.ndarray = np.float32(0.03)
-    tau: jnp.ndarray = np.float32(0.5)
-    td_weight: jnp.ndarray = np.float32(1.0)
-    si_weight: jnp.ndarray = np.float32(1.0)
-    success_weight: jnp.ndarray = np.float32(1.0)
+    cost_correct: jnp.ndarray
+    cost_wrong: jnp.ndarray
+    cost_evaluate: jnp.ndarray
+    lr: jnp.ndarray
+    gamma: jnp.ndarray
+    margin: jnp.ndarray
+    eps_talk: jnp.ndarray
+    eps_exec: jnp.ndarray
+    eps_do: jnp.ndarray
+    tau: jnp.ndarray
+    td_weight: jnp.ndarray
+    si_weight: jnp.ndarray
+    success_weight: jnp.ndarray
+
+    def as_dict(self) -> dict:
+        """{name: float} of a scalar Values, each the shortest decimal that reads back as its
+        float32 (0.01, not 0.009999999776482582): how config.json and summaries print them."""
+        return {f.name: as_written(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
     @classmethod
     def make(cls, **kw) -> "Values":
-        fields = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(kw) - fields
+        fields = [f.name for f in dataclasses.fields(cls)]
+        unknown = set(kw) - set(fields)
         if unknown:
             raise ValueError(f"unknown values {sorted(unknown)}; allowed: {', '.join(sorted(fields))}")
+        missing = [k for k in fields if k not in kw]
+        if missing:
+            raise ValueError(f"Values.make needs every value, missing {', '.join(missing)}; a run's values come "
+                             f"from its configuration: Config(...).values(name=value, ...)")
         for k, v in kw.items():
             try:
                 x = float(v)
@@ -676,5 +705,4 @@ class Values:
                 raise ValueError(f"lr must be > 0, got {v}")
             if k in ("td_weight", "si_weight", "success_weight") and float(v) < 0:
                 raise ValueError(f"{k} must be >= 0, got {v}")
-        full = {f.name: float(f.default) for f in dataclasses.fields(cls)} | kw
-        return cls(**{k: jnp.float32(v) for k, v in full.items()})
+        return cls(**{k: jnp.float32(kw[k]) for k in fields})

@@ -393,7 +393,7 @@ def sweep(config: Config, costs, seeds: int | None = None, key=None, values: Val
     lane_values = []
     for c in costs:
         kw = dict(c) if isinstance(c, dict) else dict(zip(("cost_correct", "cost_wrong", "cost_evaluate"), c))
-        v = Values.make(**({f.name: float(getattr(base, f.name)) for f in dataclasses.fields(Values)} | kw))
+        v = Values.make(**(base.as_dict() | kw))
         lane_values += [v] * seeds
     n = len(costs)
     show, log, end = _printer(progress, config, n * seeds)

@@ -11,7 +11,6 @@ import numpy as np
 from . import tasks as T
 from . import trees
 from . import world as W
-from .config import Values
 from .decisions import DEPTH, DO, PRIM0
 from .protocol import Protocol
 
@@ -60,7 +59,7 @@ def make_evaluator(proto: Protocol, policy, n_layouts: int, chunk: int = 64):
     main = cfg.task_id
     params_layout = cfg.layout_params
     prod = T.PRODUCT[main]
-    values = Values.make()  # costs only feed records, which evaluation discards
+    values = cfg.values()  # costs only feed records, which evaluation discards
 
     def start(worlds):
         conv = jax.vmap(proto.new_conversation)(worlds)

@@ -34,7 +34,7 @@ from . import training as TR
 from . import driver as DR
 from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LEVEL_RULES, NORMS, PRESETS,
                      RHO_RULES, TEACHERS, UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config, Values, DEFAULTS, FIELDS,
-                     PRESET_TABLE, MAX_LANES, preset_fields, preset_values)
+                     MAX_LANES, as_written, preset_fields, preset_values, same_float32)
 
 SETTINGS = ("scratch", "env_adapt", "task_adapt")
 # what --init-reset can start afresh (the learner's own initial value) instead of carrying it over.
@@ -73,8 +73,24 @@ def parse_pairs(items, allowed, what: str) -> dict:
 
 
 def values_dict(values: Values) -> dict:
-    """{name: float} of a (scalar) Values."""
-    return {k: float(getattr(values, k)) for k in VALUE_FLAGS}
+    """{name: float} of a (scalar) Values, as written (``Values.as_dict``)."""
+    return values.as_dict()
+
+
+def _value_differences(saved: dict, values: Values) -> dict:
+    """{name: (saved, given)} of the values a saved run names that differ, as float32, from
+    ``values`` (a value it predates is not compared; a file written before values were printed as
+    decimals holds float32 noise, the same float32)."""
+    now = values_dict(values)
+    return {k: (v, now.get(k)) for k, v in (saved.get("values") or {}).items() if not same_float32(v, now.get(k))}
+
+
+def _same_setting(name: str, saved, given) -> bool:
+    """A run setting of config.json against the one given (a sweep's values as float32)."""
+    if name == "sweep" and saved and given:
+        return saved.get("name") == given.get("name") and len(saved["values"]) == len(given["values"]) and \
+            all(same_float32(a, b) for a, b in zip(saved["values"], given["values"]))
+    return saved == given
 
 
 def parse_sweep(text: str | None, values: Values) -> dict | None:
@@ -93,7 +109,7 @@ def parse_sweep(text: str | None, values: Values) -> dict | None:
         Values.make(**(values_dict(values) | {name: v}))  # each checked as that field is
     if len(set(vals)) != len(vals):
         raise ValueError(f"--sweep {name}=...: each value once, got {rest!r}")
-    return {"name": name, "values": [float(np.float32(v)) for v in vals]}
+    return {"name": name, "values": [as_written(v) for v in vals]}
 
 
 def lane_values(values: Values, sweep: dict | None, seeds: int) -> list[Values]:
@@ -171,19 +187,16 @@ def _by_algo(per: dict) -> str:
 def preset_default(name: str) -> str:
     """The default of an option that the --preset sets (a Config field of the preset table, or a
     Values field), as --help shows it: "the preset's: V under default, W under paper"."""
-    value_default = {f.name: f.default for f in dataclasses.fields(Values)}
-    per = {p: _by_algo({a: preset_values(p, a).get(name, value_default.get(name)) if name in value_default
-                        else preset_fields(p, a)[name] for a in ALGOS}) for p in PRESETS}
+    per = {p: _by_algo({a: preset_values(p, a)[name] if name in VALUE_FLAGS else preset_fields(p, a)[name]
+                        for a in ALGOS}) for p in PRESETS}
     if len(set(per.values())) == 1:
         return f"the preset's: {next(iter(per.values()))} under every preset"
     return "the preset's: " + "; ".join(f"{v} under {p}" for p, v in per.items())
 
 
 def _value_default(name: str) -> str:
-    value_default = {f.name: f.default for f in dataclasses.fields(Values)}
-    if all(name not in preset_values(p, a) for p in PRESETS for a in ALGOS):
-        return _fmt(float(value_default[name]))
-    return preset_default(name)
+    per = {preset_values(p, a)[name] for p in PRESETS for a in ALGOS}
+    return _fmt(float(next(iter(per)))) if len(per) == 1 else preset_default(name)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -491,10 +504,9 @@ def extension(src: str, config: Config, values: Values, opts: dict) -> dict:
         raise RunError(f"--extend: {src!r}: config.json is unreadable ({type(e).__name__}: {e})") from None
     diff = CK.config_differences(saved["config"], config)
     diff.pop("budget", None)
-    now = values_dict(values)
-    diff |= {k: (v, now.get(k)) for k, v in (saved.get("values") or {}).items() if v != now.get(k)}
+    diff |= _value_differences(saved, values)
     for k, default in (("setting", "scratch"), ("sweep", None), ("key", 0), ("first_seed", 0)):
-        if saved.get(k, default) != opts[k]:
+        if not _same_setting(k, saved.get(k, default), opts[k]):
             diff[k] = (saved.get(k, default), opts[k])
     if diff:
         said = "; ".join(f"{k} {a!r} there, {b!r} here" for k, (a, b) in list(diff.items())[:4])
@@ -695,10 +707,9 @@ def _main(args, where: dict) -> int:
             raise RunError(f"--resume: {out!r} holds no run (no config.json)")
         saved = json.load(open(os.path.join(out, "config.json")))
         diff = CK.config_differences(saved["config"], config)
-        now = values_dict(values)  # the values a saved run names (a field it predates is not compared)
-        diff |= {k: (v, now.get(k)) for k, v in (saved.get("values") or {}).items() if v != now.get(k)}
+        diff |= _value_differences(saved, values)
         for k, default in (("sweep", None), ("key", 0), ("first_seed", 0), ("extend", None)):  # (a run from before a field: its default)
-            if saved.get(k, default) != opts[k]:
+            if not _same_setting(k, saved.get(k, default), opts[k]):
                 diff[k] = (saved.get(k, default), opts[k])
         if diff:
             said = "; ".join(f"{k} {a!r} there, {b!r} here" for k, (a, b) in list(diff.items())[:4])

@@ -21,7 +21,6 @@ OBJECTS = (
 )
 N_OBJECTS = len(OBJECTS)  # 13, object ids 1..13
 OBJECT_ID = {name: i + 1 for i, name in enumerate(OBJECTS)}
-PICKABLE = tuple(range(1, 11))  # tree .. diamond
 STATIONS = (OBJECT_ID["lumbershop"], OBJECT_ID["workspace"], OBJECT_ID["furnace"])
 BLOCK = 14
 WATER = 15

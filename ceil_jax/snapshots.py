@@ -221,3 +221,29 @@ def params_of(arrays: dict, config: Config):
             raise SnapshotError(f"the snapshot does not fit this network ({k}; encoder {config.encoder})")
         leaves.append(jnp.asarray(arrays[k]))
     return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+def run_config(run_folder: str) -> tuple[Config, "Values"]:
+    """The configuration and values of the run in ``run_folder``, as its config.json records them
+    (the fields it predates take the value its run had: ``checkpoint.added_fields``); the one
+    place a probe or a figure reads a run's settings.  SnapshotError names what is unreadable."""
+    from . import checkpoint as CK
+    from .config import Values
+    path = os.path.join(run_folder, "config.json")
+    try:
+        with open(path) as f:
+            saved = json.load(f)
+        fields = saved["config"]
+        config = Config(**(CK.added_fields(fields) | fields))
+        values = Values.make(**saved["values"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SnapshotError(f"{run_folder!r}: not a run folder with a readable config.json ({type(e).__name__}: "
+                            f"{e})") from None
+    return config, values
+
+
+def entry_params(run_folder: str, entry: dict, config: Config):
+    """(Q-network parameters, known set bool [19]) of one snapshot ``entry`` (``entries``) of
+    ``run_folder`` under ``config``'s network."""
+    arrays, _ = read(os.path.join(run_folder, FOLDER, entry["file"]))
+    return params_of(arrays, config), np.asarray(arrays["known"], bool)

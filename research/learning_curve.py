@@ -142,7 +142,7 @@ def main():
             line = {"benchmark": "learning_curve", "label": name, "algo": algo, "task": args.task,
                     "teacher": args.teacher, "seeds": list(seeds), "budget": args.budget,
                     "lanes_in_program": len(lanes), "config": {k: getattr(cfg, k) for k in sorted(fields)},
-                    "values": {f.name: float(getattr(values, f.name)) for f in dataclasses.fields(Values)},
+                    "values": values.as_dict(),
                     "final_success": last(succ), "best_success": np.nanmax(succ, 1).tolist(),
                     "final_live_accuracy": last(live), "requests_to_50": reach(0.5), "requests_to_70": reach(0.7),
                     "updates": run.counters["updates"], "wall_s": wall,

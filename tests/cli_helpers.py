@@ -63,7 +63,7 @@ def write_run_folder(path, argv, rows):
     """A run folder whose config.json is what experiments/run.py writes for ``argv``."""
     config, values, opts = EX.build(EX.parser().parse_args(argv))
     os.makedirs(path)
-    json.dump({"config": CK.config_dict(config), "values": {k: float(getattr(values, k)) for k in EX.VALUE_FLAGS},
+    json.dump({"config": CK.config_dict(config), "values": values.as_dict(),
                "setting": opts["setting"]}, open(os.path.join(path, "config.json"), "w"))
     with open(os.path.join(path, "metrics.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=EX.METRIC_COLUMNS)

@@ -165,7 +165,6 @@ def test_greedy_loop_sees_a_decision_that_changes_nothing(monkeypatch):
     from ceil_jax import Config
     from ceil_jax import protocol as P
     from ceil_jax import tasks as T
-    from ceil_jax.config import Values
     loop = importlib.import_module("research.probes.greedy_loop")
     proto = P.make(Config(algo="ceil"))
     worlds = HB.stack([HB.pork_world(), HB.tree_world(), HB.pork_world()])
@@ -175,7 +174,7 @@ def test_greedy_loop_sees_a_decision_that_changes_nothing(monkeypatch):
     u = jnp.array([name["PICKUP"], name["PICKUP"], name["UP"]], jnp.int32)
     known = proto.init(jax.random.PRNGKey(0)).known
     a = jax.vmap(proto.advance, in_axes=(0, 0, None, 0, None, None, None))(
-        conv, u, jnp.array(False), jax.random.split(jax.random.PRNGKey(1), 3), known, jnp.zeros(T.N_TASKS), Values.make())
+        conv, u, jnp.array(False), jax.random.split(jax.random.PRNGKey(1), 3), known, jnp.zeros(T.N_TASKS), Config(preset="paper").values())
     assert loop._unchanged(conv, a.conv).tolist() == [True, False, False]
 
 

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ceil_jax import Values
+from ceil_jax import Config
 from ceil_jax import protocol as P
 from ceil_jax import learner as LR
 
@@ -14,7 +14,7 @@ from ceil_jax import learner as LR
 def _choose(q, logit, legal, eps=0.0, rule="gate", greedy=False, do_explore="take", key=7, **values):
     b = q.shape[0]
     ch = LR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
-                   Values.make(**({"tau": 0.5} | values)), jnp.full(b, eps, jnp.float32), jax.random.PRNGKey(key),
+                   Config(preset="paper").values(**({"tau": 0.5} | values)), jnp.full(b, eps, jnp.float32), jax.random.PRNGKey(key),
                    rule=rule, greedy=greedy, do_explore=do_explore)
     return ch.u, ch.gate
 
@@ -90,14 +90,14 @@ def test_argmax_greedy_decision_is_returned_beside_the_explored_one():
     q, legal = _q_cases()
     logit = np.array([3.0, -3.0, 3.0, 3.0])
     ch = LR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
-                   Values.make(tau=0.5, eps_do=0.0), jnp.ones(4, jnp.float32), jax.random.PRNGKey(0), rule="argmax")
+                   Config(preset="paper").values(tau=0.5, eps_do=0.0), jnp.ones(4, jnp.float32), jax.random.PRNGKey(0), rule="argmax")
     # eps 1: every decision is a random draw, the greedy one is still the argmax under the mask
     assert np.asarray(ch.greedy).tolist() == [P.DO, P.PRIM0 + 2, P.PRIM0 + 2, P.PRIM0 + 2]
     old = LR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
-                    Values.make(tau=0.5, eps_do=0.0), jnp.ones(4, jnp.float32), jax.random.PRNGKey(0), rule="gate")
+                    Config(preset="paper").values(tau=0.5, eps_do=0.0), jnp.ones(4, jnp.float32), jax.random.PRNGKey(0), rule="gate")
     assert np.asarray(old.greedy).tolist() == [P.DO, P.PRIM0 + 2, P.DO, P.PRIM0 + 2]
     none = LR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
-                     Values.make(tau=0.5), jnp.ones(4, jnp.float32), jax.random.PRNGKey(0), rule="none")
+                     Config(preset="paper").values(tau=0.5), jnp.ones(4, jnp.float32), jax.random.PRNGKey(0), rule="none")
     assert (np.asarray(none.greedy) == P.PRIM0 + 2).all() and (np.asarray(none.u) != P.DO).all()
 
 
@@ -176,10 +176,10 @@ def test_a_separate_jcom_head_decides_do_against_the_decision_q_picks():
     legal[:, [3, 7, P.DO]] = True
     logit = np.array([3.0, 3.0, -3.0])
     ch = LR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
-                   Values.make(tau=0.5, eps_do=0.0), jnp.zeros(3), jax.random.PRNGKey(0), rule="argmax",
+                   Config(preset="paper").values(tau=0.5, eps_do=0.0), jnp.zeros(3), jax.random.PRNGKey(0), rule="argmax",
                    q_com=jnp.asarray(q_com, jnp.float32))
     assert np.asarray(ch.u).tolist() == [P.DO, 3, 3] and np.asarray(ch.greedy).tolist() == [P.DO, 3, 3]
     # without the head, Q's own [do] value (-9) decides: never
     ch = LR.choose(jnp.asarray(q, jnp.float32), jnp.asarray(logit, jnp.float32), jnp.asarray(legal),
-                   Values.make(tau=0.5, eps_do=0.0), jnp.zeros(3), jax.random.PRNGKey(0), rule="argmax")
+                   Config(preset="paper").values(tau=0.5, eps_do=0.0), jnp.zeros(3), jax.random.PRNGKey(0), rule="argmax")
     assert np.asarray(ch.u).tolist() == [3, 3, 3]

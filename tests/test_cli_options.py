@@ -10,8 +10,14 @@ import os
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+import jax
+import numpy as np
+
 from ceil_jax import checkpoint as CK
+from ceil_jax import config as C
 from ceil_jax import experiment as EX
+from ceil_jax import snapshots as SN
+from ceil_jax import training as TR
 from ceil_jax import driver as DR
 from cli_helpers import snapshot_files
 
@@ -34,7 +40,7 @@ def test_spec_6b_flags_reach_the_config_and_unset_ones_take_the_preset():
     assert preset["batch_size"] == 192 and preset["margin_over"] == "wrong"  # the per-algorithm part
     assert all(getattr(plain, k) == v for k, v in preset.items())
     paper = EX.build(EX.parser().parse_args(["--algo", "ahil", "--preset", "paper"]))[0]
-    assert all(getattr(paper, k) == v for k, v in EX.PRESET_TABLE["paper"]["fields"].items())
+    assert all(getattr(paper, k) == v for k, v in C.PRESET_TABLE["paper"]["fields"].items())
     hil = EX.build(EX.parser().parse_args(["--algo", "hil"]))[0]
     assert (hil.batch_size, hil.batch_shares, hil.margin_over) == (128, "uniform", "all")
 
@@ -166,6 +172,33 @@ def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(a
     assert not os.path.exists(paths["fresh"]) and not os.listdir(paths["empty_dir"])
 
 
+def test_a_value_given_as_an_option_reaches_choose_unchanged_and_a_probe_reads_the_runs(tmp_path, monkeypatch):
+    """--tau 0.7 (ceil's preset says 0.9): every decision ``choose`` takes in the run sees 0.7
+    (as float32), config.json writes it as given, and ``snapshots.run_config``, what the probes
+    read a run folder with, gives the run's values, every one of them."""
+    seen = set()
+    real = TR.choose
+
+    def spy(q, logit, legal, values, *a, **kw):
+        jax.debug.callback(lambda t: seen.add(float(t)), values.tau)
+        return real(q, logit, legal, values, *a, **kw)
+
+    monkeypatch.setattr(TR, "choose", spy)
+    out = str(tmp_path / "run")
+    # an odd world count: a program compiled for this test alone, so the spy is traced
+    assert EX.main(["--algo", "ceil", "--tau", "0.7", "--budget", "96", "--eval-every", "96", "--worlds", "3",
+                    "--chunk", "8", "--batch-size", "16", "--replay-capacity", "1024", "--eval-layouts", "2",
+                    "--quiet", "--set", "heldout_states=16", "--out", out]) == 0
+    assert seen == {float(np.float32(0.7))}
+    saved = json.load(open(os.path.join(out, "config.json")))
+    assert saved["values"]["tau"] == 0.7 and saved["values"]["cost_correct"] == 0.01  # as written, no float32 noise
+    config, values = SN.run_config(out)
+    assert (config.algo, config.n_worlds) == ("ceil", 3)
+    want = C.Config(algo="ceil").values(tau=0.7)
+    assert values.as_dict() == want.as_dict() and float(values.tau) == float(np.float32(0.7))
+    assert float(C.Config(algo="ceil").values().tau) == float(np.float32(0.9))  # the preset's, which the run overrode
+
+
 KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"],
                  ["--seeds", "4323197031"], ["--seeds", "1024", "--sweep", "lr=0.001,0.002"],
                  ["--first-seed", "-1"], ["--first-seed", str(2 ** 31 - 1), "--seeds", "2"],
@@ -255,7 +288,7 @@ def test_help_names_the_docs_it_means_and_every_options_default():
     assert "records per update (default: the preset's: ceil/ahil 192, others 128 under default; 128 under paper)" in flat
     assert "Adam's learning rate (default: the preset's: 0.001 under default; ceil/ahil 5e-05, others 0.0001 under " \
            "paper)" in flat
-    assert EX.PRESET_TABLE["paper"]["values"]["ceil"]["lr"] == 5e-5 and EX.PRESET_TABLE["default"]["fields"]["norm"] \
+    assert C.PRESET_TABLE["paper"]["values"]["ceil"]["lr"] == 5e-5 and C.PRESET_TABLE["default"]["fields"]["norm"] \
         == "layer" and "(default: the preset's: layer under default; none under paper)" in flat
     headers = [g.title for g in ap._action_groups]
     assert all(len(h) < 100 for h in headers), headers

@@ -109,7 +109,7 @@ def test_a_main_task_without_a_tree_is_not_offered_as_allowed():
 ])
 def test_bad_values_are_rejected_naming_what_is_allowed(kwargs, names):
     with pytest.raises(ValueError) as err:
-        Values.make(**kwargs)
+        Config(preset="paper").values(**kwargs)
     msg = str(err.value)
     for name in names:
         assert name in msg, f"{name!r} not named in {msg!r}"
@@ -119,7 +119,7 @@ def test_good_config_and_values_are_accepted():
     cfg = Config(algo="hil", teacher="performance", beta=1.0, task="smelt_silver", layout="shifted",
                  n_worlds=3, episode_cap=5, known=["get_wood", "make_stick"])
     assert cfg.known == ("get_wood", "make_stick") and hash(cfg) == hash(cfg.replace())
-    v = Values.make(cost_wrong=0.1)
+    v = Config(preset="paper").values(cost_wrong=0.1)
     assert v.cost_wrong.dtype == jnp.float32 and float(v.cost_wrong) == pytest.approx(0.1)
     assert float(v.cost_correct) == pytest.approx(0.01) and float(v.cost_evaluate) == pytest.approx(0.2)
 
@@ -276,7 +276,7 @@ def values_input(draw):
 @given(values_input())
 def test_random_values_input_gives_values_or_a_one_line_value_error(kw):
     try:
-        v = Values.make(**kw)
+        v = Config(preset="paper").values(**kw)
     except ValueError as e:
         assert str(e) and "\n" not in str(e)
         return
@@ -295,7 +295,7 @@ KNOWN_BAD_VALUES = [dict(lr=None), dict(lr=[1e-3]), dict(gamma=10 ** 400), dict(
 @pytest.mark.parametrize("kw", KNOWN_BAD_VALUES, ids=[repr(k)[:30] for k in KNOWN_BAD_VALUES])
 def test_known_bad_values_input(kw):
     try:
-        v = Values.make(**kw)
+        v = Config(preset="paper").values(**kw)
     except ValueError:
         return
     assert float(v.lr) > 0 and all(math.isfinite(float(getattr(v, n))) for n in VALUE_NAMES)

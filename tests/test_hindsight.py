@@ -15,14 +15,14 @@ from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import rules as R
 from ceil_jax import tasks as T
-from ceil_jax.config import Config, Values
+from ceil_jax.config import Config
 from hand_built import PORK_OBJECTS, stack, state, world
 
 N = T.index
 PRIM0, DO, DONE = P.PRIM0, P.DO, P.DONE
 UP, PICKUP = PRIM0 + R.UP, PRIM0 + R.PICKUP
 GET_WOOD, MAKE_STICK = N("get_wood"), N("make_stick")
-VALUES = Values.make()
+VALUES = Config(preset="paper").values()
 
 
 def on_tree():

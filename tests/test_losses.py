@@ -9,7 +9,7 @@ from ceil_jax import losses as L
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import learner as LR
-from ceil_jax.config import Config, Values
+from ceil_jax.config import Config
 
 
 def q_row(values):
@@ -245,7 +245,7 @@ def test_margin_push_down_holds_the_labels_value_and_moves_only_the_competitor()
     for mode, label_grad in (("both", -1.0), ("down", 0.0)):
         fn = LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, margin_push=mode)
         total = lambda q: fn(q, jnp.zeros(2), jnp.zeros((2, P.N_DECISIONS)), recs, jnp.ones(2),  # noqa: E731
-                             Values.make(td_weight=0.0, si_weight=0.1))[4]
+                             Config(preset="paper").values(td_weight=0.0, si_weight=0.1))[4]
         g = np.asarray(jax.grad(total)(jnp.zeros((2, P.N_DECISIONS)).at[:, 0].set(1.0).at[:, 1].set(0.5)))
         assert g[0, 0] == label_grad and g[0, 1] == 1.0  # the labelled transition
         assert g[1, 0] == label_grad * 0.1 and g[1, 1] == pytest.approx(0.1)  # the execution record (si_weight 0.1)
@@ -284,10 +284,10 @@ def test_policy_td_bootstraps_on_what_the_learner_would_do_next():
     recs = _records_for_push()
     q60 = jnp.zeros((2, 2 * P.N_DECISIONS)).at[:, 1].set(0.5)
     g_td = np.asarray(jax.grad(lambda q: fn(q, jnp.zeros(2), jnp.zeros((2, 2 * P.N_DECISIONS)), recs, jnp.ones(2),
-                                            Values.make(td_weight=1.0))[0])(q60.at[0, P.N_DECISIONS].set(1.0)))
+                                            Config(preset="paper").values(td_weight=1.0))[0])(q60.at[0, P.N_DECISIONS].set(1.0)))
     assert np.abs(g_td[:, :P.N_DECISIONS]).sum() == 0 and g_td[0, P.N_DECISIONS] != 0
     g_m = np.asarray(jax.grad(lambda q: fn(q, jnp.zeros(2), jnp.zeros((2, 2 * P.N_DECISIONS)), recs, jnp.ones(2),
-                                           Values.make())[1])(q60))
+                                           Config(preset="paper").values())[1])(q60))
     assert np.abs(g_m[:, P.N_DECISIONS:]).sum() == 0 and g_m[0, 0] != 0
     with pytest.raises(ValueError, match="jcom 'head' is only for ceil with do_rule 'argmax'"):
         Config(algo="ceil", do_rule="gate", jcom="head")

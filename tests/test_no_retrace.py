@@ -11,11 +11,11 @@ from ceil_jax import oracle as O
 from ceil_jax import protocol as P
 from ceil_jax import tasks as T
 from ceil_jax import world as W
-from ceil_jax.config import Config, Values
+from ceil_jax.config import Config
 from hand_built import pork_world, stack, state, tree_world
 
 ND, BAKE_PORK, GET_WOOD = P.N_DECISIONS, T.index("bake_pork"), T.index("get_wood")
-VALUES = Values.make()
+VALUES = Config(preset="paper").values()
 
 
 def test_world_and_oracle_do_not_retrace():
@@ -59,7 +59,7 @@ def test_micro_step_does_not_retrace():
     n = RETRACE_CFG.n_worlds
     s = state(proto, stack([tree_world(), pork_world(), tree_world()]))
     for i in range(6):
-        values = Values.make(cost_correct=0.01 * (i + 1), cost_evaluate=0.1 + i)
+        values = Config(preset="paper").values(cost_correct=0.01 * (i + 1), cost_evaluate=0.1 + i)
         u = jnp.asarray(np.random.default_rng(i).integers(0, ND, n), jnp.int32)
         s, _ = step(s, u, jnp.asarray([i % 2 == 0] * n), jax.random.PRNGKey(i), values)
         if i == 2:  # a new hand-built state of the same shapes is the same program

@@ -7,7 +7,7 @@ import signal
 import pytest
 
 from ceil_jax import progress as PG
-from ceil_jax.config import Values
+from ceil_jax.config import Config
 
 
 def test_the_progress_line_says_what_its_request_counts_are():
@@ -48,11 +48,11 @@ def test_a_sweep_note_only_where_the_settings_have_made_no_difference():
     assert PG.same_so_far(rows, 1)  # NaN alike, float32 rounding alike, wall_s not compared
     assert not PG.same_so_far([rows[0], rows[1] | {"y": 0.3}], 1)
     assert not PG.same_so_far(rows[:1] + [rows[1] | {"requests": 96}], 1)
-    cheap, dear = Values.make(cost_evaluate=0.2), Values.make(cost_evaluate=1.0)
+    cheap, dear = Config(preset="paper").values(cost_evaluate=0.2), Config(preset="paper").values(cost_evaluate=1.0)
     note = PG.no_difference_note(rows, [cheap, dear], 1, "the 2 cost settings", "a larger budget")
     assert note.startswith("note: the 2 cost settings have made no difference yet") and \
         "cost_evaluate enters only through the [do] decisions" in note and note.endswith("to tell them apart")
-    other = Values.make(cost_wrong=0.5)
+    other = Config(preset="paper").values(cost_wrong=0.5)
     assert "[do]" not in PG.no_difference_note(rows, [cheap, other], 1, "the 2 cost settings", "a larger budget")
     assert PG.no_difference_note([rows[0], rows[1] | {"y": 0.3}], [cheap, dear], 1, "x", "y") is None
     assert PG.no_difference_note(rows[:1], [cheap], 1, "x", "y") is None  # one setting: nothing to compare

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ceil_jax import Config, Values
+from ceil_jax import Config
 from ceil_jax import evaluation as EV
 from ceil_jax import oracle as O
 from ceil_jax import policies as Pol
@@ -20,7 +20,7 @@ from ceil_jax import world as W
 from hand_built import fresh_state as _fresh_state, known_mask as _known
 
 N = T.index
-VALUES = Values.make()
+VALUES = Config(preset="paper").values()
 DO, BAKE_PORK = P.DO, N("bake_pork")
 
 # A snake corridor of 12 cells; everything else in the interior is rock.
@@ -318,7 +318,7 @@ def test_oracle_executor_costs_one_evaluative_request_per_episode():
     s = _fresh_state(proto, jax.random.PRNGKey(3))
     total_outcomes = total_episodes = 0
     for i, c_eval in enumerate([0.2, 0.5, 0.125]):
-        values = Values.make(cost_evaluate=c_eval)
+        values = Config(preset="paper").values(cost_evaluate=c_eval)
         if i:
             s = refresh(s, jax.random.PRNGKey(300 + i))  # a new state (fresh layouts): no retrace
         before = int(s.requests)

@@ -21,7 +21,7 @@ from ceil_jax import oracle as O
 from ceil_jax import policies as POL
 from ceil_jax import protocol as P
 from ceil_jax import tasks as T
-from ceil_jax.config import Config, Values
+from ceil_jax.config import Config
 
 from hand_built import fresh_state as _fresh_state
 
@@ -33,7 +33,7 @@ GET_COAL, MAKE_STONE_PICKAXE, BAKE_PORK = N("get_coal"), N("make_stone_pickaxe")
 # --- 3. a random legal policy never breaks an invariant ------------------------------------------
 
 CHUNK = 600
-CHUNK_VALUES = (Values.make(), Values.make(cost_correct=0.02, cost_wrong=0.07, cost_evaluate=0.3))
+CHUNK_VALUES = (Config(preset="paper").values(), Config(preset="paper").values(cost_correct=0.02, cost_wrong=0.07, cost_evaluate=0.3))
 
 
 def _mixed(expert, p_expert):

@@ -15,7 +15,7 @@ import pytest
 from ceil_jax import protocol as P
 from ceil_jax import rules as R
 from ceil_jax import tasks as T
-from ceil_jax.config import Config, Values
+from ceil_jax.config import Config
 from hand_built import broadcast, pork_world, stack, state, tree_world
 
 N = T.index
@@ -23,7 +23,7 @@ PRIM0, DO, DONE = P.PRIM0, P.DO, P.DONE
 UP, PICKUP = PRIM0 + R.UP, PRIM0 + R.PICKUP
 GET_WOOD, GET_STONE, GET_COAL, HIT_PIG = N("get_wood"), N("get_stone"), N("get_coal"), N("hit_pig")
 MAKE_STONE_PICKAXE, BAKE_PORK = N("make_stone_pickaxe"), N("bake_pork")
-VALUES = Values.make()
+VALUES = Config(preset="paper").values()
 
 
 @functools.lru_cache(maxsize=None)

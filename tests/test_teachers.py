@@ -25,7 +25,7 @@ from ceil_jax import oracle as O
 from ceil_jax import protocol as P
 from ceil_jax import rules as R
 from ceil_jax import tasks as T
-from ceil_jax.config import TEACHERS, Config, Values
+from ceil_jax.config import TEACHERS, Config
 
 N = T.index
 PRIM0, DO, DONE, ND = P.PRIM0, P.DO, P.DONE, P.N_DECISIONS
@@ -61,7 +61,7 @@ def _full(x, n=B_FREQ, dtype=jnp.int32):
     return jnp.full(n, x, dtype)
 
 
-VALUES = Values.make()
+VALUES = Config(preset="paper").values()
 
 
 def _assert_frequencies(labels, expected, z=Z):

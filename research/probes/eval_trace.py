@@ -32,7 +32,6 @@ from ceil_jax import tasks as T  # noqa: E402
 from ceil_jax import teachers as TE  # noqa: E402
 from ceil_jax import trees  # noqa: E402
 from ceil_jax import world as W  # noqa: E402
-from ceil_jax.config import Values  # noqa: E402
 
 _REVERSE = {P.PRIM0 + 0: P.PRIM0 + 1, P.PRIM0 + 1: P.PRIM0 + 0, P.PRIM0 + 2: P.PRIM0 + 3, P.PRIM0 + 3: P.PRIM0 + 2}
 
@@ -54,7 +53,7 @@ def trace_greedy(params, config: Config, n_layouts: int = 100, max_decisions: in
     conv = jax.vmap(proto.new_conversation)(worlds)
     conv = conv.replace(executing=jnp.ones(n, bool), exec_depth=jnp.ones(n, jnp.int32))
     known = proto.init(jax.random.PRNGKey(0)).known if known is None else jnp.asarray(known, bool)  # the learner's known set
-    values = Values.make()
+    values = config.values()
 
     @jax.jit
     def step(c, key):

@@ -31,7 +31,6 @@ from ceil_jax import snapshots as SN  # noqa: E402
 from ceil_jax import tasks as T  # noqa: E402
 from ceil_jax import teachers as TE  # noqa: E402
 from ceil_jax import world as W  # noqa: E402
-from ceil_jax.config import Values  # noqa: E402
 from research.probes.eval_trace import snapshot  # noqa: E402
 
 
@@ -47,7 +46,7 @@ def loops(run: str, config: Config, entries: dict, requests: int, compare: list[
     worlds = jax.vmap(W.reset, in_axes=(0, None, None))(keys, config.task_id, config.layout_params)
     conv = jax.vmap(proto.new_conversation)(worlds)
     conv = conv.replace(executing=jnp.ones(n, bool), exec_depth=jnp.ones(n, jnp.int32))
-    values = Values.make()
+    values = config.values()
 
     def q_of(p, c):
         top, _ = jax.vmap(CV.top)(c)

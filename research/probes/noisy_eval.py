@@ -35,7 +35,6 @@ from ceil_jax import network as N  # noqa: E402
 from ceil_jax import protocol as P  # noqa: E402
 from ceil_jax import snapshots as SN  # noqa: E402
 from ceil_jax import world as W  # noqa: E402
-from ceil_jax.config import Values  # noqa: E402
 from ceil_jax.learner import choose  # noqa: E402
 
 HIERARCHICAL = ("ceil", "ahil", "hil")
@@ -48,7 +47,7 @@ def make(config: Config, n_layouts: int):
     proto = P.make(config)
     net = N.for_config(config)
     gated = proto.algo.gated
-    values = Values.make(eps_do=0.0)
+    values = config.values(eps_do=0.0)
 
     def policy(pe, key, conv, legal):
         params, eps = pe
