@@ -30,6 +30,15 @@ def lane_keys(key, lanes, first=0):
     return jax.vmap(lambda i: jax.random.fold_in(train, i))(first + jnp.arange(lanes, dtype=jnp.uint32))
 
 
+def lane_grid(key, values: list[Values], seeds: int, first_seed: int = 0) -> tuple[list[Values], jax.Array]:
+    """The lanes of a grid of ``values`` (one Values per setting) x ``seeds``: lane = setting
+    index * seeds + seed, and seed s of every setting starts from the same key (common random
+    numbers), seeds ``first_seed`` .. of ``key``'s training stream.  Returns (Values per lane
+    [V * seeds], keys [V * seeds, 2])."""
+    lanes = [v for v in values for _ in range(seeds)]
+    return lanes, jnp.concatenate([lane_keys(key, seeds, first_seed)] * len(values))
+
+
 class Run:
     """A training run: the learner state plus the Python-side counters of the driver loop.
 
@@ -390,15 +399,13 @@ def sweep(config: Config, costs, seeds: int | None = None, key=None, values: Val
         raise ValueError(f"{len(costs)} cost settings x {seeds} seeds is {len(costs) * seeds:,} lanes; at most "
                          f"{MAX_LANES:,} are allowed (the lanes of one compiled program)")
     base = values or config.values()
-    lane_values = []
-    for c in costs:
-        kw = dict(c) if isinstance(c, dict) else dict(zip(("cost_correct", "cost_wrong", "cost_evaluate"), c))
-        v = Values.make(**(base.as_dict() | kw))
-        lane_values += [v] * seeds
+    settings = [Values.make(**(base.as_dict() | (dict(c) if isinstance(c, dict) else
+                                                 dict(zip(("cost_correct", "cost_wrong", "cost_evaluate"), c)))))
+                for c in costs]
     n = len(costs)
     show, log, end = _printer(progress, config, n * seeds)
-    # lane = cost_index * seeds + seed; seed s shares its key across cost settings
-    run = Run(config, key, lane_values, keys=jnp.concatenate([Run.lane_keys(key, seeds)] * n), log=log).run(show)
+    lane_values, keys = lane_grid(key, settings, seeds)  # lane = cost_index * seeds + seed
+    run = Run(config, key, lane_values, keys=keys, log=log).run(show)
     end()
     note = PG.no_difference_note(run.rows, lane_values, seeds, f"the {n} cost settings", "a larger budget")
     if progress is True and note:

@@ -21,7 +21,6 @@ from collections import Counter
 from importlib import metadata
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import checkpoint as CK
@@ -112,13 +111,12 @@ def parse_sweep(text: str | None, values: Values) -> dict | None:
     return {"name": name, "values": [as_written(v) for v in vals]}
 
 
-def lane_values(values: Values, sweep: dict | None, seeds: int) -> list[Values]:
-    """The Values of every lane: ``seeds`` lanes, or with a sweep ``seeds`` lanes per value (lane
-    = value index * seeds + seed)."""
+def setting_values(values: Values, sweep: dict | None) -> list[Values]:
+    """The Values of each setting of a run: ``values`` alone, or one per swept value (their lanes:
+    ``driver.lane_grid``)."""
     if not sweep:
-        return [values] * seeds
-    base = values_dict(values)
-    return [Values.make(**(base | {sweep["name"]: v})) for v in sweep["values"] for _ in range(seeds)]
+        return [values]
+    return [Values.make(**(values_dict(values) | {sweep["name"]: v})) for v in sweep["values"]]
 
 
 def lane_variant(sweep: dict | None, lane: int, seeds: int) -> str:
@@ -739,9 +737,7 @@ def _main(args, where: dict) -> int:
     log(f"{config.algo}, {config.teacher} teacher, {config.task}, {config.seeds} seed(s) x {config.budget:,} requests: "
         "building the protocol (the expert's T* table: computed once, then cached on disk) and the trainer")
     sweep = opts["sweep"]
-    lanes = lane_values(values, sweep, config.seeds)  # lane = value index * seeds + seed
-    seed_keys = DR.lane_keys(key, config.seeds, opts["first_seed"])
-    keys = jnp.concatenate([seed_keys] * (len(lanes) // config.seeds))
+    lanes, keys = DR.lane_grid(key, setting_values(values, sweep), config.seeds, opts["first_seed"])
     run = DR.Run(config, key, lanes, keys=keys, log=log)
 
     def save():  # a checkpoint of the run as it is

@@ -28,7 +28,6 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import matplotlib
 
 matplotlib.use("Agg")
@@ -111,9 +110,8 @@ def main():
         rows = [r for r in rows if not (r["label"] in names and int(r["seed"]) in seeds)]
         t0 = time.perf_counter()
         key = jax.random.PRNGKey(args.key)
-        lanes = [v for v in lane_values for _ in range(args.seeds)]  # lane = value index * seeds + seed
-        seed_keys = DR.Run.lane_keys(key, args.first_seed + args.seeds)[args.first_seed:]
-        run = DR.Run(cfg, key, lanes, keys=jnp.concatenate([seed_keys] * len(lane_values)))
+        lanes, keys = DR.lane_grid(key, lane_values, args.seeds, args.first_seed)  # lane = value index * seeds + seed
+        run = DR.Run(cfg, key, lanes, keys=keys)
 
         def on_rows(new, label=label, names=names, algo=algo, run=run, t0=t0, cfg=cfg):
             for r in new:
