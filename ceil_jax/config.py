@@ -21,12 +21,8 @@ from flax import struct
 
 from . import tasks as T
 from . import world as W
-from .network import PAPER_ENCODER
+from .presets import ALGOS, PAPER_LR, PRESET_TABLE, PRESETS, SPEC_VALUES, preset_fields, preset_values  # noqa: F401
 
-ALGOS = ("ceil", "ahil", "hil", "fil", "frl")
-# The paper's learning rates (P): 5e-5 for ceil and ahil, 1e-4 for the imitation baselines;
-# frl is not given one and uses 1e-4 as well.
-PAPER_LR = {"ceil": 5e-5, "ahil": 5e-5, "hil": 1e-4, "fil": 1e-4, "frl": 1e-4}
 LANE_MAPS = ("unroll", "vmap")
 # How the network's layers are computed (the same parameters and function either way, to float32
 # rounding; network.py): 'fast' computes each convolution as one matrix product over its patches
@@ -88,73 +84,6 @@ JCOMS = ("shared", "head")
 # only: without it nothing would set the labels' values).
 MARGIN_PUSHES = ("both", "down")
 
-# SPEC 6's numbers, the Values every preset starts from (P: the paper's): costs 0.01 / 0.05 / 0.2
-# (P), gamma 0.99, lambda 0.8 (DQfD's margin), eps_talk 0.05, eps_exec 0.03, eps_do 0.03, tau 0.5,
-# and the fused loss's plain sum (every weight 1); each preset adds its learning rates.
-SPEC_VALUES = dict(cost_correct=0.01, cost_wrong=0.05, cost_evaluate=0.2, gamma=0.99, margin=0.8, eps_talk=0.05,
-                   eps_exec=0.03, eps_do=0.03, tau=0.5, td_weight=1.0, si_weight=1.0, success_weight=1.0)
-
-# Presets (SPEC 6b), one table and the only home of every default: for each preset, the values that
-# fields left None at construction take (``fields``, and per algorithm ``algo_fields`` on top), and
-# every ``Values`` number per algorithm (``values``: SPEC_VALUES with the preset's learning rate and
-# others; ``Values`` itself has no defaults, a run's come from ``Config.values()``).  "paper" is SPEC 6
-# read literally (Algorithm 1 follows the learner, the intention enters after the encoder, no
-# normalisation, uniform replay, the paper's rates); "default" is the measured recipe
-# (docs/presets.md gives the measurements behind every value).
-#
-# Why the default preset's per-algorithm values (docs/presets.md):
-# - ceil and ahil batches hold as many transitions as the others' (128) plus 32 execution records
-#   and 32 outcomes, with the updates per request unchanged (12 / 192 = 8 / 128): with 64
-#   transitions a batch the moves were not learned within 80K requests.  Their success head reads
-#   the shared features without training them: its cross-entropy through the shared layers held
-#   the moves' Q-values collapsed.
-# - td_weight: at 1 ceil's primitive Q-values stay collapsed, all moves equal, and it never learns
-#   to walk; at 0.1 it walks on the teacher's states, but its greedy test-time walk falls into
-#   two-move loops (78% of moves undo the previous one) and solves no unseen layout by 200K
-#   requests; at 0.03 it solved 0.17 at 140K, as fast as without TD (td_weight 0: 0.13).
-# - si_weight: at 1 (its labels are the learner's own moves) the moves stay collapsed; at 0.1
-#   ceil walks.
-# - eps_do, tau: at eps_do 0.03 an exploratory [do] comes about once per 33 talking decisions and
-#   ends most training episodes (0.04-0.16 succeeded); at 0.003 with tau 0.9 the gate's
-#   executions succeed ~95% of the time and so do 0.6-0.8 of the training episodes.
-_GATED_FIELDS = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 / 6, 1 / 6), margin_over="wrong",
-                     success_head="detached")
-_GATE = {"eps_do": 0.003, "tau": 0.9}
-PRESET_TABLE = {
-    "paper": {
-        "fields": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
-                       beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
-                       update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared",
-                       encoder=PAPER_ENCODER),
-        "algo_fields": {},
-        "values": {a: SPEC_VALUES | {"lr": PAPER_LR[a]} for a in ALGOS},
-    },
-    "default": {
-        "fields": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
-                       beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares="uniform", replay_ratio=8.0,
-                       update_unit="request", margin_over="all", batch_size=128, success_head="shared",
-                       encoder=PAPER_ENCODER),
-        "algo_fields": {"ceil": _GATED_FIELDS, "ahil": _GATED_FIELDS},
-        "values": {a: SPEC_VALUES | {"lr": 1e-3} for a in ALGOS}
-                  | {"ceil": SPEC_VALUES | {"lr": 1e-3, "td_weight": 0.03, "si_weight": 0.1} | _GATE,
-                     "ahil": SPEC_VALUES | {"lr": 1e-3, "si_weight": 0.1} | _GATE},
-    },
-}
-PRESETS = ("default", "paper")
-assert set(PRESETS) == set(PRESET_TABLE)
-
-
-def preset_fields(preset: str, algo: str) -> dict:
-    """The values that ``preset`` gives its fields for ``algo``."""
-    p = PRESET_TABLE[preset]
-    return p["fields"] | p["algo_fields"].get(algo, {})
-
-
-def preset_values(preset: str, algo: str) -> dict:
-    """Every ``Values`` number that ``preset`` gives ``algo`` ({name: float})."""
-    return dict(PRESET_TABLE[preset]["values"][algo])
-
-
 # Learn-from-scratch starts with the bake_pork tree plus get_iron, a plausible wrong utterance.
 DEFAULT_KNOWN = tuple(T.NAMES[t] for t in T.subtree("bake_pork")) + ("get_iron",)
 
@@ -200,6 +129,18 @@ def _encoder(value) -> tuple[int, ...]:
 
 
 MAX_LANES = 1024  # seeds (x swept values) of one run: lanes of one compiled program
+
+# The settings of SPEC 7 (learn from scratch; adapt a policy to shifted layouts, or to a new main
+# task) and what a run of each takes where it differs from Config's defaults: the paper's teacher
+# (top-down from scratch, performance when adapting), the layouts, and the adaptations' schedule
+# (10K requests of adaptation are ~625 updates of ceil's default recipe: a target copy every
+# 1,000 would never happen, so adaptation copies every 50).  ``setting_config`` applies them.
+SETTINGS = ("scratch", "env_adapt", "task_adapt")
+_ADAPT = dict(teacher="performance", budget=10_000, eval_every=1_000, target_every=50)
+SETTING_DEFAULTS = {"scratch": dict(teacher="top_down", layout="train"),
+                    "env_adapt": _ADAPT | dict(layout="shifted"),
+                    "task_adapt": _ADAPT | dict(layout="train")}
+
 
 
 def _positive_int(label, value, allow_none=False):
@@ -706,3 +647,17 @@ class Values:
             if k in ("td_weight", "si_weight", "success_weight") and float(v) < 0:
                 raise ValueError(f"{k} must be >= 0, got {v}")
         return cls(**{k: jnp.float32(kw[k]) for k in fields})
+
+
+def setting_config(setting: str, **fields) -> Config:
+    """The Config of a run of ``setting`` (SETTINGS) with ``fields`` given: a field left out or
+    None takes the setting's default (SETTING_DEFAULTS), else Config's; eval_every left out is the
+    setting's but at most a tenth of the budget (at least 1).  What experiments/run.py builds for
+    the same options, and what the figures' labels compare a run with."""
+    _choice("setting", setting, SETTINGS)
+    given = {k: v for k, v in fields.items() if v is not None}
+    defaults = SETTING_DEFAULTS[setting]
+    budget = given.get("budget", defaults.get("budget", DEFAULTS["budget"]))
+    if "eval_every" not in given and isinstance(budget, int) and not isinstance(budget, bool):
+        given["eval_every"] = min(defaults.get("eval_every", DEFAULTS["eval_every"]), max(budget // 10, 1))
+    return Config(**({k: v for k, v in defaults.items()} | given))

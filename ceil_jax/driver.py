@@ -19,7 +19,7 @@ from . import progress as PG
 from . import replay as RB
 from . import tasks as T
 from . import world as W
-from .config import MAX_LANES, Config, Values
+from .config import MAX_LANES, Config, Values, as_written
 from .learner import DIAG_NAMES, LOSS_NAMES
 from .training import STAT_NAMES, Trainer, make_train, stack_values
 
@@ -414,7 +414,7 @@ def sweep(config: Config, costs, seeds: int | None = None, key=None, values: Val
     for r in run.rows:
         ci, s = divmod(r["lane"], seeds)
         r["cost_index"], r["seed"] = ci, s
-        r["cost_correct"], r["cost_wrong"], r["cost_evaluate"] = (float(getattr(lane_values[r["lane"]], f))
+        r["cost_correct"], r["cost_wrong"], r["cost_evaluate"] = (as_written(getattr(lane_values[r["lane"]], f))
                                                                   for f in ("cost_correct", "cost_wrong", "cost_evaluate"))
     return TrainResult(config=config, requests=req.reshape(n, seeds, -1), eval_success=succ.reshape(n, seeds, -1),
                        table=run.rows, run=run, costs=list(costs))

@@ -74,22 +74,20 @@ def _num(v):
 
 
 def label(cfg: dict, levels: bool = False) -> str:
-    """The algorithm, and the preset and configuration fields or values that differ from what
-    ``experiments/run.py`` gives for that algorithm, teacher, preset and setting by default (so
+    """The algorithm, and the preset and configuration fields or values that differ from what a
+    run of that algorithm, teacher, preset and setting gets by default (``config.setting_config``,
+    what ``experiments/run.py`` builds; so
     two variants of one algorithm can be told apart).  rho_rule is named only for the
     performance teacher (no other reads rho), level_rule only in level figures (``levels``)."""
     from . import checkpoint as CK
-    from . import experiment as EX
+    from .config import setting_config
     c = cfg["config"]
-    argv = ["--algo", c["algo"], "--teacher", c["teacher"], "--preset", c["preset"], "--setting", cfg["setting"]]
-    if cfg["setting"] == "task_adapt":
-        argv += ["--task", c["task"]]
-    if cfg["setting"] != "scratch":  # an adaptation's defaults (the start itself is no variant)
-        argv += ["--init", "policy.npz"]
     try:
-        ref, ref_values, _ = EX.build(EX.parser().parse_args(argv))
-    except (EX.RunError, SystemExit):
+        ref = setting_config(cfg["setting"], algo=c["algo"], teacher=c["teacher"], preset=c["preset"],
+                             task=c["task"] if cfg["setting"] == "task_adapt" else None)
+    except (ValueError, TypeError, KeyError):
         return c["algo"]
+    ref_values = ref.values()
     diff = CK.config_differences(c, ref)
     parts = [] if c["preset"] == "default" else [f"{c['preset']} preset"]
     for k, (mine, _) in diff.items():
@@ -162,6 +160,47 @@ def _success_axes(ax, runs: list[RunData], seeds_thin: bool):
     ax.set_ylabel("success on unseen layouts")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
+
+
+def _column_axes(ax, runs: list[RunData], column: str, ylabel: str):
+    """Each run's mean over seeds of a metrics.csv ``column`` against requests, its min-max band;
+    the points where no seed has a value (the request-0 row of a per-episode column) left out."""
+    for i, run in enumerate(runs):
+        req, val = mean_curve(run.rows, column)
+        keep = ~np.isnan(val).all(0)
+        req, val = req[keep], val[:, keep]
+        with np.errstate(invalid="ignore"):
+            line, = ax.plot(req, np.nanmean(val, 0), lw=2, ls=_STYLES[i % len(_STYLES)],
+                            label=f"{run.label} ({val.shape[0]} seed{'s' * (val.shape[0] > 1)})")
+            if val.shape[0] > 1:
+                ax.fill_between(req, np.nanmin(val, 0), np.nanmax(val, 0), alpha=0.18, color=line.get_color())
+    _requests_axis(ax)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+
+
+def efficiency_figure(folders: list[str], path: str, title: str) -> str:
+    """SPEC 7c's "progressively efficient" picture: the teacher's effort per training episode
+    (cost, and feedback requests) against requests, and unseen success beside them, one curve
+    per run (the seeds of one experiment in several folders as one, ``merge_seeds``), on one
+    axis per measure; written to ``path``, which is returned."""
+    plt = _plt()
+    runs = [r for r in merge_seeds([v for f in folders for v in variants(load(f))]) if r.rows]
+    parts = distinct_parts(runs)
+    runs = [r._replace(label=_join(r.label, p)) for r, p in zip(runs, parts)]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    _column_axes(axes[0], runs, "cost_per_episode", "teacher's cost per training episode")
+    _column_axes(axes[1], runs, "requests_per_episode", "feedback requests per training episode")
+    _success_axes(axes[2], runs, seeds_thin=False)
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(3, len(names)), fontsize=7, frameon=False)
+    fig.suptitle(textwrap.fill(f"{title} (band: min-max over seeds)", 160), fontsize=9)
+    fig.tight_layout(rect=(0, LEGEND_INCHES / fig.get_figheight() * (1 + (len(names) - 1) // 3), 1, 1))
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _levels_axes(ax, run: RunData) -> bool:

@@ -34,18 +34,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository root (for probes)
-
 from ceil_jax import Config, Values  # noqa: E402
 from ceil_jax.config import FIELDS  # noqa: E402
-from ceil_jax import experiment as EX  # noqa: E402
+from ceil_jax import cli as CLI  # noqa: E402
+from ceil_jax import diagnostics as D  # noqa: E402
 from ceil_jax import driver as DR  # noqa: E402
 
 
 def _pairs(items, allowed, what):
-    """experiment.parse_pairs, exiting with its one-line message."""
+    """cli.parse_pairs, exiting with its one-line message."""
     try:
-        return EX.parse_pairs(items, allowed, what)
+        return CLI.parse_pairs(items, allowed, what)
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
 
@@ -70,7 +69,7 @@ def main():
     ap.add_argument("--value", nargs="*", default=None, metavar="NAME=VALUE", help="Values fields")
     ap.add_argument("--sweep", default=None, metavar="NAME=V1,V2", help="one lane per value of a Values field")
     ap.add_argument("--trace", action="store_true",
-                    help="after training, trace each learner's greedy evaluation (probes/eval_trace.py) into the JSONL")
+                    help="after training, trace each learner's greedy evaluation (diagnostics.trace_greedy) into the JSONL")
     ap.add_argument("--label", default=None, help="name of this variant in the outputs (default: the algo)")
     ap.add_argument("--out", required=True, help="folder for the CSV, JSONL and PNG")
     ap.add_argument("--merge", nargs="+", default=None, metavar="CSV",
@@ -147,9 +146,8 @@ def main():
                     "compile_s": round(run.counters["compile_s"], 1),
                     "machine": f"{os.cpu_count()} CPU cores, {jax.devices()[0].platform}"}
             if args.trace:  # where the final greedy evaluation of each seed goes wrong
-                from research.probes.eval_trace import trace_greedy
-                line["trace"] = [trace_greedy(jax.tree.map(lambda x: x[lane], run.learner.params), cfg,
-                                              args.eval_layouts) for lane in range(part.start, part.stop)]
+                line["trace"] = [D.trace_greedy(jax.tree.map(lambda x: x[lane], run.learner.params), cfg, values,
+                                                args.eval_layouts) for lane in range(part.start, part.stop)]
             with open(os.path.join(args.out, "learning_curve.jsonl"), "a") as f:
                 f.write(json.dumps(line) + "\n")
             print(json.dumps(line), flush=True)

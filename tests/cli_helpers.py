@@ -6,6 +6,8 @@ import json
 import os
 
 from ceil_jax import checkpoint as CK
+from ceil_jax import cli as CLI
+from ceil_jax import run_folder as RF
 from ceil_jax import experiment as EX
 
 # heldout_states 64 (default 1,024): the held-out accuracy's forward pass over 1,024 states took
@@ -39,7 +41,7 @@ def check_outputs(out, budget):
         assert os.path.exists(os.path.join(out, name)), name
     with open(os.path.join(out, "metrics.csv")) as f:
         reader = csv.DictReader(f)
-        assert tuple(reader.fieldnames) == EX.METRIC_COLUMNS
+        assert tuple(reader.fieldnames) == RF.METRIC_COLUMNS
         rows = list(reader)
     assert rows and float(rows[0]["requests"]) == 0 and float(rows[-1]["requests"]) == budget  # exactly: SPEC 7b
     summ = json.load(open(os.path.join(out, "summary.json")))
@@ -61,13 +63,13 @@ def snapshot_files(folder):
 
 def write_run_folder(path, argv, rows):
     """A run folder whose config.json is what experiments/run.py writes for ``argv``."""
-    config, values, opts = EX.build(EX.parser().parse_args(argv))
+    config, values, opts = CLI.build(CLI.parser().parse_args(argv))
     os.makedirs(path)
     json.dump({"config": CK.config_dict(config), "values": values.as_dict(),
                "setting": opts["setting"]}, open(os.path.join(path, "config.json"), "w"))
     with open(os.path.join(path, "metrics.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=EX.METRIC_COLUMNS)
+        w = csv.DictWriter(f, fieldnames=RF.METRIC_COLUMNS)
         w.writeheader()
         for r in rows:
-            w.writerow({k: r.get(k, "") for k in EX.METRIC_COLUMNS})
+            w.writerow({k: r.get(k, "") for k in RF.METRIC_COLUMNS})
     return str(path)

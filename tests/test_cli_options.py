@@ -15,6 +15,8 @@ import numpy as np
 
 from ceil_jax import checkpoint as CK
 from ceil_jax import config as C
+from ceil_jax import cli as CLI
+from ceil_jax import run_folder as RF
 from ceil_jax import experiment as EX
 from ceil_jax import snapshots as SN
 from ceil_jax import training as TR
@@ -25,23 +27,23 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def test_spec_6b_flags_reach_the_config_and_unset_ones_take_the_preset():
-    args = EX.parser().parse_args(["--algo", "ahil", "--intention-input", "late", "--norm", "none", "--beta", "0.5",
+    args = CLI.parser().parse_args(["--algo", "ahil", "--intention-input", "late", "--norm", "none", "--beta", "0.5",
                                    "--beta-end", "0", "--beta-decay", "0.5", "--td-corrected", "yes",
                                    "--grad-clip", "3", "--batch-shares", "0.6,0.2,0.2", "--update-unit",
                                    "micro_step", "--margin-over", "all", "--exec-cap-scale", "2.5"])
-    cfg = EX.build(args)[0]
-    assert cfg.exec_cap_scale == 2.5 and EX.build(EX.parser().parse_args([]))[0].exec_cap_scale is None
+    cfg = CLI.build(args)[0]
+    assert cfg.exec_cap_scale == 2.5 and CLI.build(CLI.parser().parse_args([]))[0].exec_cap_scale is None
     assert (cfg.intention_input, cfg.norm, cfg.beta, cfg.beta_end, cfg.beta_decay, cfg.td_corrected) == \
         ("late", "none", 0.5, 0.0, 0.5, True)
     assert (cfg.grad_clip, cfg.batch_shares, cfg.update_unit, cfg.margin_over) == \
         (3.0, (0.6, 0.2, 0.2), "micro_step", "all")
-    plain = EX.build(EX.parser().parse_args(["--algo", "ahil"]))[0]
-    preset = EX.Config.preset_fields("default", "ahil")
+    plain = CLI.build(CLI.parser().parse_args(["--algo", "ahil"]))[0]
+    preset = CLI.Config.preset_fields("default", "ahil")
     assert preset["batch_size"] == 192 and preset["margin_over"] == "wrong"  # the per-algorithm part
     assert all(getattr(plain, k) == v for k, v in preset.items())
-    paper = EX.build(EX.parser().parse_args(["--algo", "ahil", "--preset", "paper"]))[0]
+    paper = CLI.build(CLI.parser().parse_args(["--algo", "ahil", "--preset", "paper"]))[0]
     assert all(getattr(paper, k) == v for k, v in C.PRESET_TABLE["paper"]["fields"].items())
-    hil = EX.build(EX.parser().parse_args(["--algo", "hil"]))[0]
+    hil = CLI.build(CLI.parser().parse_args(["--algo", "hil"]))[0]
     assert (hil.batch_size, hil.batch_shares, hil.margin_over) == (128, "uniform", "all")
 
 
@@ -72,7 +74,7 @@ _FOLDERS = ("existing_run", "fresh", "empty_dir", "file", "under_file", "missing
 def _flag_values():
     """Every option of the parser with a strategy for its value text (None: a switch)."""
     out = {}
-    for action in EX.parser()._actions:
+    for action in CLI.parser()._actions:
         if not action.option_strings or action.option_strings[0] in ("-h", "--help"):
             continue
         flag = action.option_strings[0]
@@ -121,7 +123,7 @@ def cli_folders(tmp_path_factory):
     base = tmp_path_factory.mktemp("fuzz")
     run = base / "existing_run"
     (run / "checkpoints" / "state").mkdir(parents=True)
-    cfg = EX.build(EX.parser().parse_args(["--out", str(run)]))[0]
+    cfg = CLI.build(CLI.parser().parse_args(["--out", str(run)]))[0]
     (run / "config.json").write_text(json.dumps({"config": CK.config_dict(cfg)}))
     (run / "metrics.csv").write_text("seed,requests\n0,0\n")
     (base / "empty_dir").mkdir()
@@ -224,18 +226,18 @@ def test_the_command_line_without_arguments_is_the_apis_default_config():
     """One source of defaults: ``experiments/run.py`` with no arguments trains ``Config()`` with
     ``Config().values()``; --help names each default once."""
     from ceil_jax import Config
-    config, values, opts = EX.build(EX.parser().parse_args([]))
+    config, values, opts = CLI.build(CLI.parser().parse_args([]))
     assert config == Config()
     assert values == Config().values()
-    assert opts["setting"] == "scratch" and config.budget == EX.DEFAULT_BUDGET["scratch"]
-    text = EX.parser().format_help()
+    assert opts["setting"] == "scratch" and config.budget == CLI.DEFAULT_BUDGET["scratch"]
+    text = CLI.parser().format_help()
     assert "(default: None)" not in text and text.count("(default: {") == 0
     assert "conversations per learner (default: 32)" in " ".join(text.split())
 
 
 def test_set_reaches_every_config_field_without_an_option_of_its_own():
     from ceil_jax import Config
-    build = lambda *a: EX.build(EX.parser().parse_args(list(a)))  # noqa: E731
+    build = lambda *a: CLI.build(CLI.parser().parse_args(list(a)))  # noqa: E731
     config = build("--set", "exec_cap=40", "known=('get_wood','make_stick')", "heldout_states=64")[0]
     assert config.exec_cap == 40 and config.known == ("get_wood", "make_stick") and config.heldout_states == 64
     assert config.replace(exec_cap=None, known=None, heldout_states=1024) == Config()
@@ -244,9 +246,9 @@ def test_set_reaches_every_config_field_without_an_option_of_its_own():
     for args, words in [(("--set", "batch_size=64"), "one of: "),  # it has --batch-size
                         (("--set", "exec_cap"), "takes NAME=VALUE"),
                         (("--set", "exec_cap=0"), "exec_cap must be a positive integer")]:
-        with pytest.raises(EX.RunError, match=words):
+        with pytest.raises(RF.RunError, match=words):
             build(*args)
-    with pytest.raises(EX.RunError) as e:
+    with pytest.raises(RF.RunError) as e:
         build("--set", "nosuch=1")
     assert "exec_cap" in str(e.value) and "batch_size" not in str(e.value).split("one of:")[1]
 
@@ -269,7 +271,7 @@ def test_help_names_the_docs_it_means_and_every_options_default():
     for --algo, --key or the costs, and headed a group with a 15-line block of preset values:
     now it names docs files and sections, and each option says its default, the preset's per
     preset where the --preset sets it."""
-    ap = EX.parser()
+    ap = CLI.parser()
     text = ap.format_help()
     for gone in ("SPEC", "README Results", "(P)", "README 'Performance'"):
         assert gone not in text, gone

@@ -5,7 +5,9 @@ import os
 
 import pytest
 
-from ceil_jax import experiment as EX
+from ceil_jax import cli as CLI
+
+from ceil_jax import run_folder as RF
 from cli_helpers import run_cli, snapshot_files
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -60,7 +62,7 @@ def test_bad_input_is_refused_and_destroys_nothing(pretrained, tmp_path, capsys)
         assert words in err and err.count("\n") == 1, err
         assert not os.path.exists(tmp_path / "e5")
     # --task: any task with subtasks from scratch, the two adaptation tasks for task_adapt, none for env_adapt
-    assert EX.build(EX.parser().parse_args(["--task", "make_stick"]))[0].task == "make_stick"
+    assert CLI.build(CLI.parser().parse_args(["--task", "make_stick"]))[0].task == "make_stick"
     assert run_cli("--setting", "task_adapt", "--task", "make_stick", "--init", pretrained, "--out", str(tmp_path / "t2")) == 2
     assert "must be one of bake_beef, smelt_silver" in capsys.readouterr().err
     assert run_cli("--setting", "env_adapt", "--task", "bake_beef", "--init", pretrained, "--out", str(tmp_path / "t3")) == 2
@@ -226,9 +228,9 @@ def test_a_value_given_is_checked_by_its_own_rule_never_replaced_by_the_default(
     """``--eval-every 0`` started the whole default run (0 read as "not given"), while -5 was
     refused: every value given is checked by the one rule of its field, 0 like -5."""
     for value in ("0", "-5"):
-        with pytest.raises(EX.RunError, match=f"^{field} must be a positive integer, got {value}$"):
-            EX.build(EX.parser().parse_args([flag, value]))
-    config, _, opts = EX.build(EX.parser().parse_args([flag, "7"]))
+        with pytest.raises(RF.RunError, match=f"^{field} must be a positive integer, got {value}$"):
+            CLI.build(CLI.parser().parse_args([flag, value]))
+    config, _, opts = CLI.build(CLI.parser().parse_args([flag, "7"]))
     assert (opts["checkpoint_every"] if flag == "--checkpoint-every" else getattr(config, field)) == 7
 
 

@@ -12,7 +12,8 @@ import pytest
 from ceil_jax import checkpoint as CK
 from ceil_jax import plotting as PL
 from ceil_jax import tables as TB
-from ceil_jax import experiment as EX
+from ceil_jax import cli as CLI
+from ceil_jax import run_folder as RF
 from ceil_jax import driver as DR
 from cli_helpers import TINY, check_outputs, run_cli, snapshot_files
 
@@ -46,7 +47,7 @@ def test_adaptation_settings_start_from_the_checkpoint(setting, task, pretrained
     assert cfg["config"]["teacher"] == "performance"  # the paper's adaptation teacher
     assert cfg["config"]["layout"] == ("shifted" if setting == "env_adapt" else "train")
     assert cfg["config"]["task"] == (task or "bake_pork")
-    assert cfg["config"]["target_every"] == EX.DEFAULT_TARGET_EVERY[setting] == 50
+    assert cfg["config"]["target_every"] == CLI.DEFAULT_TARGET_EVERY[setting] == 50
     # every success is 0: the closest to 0.5 is a tie, broken by the fewest requests
     assert cfg["init_policy"]["requests"] == 0 and cfg["init_policy"]["lane"] == 0
     assert cfg["init_policy"]["algo"] == "ceil" and cfg["init_policy"]["teacher"] == "top_down"
@@ -90,17 +91,17 @@ ARM = "processor\t: 0\nBogoMIPS\t: 50.00\nFeatures\t: fp asimd sve\nCPU implemen
 
 
 def test_the_cpu_is_read_from_cpuinfo_and_a_change_of_cpu_is_noted():
-    zen1, zen5, arm = EX.cpu_of(ZEN1), EX.cpu_of(ZEN5), EX.cpu_of(ARM)
+    zen1, zen5, arm = RF.cpu_of(ZEN1), RF.cpu_of(ZEN5), RF.cpu_of(ARM)
     assert zen1 == {"cpu": "AMD EPYC", "cpu_id": "AuthenticAMD 23/1/2", "cpu_vector_isa": "avx2"}
     assert zen5 == {"cpu": "AMD EPYC", "cpu_id": "AuthenticAMD 26/2/1", "cpu_vector_isa": "avx512f"}
-    assert arm == EX.cpu_of("") == {"cpu": None, "cpu_id": None, "cpu_vector_isa": None}
+    assert arm == RF.cpu_of("") == {"cpu": None, "cpu_id": None, "cpu_vector_isa": None}
     # one model name, two CPUs: told apart by family/model/stepping
-    note = EX.cpu_note(zen1, zen5)
+    note = RF.cpu_note(zen1, zen5)
     assert note.startswith("note: ") and "\n" not in note
     assert "(AMD EPYC, AuthenticAMD 23/1/2, avx2)" in note and "(AMD EPYC, AuthenticAMD 26/2/1, avx512f)" in note
-    assert EX.cpu_note(zen5, zen5) is None and EX.cpu_note({}, zen5) is None and EX.cpu_note(zen1, arm) is None
+    assert RF.cpu_note(zen5, zen5) is None and RF.cpu_note({}, zen5) is None and RF.cpu_note(zen1, arm) is None
     # a run whose config.json predates cpu_id: the vector extension decides
-    assert EX.cpu_note({"cpu_vector_isa": "avx2"}, zen5) and EX.cpu_note({"cpu_vector_isa": "avx512f"}, zen5) is None
+    assert RF.cpu_note({"cpu_vector_isa": "avx2"}, zen5) and RF.cpu_note({"cpu_vector_isa": "avx512f"}, zen5) is None
 
 
 def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, monkeypatch, capsys):
@@ -129,7 +130,7 @@ def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, m
     cfg_path = os.path.join(part, "config.json")
     cfg = json.load(open(cfg_path))
     here = cfg["versions"]
-    assert here["cpu_vector_isa"] in EX.VECTOR_ISAS or os.uname().machine != "x86_64", here
+    assert here["cpu_vector_isa"] in RF.VECTOR_ISAS or os.uname().machine != "x86_64", here
     cfg["versions"] = here | {"cpu": "Another CPU", "cpu_id": "Vendor 1/2/3", "cpu_vector_isa": "sse4_2"}
     json.dump(cfg, open(cfg_path, "w"))
     capsys.readouterr()
@@ -273,7 +274,7 @@ def test_first_seed_trains_that_seed_of_the_key_and_numbers_it(pretrained, tmp_p
     assert run_cli(*args, "--out", out) == 0
     rows, cfg = check_outputs(out, 64)
     assert {r["seed"] for r in rows} == {"1"} and cfg["first_seed"] == 1
-    config = EX.build(EX.parser().parse_args([*args, *TINY]))[0]
+    config = CLI.build(CLI.parser().parse_args([*args, *TINY]))[0]
     expected = DR.Run(config, key, keys=DR.lane_keys(key, 2)[1:]).learner.params
     first, = [e for e in SN.entries(out) if e["requests"] == 0]
     with np.load(os.path.join(out, "checkpoints", "evals", first["file"])) as snap:
@@ -317,7 +318,7 @@ def test_extend_continues_a_finished_run_to_a_larger_budget_in_a_new_folder(pret
     # the extension's first checkpoint (at 96) is the source's last one, every array of the state
     ckdir = os.path.join(out, "checkpoints", "state")
     assert CK.steps(ckdir)[0] == 96
-    config = EX.build(EX.parser().parse_args([*args, *TINY]))[0]
+    config = CLI.build(CLI.parser().parse_args([*args, *TINY]))[0]
     key = jax.random.PRNGKey(0)
     src = CK.restore(os.path.join(pretrained, "checkpoints", "state"), DR.Run(config, key), other_budget=True)
     ext = CK.restore(ckdir, DR.Run(config, key), step=96)
@@ -429,7 +430,7 @@ def test_a_sweep_trains_one_lane_per_value_from_common_keys_and_resumes_only_its
     assert len(start) == 2 and all(start[0][k] == start[1][k] for k in ("eval_success", "heldout_nav_accuracy",
                                                                         "heldout_other_accuracy"))
     cfg = json.load(open(os.path.join(out, "config.json")))
-    assert cfg["sweep"] == {"name": "cost_wrong", "values": [0.05000000074505806, 0.5]}
+    assert cfg["sweep"] == {"name": "cost_wrong", "values": [0.05, 0.5]}  # as written (each the float32 below)
     meta = CK.read_meta(os.path.join(out, "checkpoints", "state"))
     assert meta["values"]["cost_wrong"] == [0.05000000074505806, 0.5]
     summ = json.load(open(os.path.join(out, "summary.json")))
@@ -521,7 +522,7 @@ def test_evaluations_land_on_the_chunk_grain_and_the_docs_say_so(pretrained):
     for k, r in enumerate(at[1:-1], start=1):
         assert k * 48 <= r < k * 48 + grain, at
     assert at[1] != 48  # (here the grain shows: 64)
-    helped = " ".join(EX.parser().format_help().split())
+    helped = " ".join(CLI.parser().format_help().split())
     assert "each falls at the end of the first chunk that reaches its multiple, up to --worlds x --chunk requests " \
            "past it" in helped
     row, = [line for line in open(os.path.join(ROOT, "docs", "usage.md")) if line.startswith("| `--eval-every`")]

@@ -216,3 +216,34 @@ def test_a_runs_curves_say_what_their_band_is(tmp_path, monkeypatch):
     assert "band" not in saved["curves.png"][0].axes[0].get_title()  # one seed: no band drawn
     usage = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "usage.md")).read()
     assert "mean +/- std" not in usage and "min-max, as its title says" in usage
+
+
+def test_the_efficiency_figure_draws_each_runs_mean_effort_per_episode_against_requests(tmp_path, monkeypatch):
+    """SPEC 7c's headline figure: per run, the mean over seeds of cost and of requests per
+    training episode at each evaluation point (the request-0 row, which has no episodes, left
+    out), with the min-max band, and unseen success beside them; one legend entry per run."""
+    saved = _drawn_figures(monkeypatch)
+
+    def rows(scale):
+        out = _rows(2, 3)
+        for r in out:
+            i, s = r["requests"] // 1000, r["seed"]
+            r["cost_per_episode"] = "" if i == 0 else scale * (i + s)
+            r["requests_per_episode"] = "" if i == 0 else 10 * i + s
+        return out
+
+    ceil = _folder(tmp_path / "ceil", ["--algo", "ceil"], rows(0.1))
+    hil = _folder(tmp_path / "hil", ["--algo", "hil"], rows(0.3))
+    path = PL.efficiency_figure([ceil, hil], str(tmp_path / "figs" / "eff.png"), "make_stick, top-down teacher")
+    assert os.path.exists(path)
+    fig = saved["eff.png"][0]
+    cost, requests, success = fig.axes[:3]
+    by_label = {ln.get_label(): ln for ln in cost.lines}
+    np.testing.assert_allclose(by_label["ceil (2 seeds)"].get_xdata(), [1000.5, 2000.5])
+    np.testing.assert_allclose(by_label["ceil (2 seeds)"].get_ydata(), [0.15, 0.25])  # 0.1 x mean(i, i + 1)
+    np.testing.assert_allclose(by_label["hil (2 seeds)"].get_ydata(), [0.45, 0.75])
+    np.testing.assert_allclose(requests.lines[0].get_ydata(), [10.5, 20.5])
+    np.testing.assert_allclose(success.lines[0].get_ydata(), [0.0, 0.1, 0.2])
+    assert len(cost.collections) == 2  # a band per run of two seeds
+    legend, = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == ["ceil (2 seeds)", "hil (2 seeds)"]

@@ -1,0 +1,78 @@
+"""The presets (SPEC 6b): one table, the only home of every default a preset sets, and SPEC 6's
+numbers every preset starts from.  ``config.Config`` resolves its fields left None here, and
+``Config.values()`` takes its Values from here (docs/presets.md gives the measurements behind
+every value of the default preset)."""
+from __future__ import annotations
+
+from .network import PAPER_ENCODER
+
+ALGOS = ("ceil", "ahil", "hil", "fil", "frl")
+# The paper's learning rates (P): 5e-5 for ceil and ahil, 1e-4 for the imitation baselines;
+# frl is not given one and uses 1e-4 as well.
+PAPER_LR = {"ceil": 5e-5, "ahil": 5e-5, "hil": 1e-4, "fil": 1e-4, "frl": 1e-4}
+
+# SPEC 6's numbers, the Values every preset starts from (P: the paper's): costs 0.01 / 0.05 / 0.2
+# (P), gamma 0.99, lambda 0.8 (DQfD's margin), eps_talk 0.05, eps_exec 0.03, eps_do 0.03, tau 0.5,
+# and the fused loss's plain sum (every weight 1); each preset adds its learning rates.
+SPEC_VALUES = dict(cost_correct=0.01, cost_wrong=0.05, cost_evaluate=0.2, gamma=0.99, margin=0.8, eps_talk=0.05,
+                   eps_exec=0.03, eps_do=0.03, tau=0.5, td_weight=1.0, si_weight=1.0, success_weight=1.0)
+
+# Presets (SPEC 6b), one table and the only home of every default: for each preset, the values that
+# fields left None at construction take (``fields``, and per algorithm ``algo_fields`` on top), and
+# every ``Values`` number per algorithm (``values``: SPEC_VALUES with the preset's learning rate and
+# others; ``Values`` itself has no defaults, a run's come from ``Config.values()``).  "paper" is SPEC 6
+# read literally (Algorithm 1 follows the learner, the intention enters after the encoder, no
+# normalisation, uniform replay, the paper's rates); "default" is the measured recipe
+# (docs/presets.md gives the measurements behind every value).
+#
+# Why the default preset's per-algorithm values (docs/presets.md):
+# - ceil and ahil batches hold as many transitions as the others' (128) plus 32 execution records
+#   and 32 outcomes, with the updates per request unchanged (12 / 192 = 8 / 128): with 64
+#   transitions a batch the moves were not learned within 80K requests.  Their success head reads
+#   the shared features without training them: its cross-entropy through the shared layers held
+#   the moves' Q-values collapsed.
+# - td_weight: at 1 ceil's primitive Q-values stay collapsed, all moves equal, and it never learns
+#   to walk; at 0.1 it walks on the teacher's states, but its greedy test-time walk falls into
+#   two-move loops (78% of moves undo the previous one) and solves no unseen layout by 200K
+#   requests; at 0.03 it solved 0.17 at 140K, as fast as without TD (td_weight 0: 0.13).
+# - si_weight: at 1 (its labels are the learner's own moves) the moves stay collapsed; at 0.1
+#   ceil walks.
+# - eps_do, tau: at eps_do 0.03 an exploratory [do] comes about once per 33 talking decisions and
+#   ends most training episodes (0.04-0.16 succeeded); at 0.003 with tau 0.9 the gate's
+#   executions succeed ~95% of the time and so do 0.6-0.8 of the training episodes.
+_GATED_FIELDS = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 / 6, 1 / 6), margin_over="wrong",
+                     success_head="detached")
+_GATE = {"eps_do": 0.003, "tau": 0.9}
+PRESET_TABLE = {
+    "paper": {
+        "fields": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
+                       beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
+                       update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared",
+                       encoder=PAPER_ENCODER),
+        "algo_fields": {},
+        "values": {a: SPEC_VALUES | {"lr": PAPER_LR[a]} for a in ALGOS},
+    },
+    "default": {
+        "fields": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
+                       beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares="uniform", replay_ratio=8.0,
+                       update_unit="request", margin_over="all", batch_size=128, success_head="shared",
+                       encoder=PAPER_ENCODER),
+        "algo_fields": {"ceil": _GATED_FIELDS, "ahil": _GATED_FIELDS},
+        "values": {a: SPEC_VALUES | {"lr": 1e-3} for a in ALGOS}
+                  | {"ceil": SPEC_VALUES | {"lr": 1e-3, "td_weight": 0.03, "si_weight": 0.1} | _GATE,
+                     "ahil": SPEC_VALUES | {"lr": 1e-3, "si_weight": 0.1} | _GATE},
+    },
+}
+PRESETS = ("default", "paper")
+assert set(PRESETS) == set(PRESET_TABLE)
+
+
+def preset_fields(preset: str, algo: str) -> dict:
+    """The values that ``preset`` gives its fields for ``algo``."""
+    p = PRESET_TABLE[preset]
+    return p["fields"] | p["algo_fields"].get(algo, {})
+
+
+def preset_values(preset: str, algo: str) -> dict:
+    """Every ``Values`` number that ``preset`` gives ``algo`` ({name: float})."""
+    return dict(PRESET_TABLE[preset]["values"][algo])
