@@ -247,3 +247,39 @@ def entry_params(run_folder: str, entry: dict, config: Config):
     ``run_folder`` under ``config``'s network."""
     arrays, _ = read(os.path.join(run_folder, FOLDER, entry["file"]))
     return params_of(arrays, config), np.asarray(arrays["known"], bool)
+
+
+def closest_over_lanes(runs: list[str], target: float) -> tuple[str, dict]:
+    """(folder, snapshot entry) of any lane of the run folders ``runs`` whose unseen success is
+    closest to ``target`` (ties: fewer requests, then the earlier folder)."""
+    picks = [(run, closest(run, target, lane)) for run in runs for lane in sorted({e["lane"] for e in entries(run)})]
+    return min(picks, key=lambda p: (abs(p[1]["eval_success"] - target), p[1]["requests"]))
+
+
+def ship(runs: list[str], algo: str, teacher: str, target: float, max_gap: float, dest: str) -> tuple[dict, dict]:
+    """Write the snapshot of ``runs`` (run folders of ``algo`` with ``teacher``, any lane) closest
+    to unseen success ``target`` as the policy file ``dest``; returns (its entry, its meta).
+    SnapshotError, with nothing written, where a folder is another learner's or no snapshot with
+    success > 0 lies within ``max_gap`` of ``target``."""
+    for run in runs:
+        config, _ = run_config(run)
+        if (config.algo, config.teacher) != (algo, teacher):
+            raise SnapshotError(f"{run} is {config.algo} with the {config.teacher} teacher, not {algo} with the "
+                                f"{teacher} teacher")
+    run, entry = closest_over_lanes(runs, target)
+    if not entry["eval_success"] > 0 or abs(entry["eval_success"] - target) > max_gap:
+        best = max(e["eval_success"] for r in runs for e in entries(r))
+        raise SnapshotError(f"no snapshot of {', '.join(runs)} is within {max_gap} of success {target} (closest "
+                            f"{entry['eval_success']}, best {best}); nothing shipped")
+    return entry, export(run, entry, dest)
+
+
+def write_sums(folder: str):
+    """SHA256SUMS in ``folder`` (the format of ``sha256sum``) over every .npz file in it."""
+    lines = []
+    for name in sorted(os.listdir(folder)):
+        if name.endswith(".npz"):
+            with open(os.path.join(folder, name), "rb") as f:
+                lines.append(f"{hashlib.sha256(f.read()).hexdigest()}  {name}\n")
+    with open(os.path.join(folder, "SHA256SUMS"), "w") as f:
+        f.writelines(lines)

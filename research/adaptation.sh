@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 22, item 4: adaptation from the shipped policies (research/ship_policies.py writes
+# Issue 22, item 4: adaptation from the shipped policies (experiments/ship_policies.py writes
 # policies/<algo>_performance.npz), performance teacher, 10K requests, 4 seeds each; env_adapt,
 # task_adapt bake_beef and task_adapt smelt_silver for ceil, ahil and hil.  Each run folder's
 # summary.json holds the request-0 transfer point (start_success) beside the final success.
@@ -29,7 +29,7 @@ algos=("$@")
 [ ${#algos[@]} -gt 0 ] || algos=(ceil ahil hil)
 for algo in "${algos[@]}"; do
   policy=policies/${algo}_performance.npz
-  [ -f "$policy" ] || { echo "missing $policy: run research/ship_policies.py first"; exit 2; }
+  [ -f "$policy" ] || { echo "missing $policy: run experiments/ship_policies.py first"; exit 2; }
   run adapt_env_$algo$suffix --algo "$algo" --setting env_adapt --init "$policy" "${extra[@]}"
   run adapt_beef_$algo$suffix --algo "$algo" --setting task_adapt --task bake_beef --init "$policy" "${extra[@]}"
   run adapt_silver_$algo$suffix --algo "$algo" --setting task_adapt --task smelt_silver --init "$policy" "${extra[@]}"

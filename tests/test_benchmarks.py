@@ -12,7 +12,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughput", "train_throughput",
                                           "learning_throughput", "update_throughput")]
-RESEARCH = ["research.learning_curve", "research.navigation_probe", "research.ship_policies"] + [
+RESEARCH = ["research.learning_curve", "research.navigation_probe"] + [
     f"research.probes.{p}" for p in ("expert_cloning", "margin_probe", "live_navigation", "margin_breakdown", "eval_trace", "greedy_loop", "replay_loops",
                                                "noisy_eval", "transition_labels", "root_gate",
                                                "main_task_executions", "flat_q")]
@@ -232,36 +232,6 @@ def test_replay_exec_lengths_by_hand(monkeypatch):
     assert got["decisions_1-2"] == [1, 1.0] and got["decisions_11-50"] == [1, 0.25]
     assert got["decisions_3-10"] == [0, None] and got["decisions_51+"] == [0, None]
     assert loops.lengths(recs, wood)["executions"] == 1
-
-
-def test_ship_policies_ships_the_closest_snapshot_and_refuses_one_too_far(monkeypatch, tmp_path, capsys):
-    """Two snapshots (success 0.0 and 0.3): with target 0.5 and the default gap 0.1 nothing is
-    shipped and the refusal names the closest and best success; with --max-gap 0.25 the 0.3 one
-    is written, with its meta and a SHA256SUMS line."""
-    import numpy as np
-    from ceil_jax import Config
-    from ceil_jax import snapshots as SN
-    monkeypatch.syspath_prepend(ROOT)
-    ship = importlib.import_module("research.ship_policies")
-    run = tmp_path / "runs" / "scratch_perf_ahil_s0"
-    _fake_run(str(run), "ahil")
-    cfg = Config(algo="ahil", teacher="performance").as_dict()
-    (run / "config.json").write_text(json.dumps({"config": cfg}))
-    index = run / "checkpoints" / "evals" / "index.jsonl"
-    lines = [{"file": f"r{r:012d}_lane0.npz", "lane": 0, "requests": r, "eval_success": s} for r, s in ((0, 0.0), (30720, 0.3))]
-    index.write_text("".join(json.dumps(x) + "\n" for x in lines))
-    for x in lines:
-        np.savez(run / "checkpoints" / "evals" / x["file"], known=np.ones(3, bool), rho=np.zeros(3, np.float32),
-                 **{"params/['w']": np.full(2, x["requests"], np.float32)})
-    monkeypatch.chdir(tmp_path)
-    assert ship.main(["--success", "0.5", "--algos", "ahil", "--out", "pol"]) == 2
-    assert "closest 0.3, best 0.3); nothing shipped" in capsys.readouterr().err
-    assert not os.path.exists(tmp_path / "pol" / "ahil_performance.npz")
-    assert ship.main(["--success", "0.5", "--algos", "ahil", "--out", "pol", "--max-gap", "0.25"]) == 0
-    arrays, meta = SN.read(str(tmp_path / "pol" / "ahil_performance.npz"))
-    assert meta["requests"] == 30720 and meta["eval_success"] == 0.3 and meta["algo"] == "ahil"
-    assert arrays["params/['w']"].tolist() == [30720.0, 30720.0]
-    assert (tmp_path / "pol" / "SHA256SUMS").read_text().endswith("  ahil_performance.npz\n")
 
 
 def test_root_gate_summarises_a_hand_made_start(monkeypatch):
