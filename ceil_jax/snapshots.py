@@ -144,6 +144,50 @@ def read(path: str) -> tuple[dict, dict | None]:
     return data, json.loads(text)
 
 
+def policy_config(meta: dict) -> Config:
+    """The configuration a policy file's ``meta`` records (algorithm, teacher, preset, task, heads,
+    network fields: what its evaluation depends on); other fields take Config's defaults."""
+    fields = {k: meta[k] for k in MATCHED_FIELDS + ("preset", "task", "success_head", "kernel_init") if k in meta}
+    network = {k: _network_field(meta, k) for k in NETWORK_FIELDS}
+    return Config(**fields, **{k: v for k, v in network.items() if v is not None})
+
+
+def probe_targets(path: str, requests: list[int], lane: int = 0) -> tuple[Config, "Values", list[tuple[dict, str]]]:
+    """What a probe pointed at ``path`` reads: a run folder's snapshots at ``requests`` of ``lane``
+    (the run's configuration and values, ``run_config``) or one policy file (``requests`` empty;
+    ``policy_config`` and that configuration's values).  Returns (config, values, [(label, file)]):
+    label {run, lane, requests, eval_success[, source]} heads the probe's output line, file is
+    the snapshot's path (``policy_params``).  SnapshotError names what is missing."""
+    if os.path.isfile(path):
+        if requests:
+            raise SnapshotError(f"{path} is one policy file; request counts choose snapshots of a run folder")
+        _, meta = read(path)
+        if meta is None:
+            raise SnapshotError(f"{path} is a run's snapshot file without meta; pass its run folder and request counts")
+        config = policy_config(meta)
+        label = {"run": os.path.basename(path), "lane": meta["lane"], "requests": meta["requests"],
+                 "eval_success": meta["eval_success"], "source": meta["source"]}
+        return config, config.values(), [(label, path)]
+    config, values = run_config(path)
+    if not requests:
+        raise SnapshotError(f"{path} is a run folder: name the request counts of its snapshots")
+    have = {(e["lane"], e["requests"]): e for e in entries(path)}
+    missing = [r for r in requests if (lane, r) not in have]
+    if missing:
+        raise SnapshotError(f"{path} lane {lane} has no snapshot at {missing}; it has "
+                            f"{sorted(r for (ln, r) in have if ln == lane)}")
+    run = os.path.basename(os.path.normpath(path))
+    return config, values, [({"run": run, "lane": lane, "requests": r, "eval_success": have[(lane, r)]["eval_success"]},
+                             os.path.join(path, FOLDER, have[(lane, r)]["file"])) for r in requests]
+
+
+def policy_params(path: str, config: Config):
+    """(Q-network parameters, known set bool [19]) of the policy file or snapshot file at ``path``
+    under ``config``'s network (``params_of``)."""
+    arrays, _ = read(path)
+    return params_of(arrays, config), np.asarray(arrays["known"], bool)
+
+
 def choose(init: str, config: Config, target: float | None, lane: int | None, unchecked: bool) -> tuple[str, dict]:
     """The file an adaptation run of ``config`` starts from, and what it is (SPEC 7b): ``init`` a
     policy file (.npz) or a run folder (then ``target`` success is required, and ``lane`` where the
@@ -245,8 +289,7 @@ def run_config(run_folder: str) -> tuple[Config, "Values"]:
 def entry_params(run_folder: str, entry: dict, config: Config):
     """(Q-network parameters, known set bool [19]) of one snapshot ``entry`` (``entries``) of
     ``run_folder`` under ``config``'s network."""
-    arrays, _ = read(os.path.join(run_folder, FOLDER, entry["file"]))
-    return params_of(arrays, config), np.asarray(arrays["known"], bool)
+    return policy_params(os.path.join(run_folder, FOLDER, entry["file"]), config)
 
 
 def closest_over_lanes(runs: list[str], target: float) -> tuple[str, dict]:

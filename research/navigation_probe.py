@@ -1,7 +1,7 @@
 """Probe: can the SPEC network learn to walk, from unlimited fresh labelled states?
 
 Navigation is the skill that stays at chance in ``probes/expert_cloning.py`` and ``probes/margin_probe.py``.
-This probe isolates it.  Each sample is a fresh ``train`` layout of the main task, with the
+This probe isolates it.  Each sample (``diagnostics.navigation_samples``) is a fresh ``train`` layout of the main task, with the
 agent on a random free cell, a current intention drawn from ``--intentions`` and the inventory
 empty.  Its label is the oracle's expert move for that intention's own step: the move to the
 neighbour nearest (BFS) to an object of the target type, ties UP, DOWN, LEFT, RIGHT.  States
@@ -29,39 +29,11 @@ import numpy as np
 import optax
 
 from ceil_jax import config as C
+from ceil_jax import diagnostics as D
 from ceil_jax import losses as L
 from ceil_jax import network as N
-from ceil_jax import oracle as O
 from ceil_jax import protocol as P
 from ceil_jax import tasks as T
-from ceil_jax import world as W
-
-
-def samples(key, n: int, intentions: np.ndarray, task: int):
-    """``n`` labelled states: cells [n,10,10], agent [n,2], intention [n], move label [n] (0..3)."""
-    params = W.layout_params("train")
-    k1, k2 = jax.random.split(key)
-
-    def one(k, ki):
-        s = W.reset(k, task, params)
-        i = jnp.asarray(intentions)[jax.random.randint(ki, (), 0, len(intentions))]
-        a = O.expert_primitive(s.cells, s.agent, i)
-        return s.cells, s.agent, i, a
-
-    cells, agent, intent, act = jax.jit(jax.vmap(one))(jax.random.split(k1, n), jax.random.split(k2, n))
-    keep = np.asarray(act) < 4  # a move (not already on the target)
-    return tuple(np.asarray(x)[keep] for x in (cells, agent, intent, act))
-
-
-def shortest_moves(cells, agent, intent):
-    """bool [n, 4]: which moves lead to a neighbour strictly nearer (BFS) to the intention's target,
-    i.e. every move on some shortest path (the label is the first of them)."""
-    def one(c, a, i):
-        d = O.distance_field(c, O._OWN_OBJECT[i])
-        nb = a[None, :] + O._MOVES
-        return d[nb[:, 0], nb[:, 1]] < d[a[0], a[1]]
-
-    return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(cells), jnp.asarray(agent), jnp.asarray(intent)))
 
 
 def main():
@@ -84,10 +56,10 @@ def main():
     names = ("make_stick",) if a.intentions == "one" else C.DEFAULT_KNOWN[:10]
     intentions = np.array([T.index(n) for n in names], np.int32)
     t0 = time.perf_counter()
-    train = samples(jax.random.PRNGKey(10), a.samples, intentions, task)
-    test = samples(jax.random.PRNGKey(11), a.held_out, intentions, task)
+    train = D.navigation_samples(jax.random.PRNGKey(10), a.samples, intentions, task)
+    test = D.navigation_samples(jax.random.PRNGKey(11), a.held_out, intentions, task)
     seen = tuple(x[:len(test[0])] for x in train)
-    good = jnp.asarray(shortest_moves(*test[:3]))
+    good = jnp.asarray(D.shortest_moves(*test[:3]))
     data_s = time.perf_counter() - t0
     legal = jnp.zeros((P.N_DECISIONS,), bool).at[P.PRIM0:P.PRIM0 + 4].set(True)
     net = N.QNetwork(kernel_init=a.init, intention_input=a.intention_input, norm=a.norm)

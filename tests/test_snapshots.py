@@ -1,5 +1,7 @@
-"""ceil_jax.snapshots as experiments/ship_policies.py uses it: shipping the snapshot closest to a
-common success, on hand-written run folders."""
+"""ceil_jax.snapshots as the probes and experiments/ship_policies.py use it: what a probe pointed at
+a run folder or a policy file reads (the run's own configuration and values), a policy file's
+configuration, and shipping the snapshot closest to a common success, on hand-written run
+folders."""
 import importlib.util
 import json
 import os
@@ -10,6 +12,7 @@ import pytest
 
 from ceil_jax import Config
 from ceil_jax import snapshots as SN
+from ceil_jax.network import PAPER_ENCODER
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -36,6 +39,49 @@ def _run_folder(folder, config: Config, snapshots, values=None):
         np.savez(os.path.join(evals, x["file"]), known=np.ones(3, bool), rho=np.zeros(3, np.float32),
                  **{"params/['w']": np.full(2, x["requests"], np.float32)})
     return str(folder)
+
+
+def test_probe_targets_of_a_run_folder_are_its_snapshots_under_its_own_values(tmp_path):
+    """A run with tau 0.7 (its preset's is 0.9): the probe reads tau 0.7, the run's configuration, one
+    label and file per request count asked for, in that order; what is missing is named."""
+    run = _run_folder(tmp_path / "ahil_run", Config(algo="ahil", teacher="performance"), ((0, 0.0), (30720, 0.3)),
+                      {"tau": 0.7})
+    config, values, snaps = SN.probe_targets(run, [30720, 0], 0)
+    assert (config.algo, config.teacher) == ("ahil", "performance") and Config(algo="ahil").values().tau == np.float32(0.9)
+    assert values.tau == np.float32(0.7) and values.as_dict()["tau"] == 0.7
+    assert [label for label, _ in snaps] == [{"run": "ahil_run", "lane": 0, "requests": 30720, "eval_success": 0.3},
+                                             {"run": "ahil_run", "lane": 0, "requests": 0, "eval_success": 0.0}]
+    assert [os.path.basename(p) for _, p in snaps] == ["r000000030720_lane0.npz", "r000000000000_lane0.npz"]
+    with pytest.raises(SN.SnapshotError, match=r"lane 0 has no snapshot at \[7\]; it has \[0, 30720\]"):
+        SN.probe_targets(run, [0, 7], 0)
+    with pytest.raises(SN.SnapshotError, match=r"lane 1 has no snapshot at \[0\]; it has \[\]"):
+        SN.probe_targets(run, [0], 1)
+    with pytest.raises(SN.SnapshotError, match="is a run folder: name the request counts"):
+        SN.probe_targets(run, [], 0)
+    with pytest.raises(SN.SnapshotError, match="not a run folder with a readable config.json"):
+        SN.probe_targets(str(tmp_path / "nothing"), [0], 0)
+
+
+def test_probe_targets_of_a_policy_file_is_its_meta(tmp_path):
+    """The shipped ceil policy: its meta's fields make the configuration (the network fields it
+    predates: the paper encoder and the shared J_com), the values are that configuration's, the
+    label is its meta's; request counts and a snapshot file without meta are refused."""
+    path = os.path.join(ROOT, "policies", "ceil_performance.npz")
+    _, meta = SN.read(path)
+    assert "encoder" not in meta and "jcom" not in meta
+    config, values, [(label, file)] = SN.probe_targets(path, [], 0)
+    expected = Config(algo="ceil", teacher="performance", preset=meta["preset"], task=meta["task"],
+                      success_head=meta["success_head"], kernel_init=meta["kernel_init"],
+                      intention_input=meta["intention_input"], norm=meta["norm"], encoder=PAPER_ENCODER, jcom="shared")
+    assert config == expected and values == expected.values() and file == path
+    assert label == {"run": "ceil_performance.npz", "lane": meta["lane"], "requests": meta["requests"],
+                     "eval_success": meta["eval_success"], "source": meta["source"]}
+    assert SN.policy_config(meta | {"encoder": [8, 16, 64], "jcom": "head"}).encoder == (8, 16, 64)
+    with pytest.raises(SN.SnapshotError, match="is one policy file; request counts choose snapshots of a run folder"):
+        SN.probe_targets(path, [0], 0)
+    run = _run_folder(tmp_path / "run", Config(algo="ceil"), ((0, 0.0),))
+    with pytest.raises(SN.SnapshotError, match="is a run's snapshot file without meta"):
+        SN.probe_targets(os.path.join(run, SN.FOLDER, "r000000000000_lane0.npz"), [], 0)
 
 
 def test_ship_policies_ships_the_closest_snapshot_and_refuses_one_too_far(monkeypatch, tmp_path, capsys):

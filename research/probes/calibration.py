@@ -12,40 +12,15 @@ per snapshot, appended to --out:
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 
 import jax.numpy as jnp
 import numpy as np
 
-from ceil_jax import Config
+from ceil_jax import diagnostics as D
 from ceil_jax import snapshots as SN
 from ceil_jax import tasks as T
 from ceil_jax import training as TR
-
-
-def snapshots(path: str, requests: list[int], lane: int):
-    """(config, [(label, arrays)]) for a run folder's snapshots at ``requests`` of ``lane`` or a policy file."""
-    if os.path.isfile(path):
-        arrays, meta = SN.read(path)
-        if meta is None:
-            raise ValueError(f"{path} has no meta: pass its run folder and request counts")
-        fields = {k: meta[k] for k in ("preset", "algo", "teacher", "task", "success_head", "kernel_init") + SN.NETWORK_FIELDS
-                  if k in meta}
-        return Config(**fields), [({"run": os.path.basename(path), "lane": meta["lane"], "requests": meta["requests"]}, arrays)]
-    with open(os.path.join(path, "config.json")) as f:
-        config = Config(**json.load(f)["config"])
-    have = {(e["lane"], e["requests"]): e for e in SN.entries(path)}
-    missing = [r for r in requests if (lane, r) not in have]
-    if not requests or missing:
-        raise ValueError(f"{path} lane {lane}: name snapshots it has ({sorted(r for l, r in have if l == lane)}); "
-                         f"missing {missing}")
-    out = []
-    for r in requests:
-        with np.load(os.path.join(path, SN.FOLDER, have[(lane, r)]["file"])) as f:
-            out.append(({"run": os.path.basename(os.path.normpath(path)), "lane": lane, "requests": r}, dict(f)))
-    return config, out
 
 
 def summarise(ev) -> dict:
@@ -67,7 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="research/results/probes/calibration.jsonl", help="JSONL file appended to")
     args = ap.parse_args(argv)
     try:
-        config, snaps = snapshots(args.path, args.requests, args.lane)
+        config, values, snaps = SN.probe_targets(args.path, args.requests, args.lane)
     except (OSError, ValueError) as e:  # SnapshotError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -75,14 +50,9 @@ def main(argv=None) -> int:
         print(f"error: {args.path} is {config.algo}, which has no execution classifier (ceil and ahil do)", file=sys.stderr)
         return 2
     evaluate, _ = TR._evaluation(TR.evaluation_config(config))
-    values = config.values()
-    for label, arrays in snaps:
-        ev = evaluate(SN.params_of(arrays, config), values, jnp.asarray(arrays["known"], bool))
-        line = {**label, "probe": "calibration", **summarise(ev)}
-        print(json.dumps(line), flush=True)
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out, "a") as f:
-            f.write(json.dumps(line) + "\n")
+    for label, path in snaps:
+        params, known = SN.policy_params(path, config)
+        D.emit({**label, "probe": "calibration", **summarise(evaluate(params, values, jnp.asarray(known)))}, args.out)
     return 0
 
 

@@ -11,39 +11,20 @@ learner's own states is slow".  Prints one JSON line per evaluation.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
-import os
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
-
-from ceil_jax import Config  # noqa: E402
+from ceil_jax import Config
+from ceil_jax import diagnostics as D
+from ceil_jax import driver as DR
 from ceil_jax import network as N
-from ceil_jax import policies as Pol
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import training as TR
-from ceil_jax import driver as DR
 from ceil_jax import world as W
-
-
-def expert_replay(proto, cfg, ps, key, n):
-    """A replay of at least ``n`` oracle-talker records, the protocol state after them, and the
-    key after the last split."""
-    roll = jax.jit(functools.partial(P.rollout, proto, Pol.oracle_talker(), None), static_argnums=(3,))
-    insert = jax.jit(RB.insert_emission)
-    rep = RB.init(n + cfg.n_worlds * 64)
-    while int(RB.total(rep)) < n:
-        key, k1, k2 = jax.random.split(key, 3)
-        ps, em = roll(ps, k1, cfg.values(), 64)
-        ps = proto.refresh_bank(ps, k2)
-        rep = insert(rep, em)
-    return rep, ps, key
 
 
 def label_accuracy(params, recs):
@@ -72,12 +53,13 @@ def main():
     cfg = Config(algo="hil", preset="paper", n_worlds=256, batch_size=args.batch, replay_capacity=args.records,
                  eval_layouts=100)
     tr = TR.make_train(cfg, 1)
-    values = TR.stack_values([cfg.values(lr=args.lr)])
+    lane_values = cfg.values(lr=args.lr)
+    values = TR.stack_values([lane_values])
     learner = tr.init(DR.Run.lane_keys(jax.random.PRNGKey(args.seed), 1))
     proto = tr.proto
     ps = jax.tree.map(lambda x: x[0], learner.proto)
-    rep, ps, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(1), args.records)
-    held, _, _ = expert_replay(proto, cfg, ps, jax.random.PRNGKey(2), args.held_out)
+    rep, ps, _ = D.expert_replay(proto, cfg, lane_values, ps, jax.random.PRNGKey(1), args.records)
+    held, _, _ = D.expert_replay(proto, cfg, lane_values, ps, jax.random.PRNGKey(2), args.held_out)
     held = jax.tree.map(lambda x: x[:int(held.size[0])], held.records)
     rep = RB.insert(RB.init(cfg.replay_segments), jax.tree.map(lambda x: x[:int(rep.size[0])], rep.records))
     learner = learner.replace(replay=jax.tree.map(lambda x: x[None], rep))
@@ -98,8 +80,7 @@ def main():
             if (i + 1) % cfg.target_every == 0:
                 learner = tr.sync_target(learner, active)
     if args.trace:
-        from research.probes.eval_trace import trace_greedy
-        summary = trace_greedy(jax.tree.map(lambda x: x[0], learner.params), cfg, cfg.eval_layouts)
+        summary = D.trace_greedy(jax.tree.map(lambda x: x[0], learner.params), cfg, lane_values, cfg.eval_layouts)
         print(json.dumps({"benchmark": "expert_cloning_trace", "updates": args.updates, **summary}), flush=True)
 
 

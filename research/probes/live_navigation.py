@@ -2,7 +2,7 @@
 
 Trains one learner of ``--algo`` on bake_pork (top-down teacher, the algorithm's paper learning
 rate unless ``--lr``) and, every ``--every`` updates, prints one JSON line with the navigation
-probe's measures on its fixed held-out states (``navigation_probe.py``: fresh layouts, a random
+probe's measures on its fixed held-out states (``navigation_probe.py``, ``diagnostics.navigation_samples``: fresh layouts, a random
 intention of the bake_pork tree, empty inventory, the four moves legal): how often the greedy
 move is the oracle's label, how often it is on some shortest path, and how many of the
 encoder's 64 last-layer channels are active anywhere (``network.encoder_alive``).  So the live
@@ -12,23 +12,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
-
-from ceil_jax import Config  # noqa: E402
+from ceil_jax import Config
 from ceil_jax import config as C
+from ceil_jax import diagnostics as D
+from ceil_jax import driver as DR
 from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import tasks as T
-from ceil_jax import driver as DR
-from research.navigation_probe import samples, shortest_moves  # noqa: E402
 
 
 def main():
@@ -44,8 +40,8 @@ def main():
                  eval_every=a.budget, eval_layouts=20, replay_capacity=200_000)
     values = cfg.values() if a.lr is None else cfg.values(lr=a.lr)
     intentions = np.array([T.index(n) for n in C.DEFAULT_KNOWN[:10]], np.int32)
-    cells, agent, intent, act = samples(jax.random.PRNGKey(11), a.held_out, intentions, T.index("bake_pork"))
-    good = shortest_moves(cells, agent, intent)
+    cells, agent, intent, act = D.navigation_samples(jax.random.PRNGKey(11), a.held_out, intentions, T.index("bake_pork"))
+    good = D.shortest_moves(cells, agent, intent)
     grid = N.planes_batch(jnp.asarray(cells), jnp.asarray(agent))
     inv = jnp.zeros((grid.shape[0], 19), jnp.uint8)
     net = N.for_config(cfg)

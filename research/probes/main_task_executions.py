@@ -12,17 +12,16 @@ and lane, appended to --out:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import warnings
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
-from ceil_jax import Config  # noqa: E402
-from ceil_jax import tasks as T  # noqa: E402
-from ceil_jax.decisions import DO  # noqa: E402
+from ceil_jax import diagnostics as D
+from ceil_jax import snapshots as SN
+from ceil_jax import tasks as T
+from ceil_jax.decisions import DO
 
 
 def by_start(decision: np.ndarray, intention: np.ndarray, inventory: np.ndarray, main: int) -> tuple[np.ndarray, np.ndarray]:
@@ -34,6 +33,8 @@ def by_start(decision: np.ndarray, intention: np.ndarray, inventory: np.ndarray,
 
 
 def windows(decision, intention, inventory, main: int, window: int) -> list[dict]:
+    """Per ``window`` records of ``decision``, ``intention`` [n] and ``inventory`` [n, items] (slot
+    order): the ``[do]``s on task ``main`` from the start and after progress (``by_start``)."""
     out = []
     for a in range(0, decision.shape[0], window):
         sl = slice(a, a + window)
@@ -58,10 +59,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="research/results/probes/main_task_executions.jsonl")
     args = ap.parse_args(argv)
     try:
-        with open(os.path.join(args.run, "config.json")) as f:
-            config = Config(**json.load(f)["config"])
-    except (OSError, KeyError, TypeError, ValueError) as e:
-        print(f"error: {args.run}: not a run folder with a config.json ({e})", file=sys.stderr)
+        config, _ = SN.run_config(args.run)
+    except SN.SnapshotError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 2
     if config.algo not in ("ceil", "ahil"):
         print(f"error: {args.run} is {config.algo}; only the gated learners (ceil, ahil) execute", file=sys.stderr)
@@ -88,10 +88,7 @@ def main(argv=None) -> int:
                     "lane": lane, "transitions_held": n, "in_write_order": int(pos[lane, 0]) == n,
                     **outcomes(get("intention", o0, o0 + m), get("inventory", o0, o0 + m), get("score", o0, o0 + m), main_task),
                     "windows": windows(get("decision", 0, n), get("intention", 0, n), get("inventory", 0, n), main_task, args.window)}
-            print(json.dumps({k: v for k, v in line.items() if k != "windows"}))
-            os.makedirs(os.path.dirname(args.out), exist_ok=True)
-            with open(args.out, "a") as f:
-                f.write(json.dumps(line) + "\n")
+            D.emit(line, args.out, echo={k: v for k, v in line.items() if k != "windows"})
     return 0
 
 

@@ -16,25 +16,21 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import os
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
-
-from ceil_jax import network as N  # noqa: E402
-from ceil_jax import protocol as P  # noqa: E402
-from ceil_jax import replay as RB  # noqa: E402
-from ceil_jax import tasks as T  # noqa: E402
-from ceil_jax import driver as DR  # noqa: E402
-from ceil_jax import world as W  # noqa: E402
-from ceil_jax.config import FIELDS, Config, Values  # noqa: E402
-from research.learning_curve import _pairs as parse_pairs  # noqa: E402  (the same NAME=VALUE parsing)
+from ceil_jax import cli as CLI
+from ceil_jax import diagnostics as D
+from ceil_jax import driver as DR
+from ceil_jax import network as N
+from ceil_jax import protocol as P
+from ceil_jax import replay as RB
+from ceil_jax import tasks as T
+from ceil_jax import world as W
+from ceil_jax.config import FIELDS, Config, Values
 
 
 def kind_of(u):
@@ -116,8 +112,11 @@ def main():
     ap.add_argument("--label", default=None)
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
-    sets = parse_pairs(args.set, set(FIELDS), "--set")
-    vals = parse_pairs(args.value, {f.name for f in dataclasses.fields(Values)}, "--value")
+    try:
+        sets = CLI.parse_pairs(args.set, set(FIELDS), "--set")
+        vals = CLI.parse_pairs(args.value, {f.name for f in dataclasses.fields(Values)}, "--value")
+    except ValueError as e:
+        ap.error(str(e))
     cfg = Config(**({"algo": args.algo, "task": args.task, "preset": args.preset, "budget": args.budget,
                      "seeds": 1, "eval_every": args.budget} | sets))
     t0 = time.perf_counter()
@@ -136,13 +135,9 @@ def main():
             "requests": int(last["requests"]), "updates": int(last["updates"]), "eval_success": last["eval_success"],
             "live_accuracy": last["live_accuracy"], "loss_margin": last["loss_margin"], "train_s": round(train_s, 1),
             "config": cfg.as_dict(), "values": vals}
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "a") as f:
-        for row in [head] + [{"benchmark": "margin_breakdown", "label": head["label"]} | g
-                             for g in breakdown(q, r, float(cfg.values(**vals).margin))]:
-            line = json.dumps(row, default=str)
-            print(line)
-            f.write(line + "\n")
+    for row in [head] + [{"benchmark": "margin_breakdown", "label": head["label"]} | g
+                         for g in breakdown(q, r, float(cfg.values(**vals).margin))]:
+        D.emit(row, args.out)
 
 
 if __name__ == "__main__":

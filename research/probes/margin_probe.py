@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 import time
 
 import jax
@@ -22,15 +20,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
-
-from ceil_jax import Config  # noqa: E402
+from ceil_jax import Config
+from ceil_jax import diagnostics as D
 from ceil_jax import losses as L
 from ceil_jax import network as N
 from ceil_jax import protocol as P
 from ceil_jax import replay as RB
 from ceil_jax import world as W
-from research.probes.expert_cloning import expert_replay  # noqa: E402
 
 
 def main():
@@ -52,7 +48,7 @@ def main():
     a = ap.parse_args()
     cfg = Config(algo="hil", preset="paper", n_worlds=256)
     proto = P.make(cfg)
-    rep, _, k = expert_replay(proto, cfg, proto.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1), a.records)
+    rep, _, k = D.expert_replay(proto, cfg, cfg.values(), proto.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(1), a.records)
     r = jax.tree.map(lambda x: x[:int(rep.size[0])], rep.records)  # the transition ring
     r = jax.tree.map(lambda x: x[np.asarray(r.has_label & (r.kind == RB.TRANSITION))], r)
     n = r.kind.shape[0]
@@ -122,8 +118,7 @@ def main():
             params, opt_state, value = update(params, opt_state, kk)
             losses.append(float(value))
     if a.trace and a.input == "planes":
-        from research.probes.eval_trace import trace_greedy
-        summary = trace_greedy(params, cfg.replace(eval_layouts=100), 100)
+        summary = D.trace_greedy(params, cfg.replace(eval_layouts=100), cfg.values(), 100)
         print(json.dumps({"benchmark": "margin_probe_trace", "updates": a.updates, **summary}), flush=True)
 
 

@@ -9,6 +9,7 @@ process's own row, a jitted program whose output stays lane-sharded, a cross-pro
 processes, their own shard ([[2, 2, 2]] and [[4, 4, 4]]), the sum 9.0 and the gathered
 [[2, 2, 2], [4, 4, 4]].
 """
+import argparse
 import os
 import subprocess
 import sys
@@ -34,10 +35,17 @@ def worker(pid: int, port: int):
           f"{mu.process_allgather(y, tiled=True).tolist()}", flush=True)
 
 
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--port", type=int, default=12355, help="the coordinator's port on localhost (default 12355)")
+    ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)  # the process id of a started process
+    args = ap.parse_args(argv)
+    if args.worker is not None:
+        worker(args.worker, args.port)
+        return 0
+    procs = [subprocess.Popen([sys.executable, __file__, "--worker", str(i), "--port", str(args.port)]) for i in range(2)]
+    return max(p.wait(timeout=300) for p in procs)
+
+
 if __name__ == "__main__":
-    if len(sys.argv) == 3:
-        worker(int(sys.argv[1]), int(sys.argv[2]))
-    else:
-        port = 12355
-        procs = [subprocess.Popen([sys.executable, __file__, str(i), str(port)]) for i in range(2)]
-        sys.exit(max(p.wait(timeout=300) for p in procs))
+    sys.exit(main())

@@ -1,6 +1,7 @@
 """Test-time evaluation with a little exploration: the SPEC 4 evaluation of a snapshot (the learner
 alone executing the main task on the fixed unseen layouts) where each decision is, with
-probability ``eps``, a uniform legal decision instead of the greedy one.
+probability ``eps``, a uniform legal decision instead of the greedy one
+(``diagnostics.noisy_evaluator``, under the run's values).
 
 The paper's metric is the greedy one (eps 0), and every run folder's curve is greedy.  A greedy
 policy that picks a decision which changes nothing (PICKUP on an empty cell, a craft already made)
@@ -18,106 +19,12 @@ One JSON line per (snapshot, eps), appended to --out.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
-
-from ceil_jax import Config  # noqa: E402
-from ceil_jax import conversation as CV  # noqa: E402
-from ceil_jax import evaluation as EV  # noqa: E402
-from ceil_jax import network as N  # noqa: E402
-from ceil_jax import protocol as P  # noqa: E402
-from ceil_jax import snapshots as SN  # noqa: E402
-from ceil_jax import world as W  # noqa: E402
-from ceil_jax.learner import choose  # noqa: E402
-
-HIERARCHICAL = ("ceil", "ahil", "hil")
-
-
-def make(config: Config, n_layouts: int):
-    """``evaluate(params, known, eps, repeat) -> evaluation.Evaluation`` on the first ``n_layouts``
-    evaluation layouts of ``config``, compiled once (``eps`` is traced); repeat 0 uses the
-    training evaluator's key, repeat r > 0 another key (only eps > 0 depends on it)."""
-    proto = P.make(config)
-    net = N.for_config(config)
-    gated = proto.algo.gated
-    values = config.values(eps_do=0.0)
-
-    def policy(pe, key, conv, legal):
-        params, eps = pe
-        q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
-                             conv.world.inventory, CV.intention(conv))
-        return choose(q, logit, legal, values, jnp.full(q.shape[0], eps), key, rule=config.do_rule, greedy=False)[:2]
-
-    evaluator = EV.make_evaluator(proto, policy, n_layouts)
-    layouts = EV.eval_keys(config.eval_seed, n_layouts)
-
-    def evaluate(params, known, eps: float, repeat: int = 0) -> EV.Evaluation:
-        key = jax.random.PRNGKey(config.eval_seed)
-        if repeat:
-            key = jax.random.fold_in(key, repeat)
-        return evaluator((params, jnp.float32(eps)), jnp.asarray(known, bool), layouts, key)
-
-    return evaluate
-
-
-def params_of(arrays: dict, config: Config):
-    """The Q-network parameters stored in a snapshot's or policy file's arrays."""
-    tmpl = N.init_params(jax.random.PRNGKey(0), N.for_config(config))
-    flat, treedef = jax.tree_util.tree_flatten_with_path(tmpl)
-    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(arrays["params/" + jax.tree_util.keystr(p)]) for p, _ in flat])
-
-
-def policy_config(meta: dict) -> Config:
-    """The configuration a policy file was trained with, as far as evaluation depends on it."""
-    fields = ("preset", "algo", "teacher", "task", "success_head", "kernel_init") + SN.NETWORK_FIELDS
-    return Config(**{k: meta[k] for k in fields if k in meta})
-
-
-def _hierarchical(config: Config, path: str) -> Config:
-    if config.algo not in HIERARCHICAL:
-        raise ValueError(f"the probe is for the hierarchical learners ({', '.join(HIERARCHICAL)}), {path} is {config.algo}")
-    return config
-
-
-def targets(path: str, requests: list[int], lane: int):
-    """(config, [(label dict, arrays)]) of a run folder's snapshots at ``requests`` or of one policy
-    file; SnapshotError / ValueError name what is missing."""
-    if os.path.isfile(path):
-        if requests:
-            raise ValueError(f"{path} is one policy file; request counts choose snapshots of a run folder")
-        arrays, meta = SN.read(path)
-        if meta is None:
-            raise ValueError(f"{path} is a run's snapshot file without meta; pass its run folder and request count")
-        label = {"run": os.path.basename(path), "lane": meta["lane"], "requests": meta["requests"],
-                 "eval_success": meta["eval_success"], "source": meta["source"]}
-        return _hierarchical(policy_config(meta), path), [(label, arrays)]
-    try:
-        with open(os.path.join(path, "config.json")) as f:
-            config = Config(**json.load(f)["config"])
-    except (OSError, KeyError, TypeError) as e:
-        raise ValueError(f"{path}: not a policy file or a run folder with a config.json ({e})") from None
-    _hierarchical(config, path)
-    if not requests:
-        raise ValueError(f"{path} is a run folder: name the request counts of its snapshots")
-    es = {(e["lane"], e["requests"]): e for e in SN.entries(path)}
-    missing = [r for r in requests if (lane, r) not in es]
-    if missing:
-        have = sorted(r for (ln, r) in es if ln == lane)
-        raise ValueError(f"{path} lane {lane} has no snapshot at {missing}; it has {have}")
-    out = []
-    for r in requests:
-        e = es[(lane, r)]
-        arrays, _ = SN.read(os.path.join(path, SN.FOLDER, e["file"]))
-        out.append(({"run": os.path.basename(os.path.normpath(path)), "lane": lane, "requests": r,
-                     "eval_success": e["eval_success"]}, arrays))
-    return config, out
+from ceil_jax import diagnostics as D
+from ceil_jax import snapshots as SN
 
 
 def main(argv=None) -> int:
@@ -135,22 +42,21 @@ def main(argv=None) -> int:
         print(f"error: --eps must lie in [0, 1] (got {bad}), --repeats >= 1, --layouts >= 1", file=sys.stderr)
         return 2
     try:
-        config, snaps = targets(args.path, args.requests, args.lane)
+        config, values, snaps = SN.probe_targets(args.path, args.requests, args.lane)
+        D.require_hierarchical(config, args.path)
     except (ValueError, OSError) as e:  # SnapshotError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
     n = args.layouts or config.eval_layouts
-    evaluate = make(config, n)
-    for label, arrays in snaps:
-        params, known = params_of(arrays, config), arrays["known"]
+    evaluate = D.noisy_evaluator(config, values, n)
+    for label, path in snaps:
+        params, known = SN.policy_params(path, config)
         for eps in args.eps:
             evs = [evaluate(params, known, eps, r) for r in range(args.repeats if eps > 0 else 1)]
             rates = [ev.rate for ev in evs]
-            line = {**label, "probe": "noisy_eval", "layouts": n, "eps": eps, "success_mean": round(float(np.mean(rates)), 4),
-                    "success_per_repeat": rates, "mean_steps": round(float(np.mean([ev.steps.mean() for ev in evs])), 1)}
-            print(json.dumps(line), flush=True)
-            with open(args.out, "a") as f:
-                f.write(json.dumps(line) + "\n")
+            D.emit({**label, "probe": "noisy_eval", "layouts": n, "eps": eps, "success_mean": round(float(np.mean(rates)), 4),
+                    "success_per_repeat": rates, "mean_steps": round(float(np.mean([ev.steps.mean() for ev in evs])), 1)},
+                   args.out)
     return 0
 
 

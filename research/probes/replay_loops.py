@@ -21,19 +21,17 @@ of executing the task from a fresh layout (``research/results/probes/exec_length
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import warnings
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
-
-from ceil_jax import protocol as P  # noqa: E402
-from ceil_jax import replay as RB  # noqa: E402
-from ceil_jax import rules as R  # noqa: E402
-from ceil_jax import tasks as T  # noqa: E402
+from ceil_jax import diagnostics as D
+from ceil_jax import protocol as P
+from ceil_jax import replay as RB
+from ceil_jax import rules as R
+from ceil_jax import tasks as T
 
 
 def count(records: dict, outcome_id: np.ndarray, outcome_score: np.ndarray, intention: int) -> dict:
@@ -145,9 +143,7 @@ def main(argv=None) -> int:
             line = {"run": os.path.basename(os.path.normpath(args.run)),
                     "probe": "exec_lengths" if args.lengths else "replay_loops", "requests": r,
                     "lane": lane, "intention": args.intention, **found}
-            print(json.dumps(line), flush=True)
-            with open(args.out, "a") as f:
-                f.write(json.dumps(line) + "\n")
+            D.emit(line, args.out)
     return 0
 
 

@@ -11,12 +11,13 @@ against the outcome it estimates (calibration).  One JSON line per snapshot, app
 
     python research/probes/root_gate.py runs/levels_perf_ceil_s0_t2m 1170065
     python research/probes/root_gate.py policies/ceil_performance.npz --tau 0.9
+
+The default tau is the run's (its config.json's values; for a policy file, its configuration's
+preset value, ``snapshots.probe_targets``).
 """
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 from collections import Counter
 
@@ -24,14 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository root
-
-from ceil_jax import conversation as CV  # noqa: E402
-from ceil_jax import evaluation as EV  # noqa: E402
-from ceil_jax import network as N  # noqa: E402
-from ceil_jax import protocol as P  # noqa: E402
-from ceil_jax import world as W  # noqa: E402
-from research.probes.noisy_eval import make, params_of, targets  # noqa: E402
+from ceil_jax import conversation as CV
+from ceil_jax import diagnostics as D
+from ceil_jax import evaluation as EV
+from ceil_jax import network as N
+from ceil_jax import protocol as P
+from ceil_jax import snapshots as SN
+from ceil_jax import world as W
 
 
 def summarise(p: np.ndarray, success: np.ndarray, tau: float, shut_decisions: list[str]) -> dict:
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     ap.add_argument("path", help="a run folder of experiments/run.py (config.json, checkpoints/evals) or a policy file (.npz)")
     ap.add_argument("requests", nargs="*", type=int, help="a run folder's snapshots (request counts in checkpoints/evals/index.jsonl)")
     ap.add_argument("--lane", type=int, default=0)
-    ap.add_argument("--tau", type=float, default=None, help="the gate's threshold (default: the run folder's tau; for a policy file 0.9, the default preset's)")
+    ap.add_argument("--tau", type=float, default=None, help="the gate's threshold (default: the run's tau; for a policy file its preset's)")
     ap.add_argument("--layouts", type=int, default=None, help="the first N evaluation layouts (default the run's eval_layouts)")
     ap.add_argument("--out", default="research/results/probes/root_gate.jsonl", help="JSONL file appended to")
     args = ap.parse_args(argv)
@@ -73,30 +73,22 @@ def main(argv=None) -> int:
         print("error: --tau must lie in [0, 1], --layouts >= 1", file=sys.stderr)
         return 2
     try:
-        config, snaps = targets(args.path, args.requests, args.lane)
-        tau = args.tau
-        if tau is None:
-            tau = 0.9
-            if os.path.isdir(args.path):
-                with open(os.path.join(args.path, "config.json")) as f:
-                    tau = float(json.load(f).get("values", {}).get("tau", 0.9))
+        config, values, snaps = SN.probe_targets(args.path, args.requests, args.lane)
     except (ValueError, OSError) as e:  # SnapshotError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
     if not P.make(config).algo.gated:
         print(f"error: {args.path} is {config.algo}, which has no [do] gate (the gated learners: ceil, ahil)", file=sys.stderr)
         return 2
+    tau = values.as_dict()["tau"] if args.tau is None else args.tau  # as written
     n = args.layouts or config.eval_layouts
-    evaluate = make(config, n)
-    for label, arrays in snaps:
-        params, known = params_of(arrays, config), arrays["known"]
+    evaluate = D.noisy_evaluator(config, values, n)
+    for label, path in snaps:
+        params, known = SN.policy_params(path, config)
         p, u = start_states(config, params, known, n)
         ev = evaluate(params, known, 0.0)
         shut = [P.DECISION_NAMES[int(d)] for d, pi in zip(u, p) if pi < tau]
-        line = {**label, "probe": "root_gate", **summarise(p, ev.success, round(tau, 4), shut)}
-        print(json.dumps(line), flush=True)
-        with open(args.out, "a") as f:
-            f.write(json.dumps(line) + "\n")
+        D.emit({**label, "probe": "root_gate", **summarise(p, ev.success, round(tau, 4), shut)}, args.out)
     return 0
 
 

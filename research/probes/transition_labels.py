@@ -11,16 +11,16 @@ held); after a wrap only the totals are meaningful.  One JSON line per checkpoin
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import warnings
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
-from ceil_jax import tasks as T  # noqa: E402
-from ceil_jax.decisions import DECISION_NAMES, DO, DONE, PRIM0  # noqa: E402
+from ceil_jax import diagnostics as D
+from ceil_jax import tasks as T
+from ceil_jax.decisions import DECISION_NAMES, DO, DONE, PRIM0
+
 
 PICKUP = PRIM0 + list(DECISION_NAMES[PRIM0:DO]).index("PICKUP")
 
@@ -83,10 +83,7 @@ def main(argv=None) -> int:
                     "windows": windows(dec, has, lab, corr, args.window, np.asarray(rec["intention"])[lane, :n], task)}
             if task is not None:
                 line["intention"] = args.intention
-            print(json.dumps({k: v for k, v in line.items() if k != "windows"}))
-            os.makedirs(os.path.dirname(args.out), exist_ok=True)
-            with open(args.out, "a") as f:
-                f.write(json.dumps(line) + "\n")
+            D.emit(line, args.out, echo={k: v for k, v in line.items() if k != "windows"})
     return 0
 
 
