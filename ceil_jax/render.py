@@ -189,37 +189,3 @@ def save_png(path, state_or_states, cell_px: int = 16, ncols: int | None = None,
     img = filmstrip(state_or_states, cell_px, ncols, pad)
     mpimg.imsave(path, img, format="png")
     return img
-
-
-def action_names(actions) -> list[str]:
-    """Names of primitive actions (ints 0..8); -1 entries (no action, e.g. after success) are dropped."""
-    out = []
-    for a in np.asarray(actions).reshape(-1):
-        a = int(a)
-        if a < 0:
-            continue
-        if a >= R.N_ACTIONS:
-            raise ValueError(f"action {a} out of range 0..{R.N_ACTIONS - 1}")
-        out.append(R.ACTIONS[a])
-    return out
-
-
-def trajectory_ascii(initial, states, actions) -> str:
-    """Side-by-side text of a rollout: ``initial`` then, for each non-negative action, the action's
-    name over the state after it (``states`` batched or a list, aligned with ``actions``)."""
-    frames = unstack(states)
-    acts = np.asarray(actions).reshape(-1)
-    if len(frames) != len(acts):
-        raise ValueError(f"{len(frames)} states but {len(acts)} actions")
-    panels = [("start", ascii(initial).splitlines()[:R.SIZE])]
-    for a, s in zip(acts, frames):
-        if int(a) >= 0:
-            panels.append((R.ACTIONS[int(a)], ascii(s).splitlines()[:R.SIZE]))
-    lines = []
-    for i in range(0, len(panels), 6):
-        chunk = panels[i:i + 6]
-        lines.append("  ".join(f"{t[:R.SIZE]:<{R.SIZE}}" for t, _ in chunk))
-        for r in range(R.SIZE):
-            lines.append("  ".join(g[r] for _, g in chunk))
-        lines.append("")
-    return "\n".join(lines).rstrip("\n")

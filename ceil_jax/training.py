@@ -11,7 +11,7 @@ independent learner: a seed, or a seed x swept-values pair):
 
 The Python driver (``driver.Run``) calls them between progress reports, evaluations and checkpoints: on
 XLA:CPU a convolution's backward pass inside ``lax.scan`` ran 13-20x slower than the same update
-called from Python (measured on the pinned JAX, see README), so updates are never scanned.
+called from Python (measured on the pinned JAX, docs/presets.md), so updates are never scanned.
 The network's convolutions are unrolled per lane (``Config.lane_map='unroll'``): vmapping them
 over per-lane weights ran 2-3x slower.
 """

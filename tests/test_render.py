@@ -154,15 +154,12 @@ def test_save_png_batched_and_list(tmp_path):
     assert (rgb[side + pad:, side + pad:] == 255).all()  # empty fourth slot
 
 
-def test_unstack_action_names_trajectory():
+def test_unstack():
     s0 = hand_state()
     s1 = W.step(s0, R.UP)
     s2 = W.step(s1, R.PICKUP)
     frames = render.unstack(batch([s1, s2]))
-    assert len(frames) == 2 and render.ascii(frames[1]) == render.ascii(s2)
-    assert render.action_names(np.array([0, 4, -1, -1])) == ["UP", "PICKUP"]
-    text = render.trajectory_ascii(s0, batch([s1, s2]), [R.UP, R.PICKUP])
-    assert text.splitlines()[0].split() == ["start", "UP", "PICKUP"]
+    assert len(frames) == 2 and render.ascii(frames[0]) == render.ascii(s1) and render.ascii(frames[1]) == render.ascii(s2)
 
 
 def test_show_world_cli(tmp_path):

@@ -72,10 +72,15 @@ def test_sampling_is_uniform_over_the_filled_part():
     assert np.abs(counts[:10] / 20000 - 0.1).max() < 0.015  # ~5 standard errors
 
 
-def test_memory_report():
+def test_memory_report_is_what_a_replay_allocates():
+    """replay.nbytes (the 355 MiB a learner's 1M records take, docs/design.md) against the bytes
+    of an allocated replay's arrays: equal but for the rings' cursors (a few hundred bytes)."""
     per = RB.bytes_per_record()
     assert 250 <= per <= 400
     assert RB.nbytes(1_000_000) == 1_000_000 * per + 8 * 1_000_000
+    for capacity, outcomes in ((1000, 1000), (1000, 100), (4096, 512)):
+        held = sum(x.nbytes for x in jax.tree.leaves(RB.init(capacity, outcomes=outcomes)))
+        assert 0 <= held - RB.nbytes(capacity, outcomes) < 1024, (capacity, outcomes)
 
 
 def test_stored_labels_match_the_oracle_recomputed_from_the_stored_compact_state():
