@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import devices as DV
-from .config import Config
+from .config import Config, Values
 from .network import PAPER_ENCODER
 
 FOLDER = os.path.join("checkpoints", "evals")
@@ -152,7 +152,7 @@ def policy_config(meta: dict) -> Config:
     return Config(**fields, **{k: v for k, v in network.items() if v is not None})
 
 
-def probe_targets(path: str, requests: list[int], lane: int = 0) -> tuple[Config, "Values", list[tuple[dict, str]]]:
+def probe_targets(path: str, requests: list[int], lane: int = 0) -> tuple[Config, Values, list[tuple[dict, str]]]:
     """What a probe pointed at ``path`` reads: a run folder's snapshots at ``requests`` of ``lane``
     (the run's configuration and values, ``run_config``) or one policy file (``requests`` empty;
     ``policy_config`` and that configuration's values).  Returns (config, values, [(label, file)]):
@@ -267,12 +267,11 @@ def params_of(arrays: dict, config: Config):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-def run_config(run_folder: str) -> tuple[Config, "Values"]:
+def run_config(run_folder: str) -> tuple[Config, Values]:
     """The configuration and values of the run in ``run_folder``, as its config.json records them
     (the fields it predates take the value its run had: ``checkpoint.added_fields``); the one
     place a probe or a figure reads a run's settings.  SnapshotError names what is unreadable."""
     from . import checkpoint as CK
-    from .config import Values
     path = os.path.join(run_folder, "config.json")
     try:
         with open(path) as f:
