@@ -24,7 +24,8 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
   fi
   echo "$(date -u +%FT%TZ) $name: start ${resume[*]}"
   "$PY" experiments/run.py "${COMMON[@]}" "$@" --out "$out" "${resume[@]}"  # a run's own options win
-  echo "$(date -u +%FT%TZ) $name: exit $?"
+  local rc=$?  # (read before the date's command substitution, which would reset it)
+  echo "$(date -u +%FT%TZ) $name: exit $rc"
 }
 
 # Issue 48, the encoder's shape: a screen with hil, top-down teacher, bake_pork, 2 seeds x 300K,
@@ -76,10 +77,10 @@ run shape_hil_c64x2 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,6
 # taken is judged by the instance's completion), the second half's talked instances are the
 # learner's own policy: their labels measure what the test measures.  hil with the same schedule
 # is the reference for what the schedule costs in learning.
-DECAY="beta_end=0 beta_decay=0.5"
-run proxy_coal_ceil_head_outcome_decay "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome $DECAY
-run proxy_coal_ceil_head_outcome_decay_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome $DECAY
-run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" $DECAY
+DECAY=(--beta-end 0 --beta-decay 0.5)  # (options of their own: --set refuses them)
+run proxy_coal_ceil_head_outcome_decay "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome "${DECAY[@]}"
+run proxy_coal_ceil_head_outcome_decay_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome "${DECAY[@]}"
+run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" "${DECAY[@]}"
 # Issue 48, item 3 on the cheapest shape: hil, performance teacher, 4 seeds x 600K (the committed
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
 # 0.00 at every point, a dormant encoder under get_stone))
