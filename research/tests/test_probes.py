@@ -311,3 +311,25 @@ def test_flat_q_scores_a_q_head_that_cannot_tell_moves_apart():
     assert flat["greedy_move_accepted"] == round(float(np.mean(a_star == R.ACTIONS.index("UP"))), 3)
     assert 0 <= flat["encoder_alive"] <= 64
     assert fq.score(params, net, config, stone, n)["moves_q_spread_mean"] > 0.0
+
+
+def test_the_cost_sweep_summarises_each_price_and_seed_by_its_last_interval():
+    """cost_sweep.summarise on a hand-made sweep table: per (price, seed), the last row's
+    evaluative share of its interval's requests, level IV's share of its utterances, its cost and
+    requests per episode, the final and the best success."""
+    cs = _load(os.path.join("research", "cost_sweep.py"))
+
+    def row(ci, seed, requests, evaluative, level_iv, success):
+        return {"cost_index": ci, "seed": seed, "requests": requests, "cost_correct": 0.01, "cost_wrong": 0.05,
+                "cost_evaluate": (0.2, 1.0)[ci], "instructive_requests": 90, "evaluative_requests": evaluative,
+                "level_I": 60, "level_II": 10, "level_III": 10, "level_IV": level_iv, "cost_per_episode": 0.5 + ci,
+                "requests_per_episode": 30.0 - ci, "eval_success": success}
+
+    table = [row(1, 0, 200, 5, 0, 0.3), row(0, 0, 100, 0, 0, 0.6), row(0, 0, 200, 10, 20, 0.4), row(1, 0, 100, 0, 0, 0.1)]
+    lines = cs.summarise(table)
+    assert [(ln["cost_index"], ln["seed"], ln["requests"]) for ln in lines] == [(0, 0, 200), (1, 0, 200)]
+    first, second = lines
+    assert first["execution_share"] == 10 / 100 and first["level_IV_share"] == 20 / 100
+    assert (first["final_success"], first["best_success"]) == (0.4, 0.6)  # the best is not the last
+    assert second["execution_share"] == 5 / 95 and second["level_IV_share"] == 0.0
+    assert (second["cost_evaluate"], second["cost_per_episode"], second["requests_per_episode"]) == (1.0, 1.5, 29.0)
