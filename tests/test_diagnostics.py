@@ -43,6 +43,22 @@ def test_noisy_evaluator_at_eps_0_reproduces_the_shipped_policys_recorded_succes
     assert a.steps.shape == (8,) and a.steps.tolist() != b.steps.tolist()
 
 
+def test_the_gate_cannot_reach_the_evaluation_so_the_noisy_probes_tau_changed_nothing(shipped_ceil):
+    """Issue 47: research/probes/noisy_eval.py built its values from the defaults, tau 0.5, where
+    ceil's and ahil's runs have 0.9.  The test-time evaluation executes the main task from the
+    root, and [do] is never legal inside an execution (SPEC 4), so neither tau nor eps_do can
+    reach a decision: at eps 0.03, tau 0.9, 0.5 and 0 (the gate open everywhere) give the same
+    episodes, step for step, on the shipped ceil policy's first 8 layouts, so the probe's committed
+    numbers stand as measured."""
+    config, values, _, params, known = shipped_ceil
+    runs = []
+    for tau in (0.9, 0.5, 0.0):
+        ev = D.noisy_evaluator(config, config.values(tau=tau), 8)(params, known, 0.03, 1)
+        runs.append((ev.success.tolist(), ev.steps.tolist(), ev.root_decisions))
+    assert runs[0] == runs[1] == runs[2]
+    assert any(s > 0 for s in runs[0][1])  # (episodes that ran: a comparison that can fail)
+
+
 def test_trace_greedy_agrees_with_the_greedy_evaluation(shipped_ceil):
     """The trace runs its own greedy loop; on the shipped ceil policy's first 8 layouts its success,
     its episodes at the primitive cap and its decisions at the root are the product evaluator's
