@@ -349,10 +349,12 @@ def panel_title(text: str) -> str:
     return textwrap.fill(text, PANEL_CHARS, break_long_words=False)
 
 
-def comparison_figures(folders: list[str], out: str) -> list[str]:
+def comparison_figures(folders: list[str], out: str, name: str | None = None) -> list[str]:
     """success_<setting>_<task>_<teacher>.png and levels_<...>.png for each group of the run
     folders (``groups``; the seeds of one experiment in several folders drawn as one run,
-    ``merge_seeds``); returns the paths written."""
+    ``merge_seeds``), each file name led by ``name_`` where a ``name`` (the question a figure of
+    variants answers) is given; returns the paths written."""
+    lead = f"{name}_" if name else ""
     plt = _plt()
     runs = merge_seeds([v for f in folders for v in variants(load(f))])
     runs = [r for r in runs if r.rows]
@@ -368,7 +370,7 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
         ax.set_title(f"{setting}: {task}, {teacher} teacher (band: min-max over seeds)")
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)  # below: never over a curve
         fig.tight_layout()
-        written.append(os.path.join(out, f"success_{tag}.png"))
+        written.append(os.path.join(out, f"{lead}success_{tag}.png"))
         fig.savefig(written[-1], dpi=110, bbox_inches="tight")
         plt.close(fig)
         talkers = [r for r in rs if r.config["config"]["algo"] != "frl"]
@@ -394,7 +396,7 @@ def comparison_figures(folders: list[str], out: str) -> list[str]:
         fig.suptitle(textwrap.fill(f"utterance levels: {setting}, {task}, {teacher} teacher", int(width * 14)),
                      fontsize=9)
         fig.tight_layout(rect=(0, LEGEND_INCHES / fig.get_figheight(), 1, 1))
-        written.append(os.path.join(out, f"levels_{tag}.png"))
+        written.append(os.path.join(out, f"{lead}levels_{tag}.png"))
         fig.savefig(written[-1], dpi=110)
         plt.close(fig)
     return written

@@ -5,8 +5,27 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY="${1:-.venv/bin/python}"
 RUNS=research/runs
-# the paper's comparisons: one panel per setting, task and teacher, every run of it
-"$PY" experiments/plot.py "$RUNS"/*/ --out docs/figures
+R=$RUNS
+# the paper's panels: the five learners at the default recipe of their runs (ceil there: section
+# 6's rule, do_rule=gate, as the labels say), up to 600K requests, one panel per setting, task and
+# teacher (fil and frl, which no teacher steers, join every teacher's panel)
+rm -f docs/figures/*.png docs/figures/variants/*.png
+"$PY" experiments/plot.py "$R"/bake_pork_ceil_defaults "$R"/bake_pork_hil "$R"/scratch_topdown_ahil_s? \
+  "$R"/scratch_fil "$R"/scratch_frl "$R"/scratch_perf_{ceil,ahil}_s? "$R"/scratch_perf_hil "$R"/scratch_perf_hil_s? \
+  "$R"/scratch_lang_{ceil,hil}_s? "$R"/adapt_{env,beef,silver}_{ceil,ahil,hil} --out docs/figures
+# the variants, each a figure of its own named for the question it answers (docs/results.md)
+V=docs/figures/variants
+"$PY" experiments/plot.py "$R"/bake_pork_ceil_defaults "$R"/bake_pork_ceil_paper "$R"/ceil_replay_ratio4 \
+  "$R"/ceil_b96_rr6 "$R"/main_command --name recipe_paper_preset_replay_ratio_batch_budget --out $V
+"$PY" experiments/plot.py "$R"/bake_pork_ceil_defaults "$R"/bake_pork_hil "$R"/scratch_{ceil,hil}_beta_decay_s? \
+  --name follow_the_learner_later_beta_decay --out $V
+"$PY" experiments/plot.py "$R"/scratch_perf_ceil_s0 "$R"/replay_t1m_perf_ceil_s0 "$R"/levels_perf_ceil_s0_t2m \
+  "$R"/levels_perf_ahil_s1_t2m --name ring_overwrite_and_2m_levels --out $V
+"$PY" experiments/plot.py "$R"/scratch_perf_ceil_s0 "$R"/levels_perf_ceil_s0_t2m_tau03 --name gate_tau03 --out $V
+"$PY" experiments/plot.py "$R"/adapt_{env,beef,silver}_ceil "$R"/adapt_{env,beef,silver}_ceil_rho0 \
+  --name adaptation_rho_carried_or_reset --out $V
+"$PY" experiments/plot.py "$R"/bake_pork_hil "$R"/shape_hil_* --name encoder_shape --out $V
+"$PY" experiments/plot.py "$R"/proxy_coal_* --name spec7c_recipe_on_get_coal --out $V
 # the README's figure: ceil and hil from scratch, top-down teacher, 2 seeds x 600K requests
 "$PY" experiments/plot.py "$RUNS"/bake_pork_ceil_defaults "$RUNS"/bake_pork_hil --out docs/figures/readme
 # every committed run's outcome per seed, rho at the end (experiments/run_table.py)

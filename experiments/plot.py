@@ -20,9 +20,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+", help="run folders written by experiments/run.py")
     ap.add_argument("--out", default="figures")
+    ap.add_argument("--name", default=None,
+                    help="lead every file name with NAME_ (a figure of variants, named for the question it answers)")
     args = ap.parse_args(argv)
+    if args.name is not None and not args.name.replace("_", "").replace("-", "").isalnum():
+        print(f"error: --name must be letters, digits, '_' or '-', got {args.name!r}", file=sys.stderr)
+        return 2
     try:
-        written = PL.comparison_figures(args.runs, args.out)
+        written = PL.comparison_figures(args.runs, args.out, args.name)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
