@@ -114,8 +114,6 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     decision the learner would have taken greedily (default ``u``); the hindsight labels judge a
     talking decision by it (SPEC 7c)."""
     algo = setup.algo
-    product = jnp.asarray(T.PRODUCT)
-    key, k_follow = jax.random.split(key)
     w = c.world
     d = c.depth
     top, base = CV.top(c)
@@ -131,46 +129,26 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     out_t = p.replace(valid=resolve, next_obs=obs, next_intention=top, next_legal=allowed)
     pending = p.replace(valid=p.valid & ~resolve)
 
-    # 2. the teacher judges a talking decision and answers a wrong one
-    j = TE.judge(w, top, base, u)
-    correct, accept = j.correct, j.accept
+    # 2. the teacher judges a talking decision and answers a wrong one; 3. the learner's decision
+    # is applied, or with probability beta the answer to a wrong one
     ask = talking & ok & (u != DO) & (not algo.silent)
-    u_star = jnp.where(correct, u, TE.answer(setup.teacher, algo.teacher_tasks, key, j, u, d >= DEPTH,
-                                             jnp.asarray(setup.t_star), rho, setup.rho_floor))
-    cost_i = jnp.where(correct, values.cost_correct, values.cost_wrong)
-
-    # 3. apply the learner's decision, or with probability beta the answer to a wrong one
-    corrected = ask & ~correct & (jax.random.uniform(k_follow) < beta)
+    j, u_star, cost_i, corrected = _teacher(setup, c, top, base, u, ask, key, rho, values, beta)
+    correct, accept = j.correct, j.accept
     applied = jnp.where(corrected, u_star, jnp.where(ok, u, -1))
-    is_task = (applied >= 0) & (applied < T.N_TASKS)
     is_prim = (applied >= PRIM0) & (applied < DO)
     is_do, is_done = applied == DO, applied == DONE
-    push = is_task & (d < DEPTH)
-    slot = jnp.minimum(d, DEPTH - 1)
-    inv = w.inventory.astype(jnp.int32)
-    stack_task = jnp.where(push, c.stack_task.at[slot].set(applied), c.stack_task)
-    stack_base = jnp.where(push, c.stack_base.at[slot].set(inv[product[jnp.clip(applied, 0, T.N_TASKS - 1)]]), c.stack_base)
-    # hindsight (SPEC 7c): a talking decision whose greedy alternative the teacher would reject is
-    # a mistake inside every entry on the stack; a new entry starts clean, where it is pushed.
-    # 'shortest' also accepts every move on a shortest path; 'outcome' judges a greedy decision
-    # that was applied as taken by what followed (the instance's completion), and only the greedy
-    # decisions not applied (explored past, or replaced by the teacher's answer) as 'shortest' does
+    push, slot, stack_task, stack_base = _push(c, applied)
+    # hindsight (SPEC 7c): a mistake is inside every entry on the stack; a new entry starts clean
     idx = jnp.arange(DEPTH)
-    g = u if greedy is None else greedy
-    fine = accept if setup.judge == "teacher" else j.on_path
-    judged = ~fine[g]
-    if setup.judge == "outcome":
-        judged = judged & (applied != g)
-    mistake = talking & ok & (g != DO) & judged & (not algo.silent)
+    mistake = talking & ok & _greedy_mistake(setup, j, u if greedy is None else greedy, applied)
     fresh = push & (idx == slot)
     clean = jnp.where(fresh, True, c.clean & ~(mistake & (idx < d)))
     push_obs = trees.where(fresh, jax.tree.map(lambda x: jnp.broadcast_to(x, (DEPTH,) + x.shape), obs), c.push_obs)
     w2 = W.step(w, jnp.where(is_prim, applied - PRIM0, -1))
     depth2 = d + push.astype(jnp.int32) - is_done.astype(jnp.int32)
-    executing = c.executing | is_do
-    exec_depth = jnp.where(is_do, d, c.exec_depth)
-    exec_start = jnp.where(is_do, w.steps, c.exec_start)
-    do_obs = trees.where(is_do, obs, c.do_obs)
+    # [do] starts executing the current intention here
+    executing, exec_depth = c.executing | is_do, jnp.where(is_do, d, c.exec_depth)
+    exec_start, do_obs = jnp.where(is_do, w.steps, c.exec_start), trees.where(is_do, obs, c.do_obs)
     do_intention = jnp.where(is_do, top, c.do_intention)
     decisions = c.decisions + 1
 
@@ -181,23 +159,13 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     reward = jnp.where(u == DO, -values.cost_evaluate, -cost_i)
     if algo.silent:
         reward = jnp.where(success2 & ~W.success(w), 1.0, 0.0)
-    makes_pending = ok & (talking | algo.silent)
-    pending = trees.where(makes_pending, Transition(
-        valid=jnp.array(True), obs=obs, intention=top, legal=allowed, decision=u,
-        reward=jnp.float32(reward), label=u_star, has_label=ask, next_obs=obs, next_intention=top,
-        next_legal=allowed, terminal=jnp.array(False), corrected=corrected, accept=accept), pending)
+    pending = trees.where(ok & (talking | algo.silent), _transition(obs, top, allowed, u, reward, u_star, ask,
+                                                                    corrected, accept), pending)
 
     # 4. the end of an execution: its instance popped, or a cap hit (then unwind from it up)
-    steps2 = w2.steps
-    prim_cap = steps2 >= setup.episode_cap
-    dec_cap = decisions >= setup.decision_cap
-    exec_end, unwind = execution_end(setup, executing, exec_depth, exec_start, do_intention, depth2, steps2,
-                                     prim_cap | dec_cap)
-    inv2 = w2.inventory.astype(jnp.int32)
-    sat_all = inv2[product[jnp.clip(stack_task, 0, T.N_TASKS - 1)]] > stack_base  # [8]
-    idx = jnp.arange(DEPTH)
-    pop_mask = (is_done & (idx == d - 1)) | (unwind & (idx >= exec_depth - 1) & (idx < depth2))
-    depth3 = jnp.where(unwind, exec_depth - 1, depth2)
+    exec_end, unwind, prim_cap, dec_cap, sat_all, pop_mask, depth3 = _pops(
+        setup, w2, stack_task, stack_base, executing, exec_depth, exec_start, do_intention, decisions, is_done, d,
+        depth2)
     score = sat_all[exec_depth - 1].astype(jnp.float32)
     outcome = Outcome(valid=exec_end, exec_id=c.exec_id, score=score, obs=do_obs, intention=do_intention)
     # a failed execution (unsatisfied when it ended, or cut by a cap) is a mistake inside the
@@ -207,37 +175,22 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     executing = executing & ~exec_end
 
     # requests and costs of this step
-    instructive = ask.astype(jnp.int32)
-    evaluative = exec_end.astype(jnp.int32)
+    instructive, evaluative = ask.astype(jnp.int32), exec_end.astype(jnp.int32)
     rewards = (jnp.array(algo.silent) & is_prim).astype(jnp.int32)
     cost = jnp.where(ask, cost_i, 0.0) + jnp.where(exec_end, values.cost_evaluate, 0.0)
-    requests = c.requests + instructive + evaluative + rewards
-    ep_cost = c.cost + cost
+    requests, ep_cost = c.requests + instructive + evaluative + rewards, c.cost + cost
 
-    # utterance levels of the learner's own talking decisions (0 = I .. 3 = IV): level_rule
-    # 'tree', the uttered task's distance to the root ([do]: the task it executes); 'depth', [do]
-    # at its intention's stack index, a push at the index it lands on; a primitive is I
-    if setup.task_levels is not None:
-        of_task = jnp.asarray(setup.task_levels)
-        lvl = jnp.where(u == DO, of_task[top], jnp.where(u < T.N_TASKS, of_task[jnp.clip(u, 0, T.N_TASKS - 1)], 0))
-    else:
-        level_of = lambda depth_index: 3 - jnp.minimum(depth_index, 3)  # noqa: E731
-        lvl = jnp.where(u == DO, level_of(d - 1), jnp.where(u < T.N_TASKS, level_of(d), 0))
-    uttered = talking & ok & (not algo.silent) & (u != DONE)
-    levels = (jnp.arange(4) == lvl) & uttered
+    # utterance levels of the learner's own talking decisions
+    levels = (jnp.arange(4) == _level(setup, u, top, d)) & talking & ok & (not algo.silent) & (u != DONE)
 
     # 5. the end of the episode
     ep_end = (depth3 == 0) | prim_cap | dec_cap
     if algo.silent:
         ep_end = ep_end | success2
     pending = pending.replace(terminal=pending.terminal | (pending.valid & ep_end))
-    # hindsight labels of the entries popped here: by [done] (1 if satisfied and clean), unwound
-    # by an execution's cap or cut by the episode's end (0)
-    unwound = unwind & (idx >= exec_depth - 1) & (idx < depth2)
-    cut = ep_end & (idx < depth3)
-    hindsight = Hindsight(valid=(pop_mask | cut) & algo.terms.success, obs=push_obs, intention=stack_task,
-                          label=(clean & sat_all & ~unwound & ~cut).astype(jnp.float32))
-    episode = EpisodeEnd(valid=ep_end, success=success2, requests=requests, cost=ep_cost, steps=steps2)
+    hindsight = _hindsight(algo, push_obs, stack_task, clean, sat_all, pop_mask, unwind, exec_depth, depth2, depth3,
+                           ep_end)
+    episode = EpisodeEnd(valid=ep_end, success=success2, requests=requests, cost=ep_cost, steps=w2.steps)
 
     c2 = c.replace(world=w2, stack_task=stack_task, stack_base=stack_base, depth=depth3, executing=executing,
                    exec_depth=exec_depth, exec_start=exec_start, do_obs=do_obs, do_intention=do_intention,
@@ -250,6 +203,91 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     taught = jnp.where(ask & (u_star < T.N_TASKS), u_star, -1)
     return Advance(conv=c2, emission=emission, pops=Pops(stack_task, pop_mask, sat_all), started=is_do,
                    cut=exec_end & unwind, episode_end=ep_end, taught=taught)
+
+
+def _transition(obs, top, legal, u, reward, u_star, ask, corrected, accept) -> Transition:
+    """The talking transition a decision ``u`` starts (its next state filled in when the next
+    talking decision meets it)."""
+    return Transition(valid=jnp.array(True), obs=obs, intention=top, legal=legal, decision=u,
+                      reward=jnp.float32(reward), label=u_star, has_label=ask, next_obs=obs, next_intention=top,
+                      next_legal=legal, terminal=jnp.array(False), corrected=corrected, accept=accept)
+
+
+def _teacher(setup: Setup, c: Conversation, top, base, u, ask, key, rho, values: Values, beta):
+    """Steps 2-3 of a decision ``u`` on intention ``top``: the teacher's judgement
+    (``teachers.Judgement``), its answer u* (u itself where correct), the instructive request's
+    cost, and whether u* replaces a wrong u that was asked about (probability ``beta``)."""
+    key, k_follow = jax.random.split(key)
+    j = TE.judge(c.world, top, base, u)
+    u_star = jnp.where(j.correct, u, TE.answer(setup.teacher, setup.algo.teacher_tasks, key, j, u, c.depth >= DEPTH,
+                                               jnp.asarray(setup.t_star), rho, setup.rho_floor))
+    cost_i = jnp.where(j.correct, values.cost_correct, values.cost_wrong)
+    return j, u_star, cost_i, ask & ~j.correct & (jax.random.uniform(k_follow) < beta)
+
+
+def _pops(setup: Setup, w2, stack_task, stack_base, executing, exec_depth, exec_start, do_intention, decisions,
+          is_done, d, depth2):
+    """Step 4 of a decision on the world ``w2`` it led to: whether an execution ends (its instance
+    popped, or a cap hit: then the stack unwinds from it up), the episode's caps hit, which stack
+    entries are satisfied and which popped.  Returns (exec_end, unwind, prim_cap, dec_cap,
+    satisfied bool [8], popped bool [8], the stack's depth after)."""
+    prim_cap = w2.steps >= setup.episode_cap
+    dec_cap = decisions >= setup.decision_cap
+    exec_end, unwind = execution_end(setup, executing, exec_depth, exec_start, do_intention, depth2, w2.steps,
+                                     prim_cap | dec_cap)
+    inv2 = w2.inventory.astype(jnp.int32)
+    sat_all = inv2[jnp.asarray(T.PRODUCT)[jnp.clip(stack_task, 0, T.N_TASKS - 1)]] > stack_base
+    idx = jnp.arange(DEPTH)
+    pop_mask = (is_done & (idx == d - 1)) | (unwind & (idx >= exec_depth - 1) & (idx < depth2))
+    return exec_end, unwind, prim_cap, dec_cap, sat_all, pop_mask, jnp.where(unwind, exec_depth - 1, depth2)
+
+
+def _hindsight(algo, push_obs, stack_task, clean, sat_all, pop_mask, unwind, exec_depth, depth2, depth3,
+               ep_end) -> Hindsight:
+    """The hindsight labels (SPEC 7c) of the stack entries a decision popped, at the state where
+    each was pushed: by [done] 1 if satisfied and clean; unwound by an execution's cap, or cut by
+    the episode's end, 0."""
+    idx = jnp.arange(DEPTH)
+    unwound = unwind & (idx >= exec_depth - 1) & (idx < depth2)
+    cut = ep_end & (idx < depth3)
+    return Hindsight(valid=(pop_mask | cut) & algo.terms.success, obs=push_obs, intention=stack_task,
+                     label=(clean & sat_all & ~unwound & ~cut).astype(jnp.float32))
+
+
+def _push(c: Conversation, applied):
+    """A task decision pushed onto the stack where it has room: (push bool, the slot int32, the
+    stack's tasks [8], their products' counts when pushed [8])."""
+    d = c.depth
+    push = (applied >= 0) & (applied < T.N_TASKS) & (d < DEPTH)
+    slot = jnp.minimum(d, DEPTH - 1)
+    inv = c.world.inventory.astype(jnp.int32)
+    base = inv[jnp.asarray(T.PRODUCT)[jnp.clip(applied, 0, T.N_TASKS - 1)]]
+    return (push, slot, jnp.where(push, c.stack_task.at[slot].set(applied), c.stack_task),
+            jnp.where(push, c.stack_base.at[slot].set(base), c.stack_base))
+
+
+def _greedy_mistake(setup: Setup, j, g, applied):
+    """Whether a talking decision counts as the learner's mistake in a hindsight label (SPEC 7c),
+    judged by its greedy decision ``g``: one the teacher would reject ('teacher'), also allowing
+    every move on a shortest path ('shortest'); 'outcome' judges a greedy decision that was
+    applied as taken by what followed (the instance's completion), and only one not applied
+    (explored past, or replaced by the teacher's answer) as 'shortest' does.  [do] is none."""
+    fine = j.accept if setup.judge == "teacher" else j.on_path
+    judged = ~fine[g]
+    if setup.judge == "outcome":
+        judged = judged & (applied != g)
+    return (g != DO) & judged & (not setup.algo.silent)
+
+
+def _level(setup: Setup, u, top, d):
+    """The level of an utterance (0 = I .. 3 = IV): level_rule 'tree', the uttered task's distance
+    to the root ([do]: the task it executes); 'depth', [do] at its intention's stack index, a push
+    at the index it lands on; a primitive is I."""
+    if setup.task_levels is not None:
+        of_task = jnp.asarray(setup.task_levels)
+        return jnp.where(u == DO, of_task[top], jnp.where(u < T.N_TASKS, of_task[jnp.clip(u, 0, T.N_TASKS - 1)], 0))
+    level_of = lambda depth_index: 3 - jnp.minimum(depth_index, 3)  # noqa: E731
+    return jnp.where(u == DO, level_of(d - 1), jnp.where(u < T.N_TASKS, level_of(d), 0))
 
 
 def execution_end(setup: Setup, executing, exec_depth, exec_start, do_intention, depth, steps, episode_cap_hit):
