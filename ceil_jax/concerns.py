@@ -171,7 +171,14 @@ class ProtocolConfig:
     hindsight_judge: HINDSIGHT_JUDGES (SPEC 7c), which greedy talking decisions the hindsight
     labels the conversations emit count as no mistake: the teacher's accepted set ('teacher'),
     also every move on a shortest path ('shortest'), or every greedy decision applied as taken,
-    the instance's completion judging it ('outcome'; the same as 'shortest' where beta is 1)."""
+    the instance's completion judging it ('outcome'; the same as 'shortest' where beta is 1).
+    own_episodes: the fraction of training episodes that are the learner's own: beta is 0 in them
+    (every decision applied as the learner took it; the teacher still answers each talking one),
+    whatever the schedule says elsewhere.  Which episodes are chosen by a hash of the start layout
+    (``protocol.own_episode``: no state, the layouts are drawn afresh each episode).  With
+    hindsight_judge 'outcome' and own_episodes > 0 only their instances give hindsight labels: the
+    learner's own policy completed each or did not, so the labels measure what the test measures
+    (elsewhere a corrected decision counts as a mistake, which under-rates the learner)."""
 
     algo: str = "ceil"
     teacher: str = "top_down"
@@ -187,6 +194,7 @@ class ProtocolConfig:
     rho_rule: str = "executions"
     level_rule: str = "tree"
     hindsight_judge: str = "teacher"
+    own_episodes: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)

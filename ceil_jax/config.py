@@ -172,6 +172,11 @@ class Config:
         _choice("success_labels", self.success_labels, SUCCESS_LABELS)
         _choice("margin_push", self.margin_push, MARGIN_PUSHES)
         _choice("hindsight_judge", self.hindsight_judge, HINDSIGHT_JUDGES)
+        if isinstance(self.own_episodes, bool) or not isinstance(self.own_episodes, (int, float)) \
+                or not 0.0 <= self.own_episodes <= 1.0:
+            raise ValueError(f"own_episodes must be a fraction of the episodes in [0, 1], got {self.own_episodes!r}")
+        if self.own_episodes > 0 and self.algo == "frl":
+            raise ValueError("own_episodes is for the learners that talk: frl's episodes are silent")
         if self.margin_push != "both" and self.algo != "ceil":
             raise ValueError(f"margin_push {self.margin_push!r} is only for ceil: {self.algo} has no TD term to set "
                              "the labels' values (its value must stay 'both')")

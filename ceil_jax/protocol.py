@@ -64,6 +64,7 @@ class Setup(NamedTuple):
     rho_floor: float
     task_levels: np.ndarray | None  # int32 [19] level of each task (level_rule 'tree'), None: 'depth'
     judge: str = "teacher"  # hindsight_judge (config.HINDSIGHT_JUDGES)
+    own_episodes: float = 0.0  # the fraction of episodes the learner's own (config.ProtocolConfig)
 
 
 class Pops(NamedTuple):
@@ -132,7 +133,8 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     # 2. the teacher judges a talking decision and answers a wrong one; 3. the learner's decision
     # is applied, or with probability beta the answer to a wrong one
     ask = talking & ok & (u != DO) & (not algo.silent)
-    j, u_star, cost_i, corrected = _teacher(setup, c, top, base, u, ask, key, rho, values, beta)
+    own = own_episode(setup, c)  # an episode of the learner's own: beta 0 there
+    j, u_star, cost_i, corrected = _teacher(setup, c, top, base, u, ask, key, rho, values, jnp.where(own, 0.0, beta))
     correct, accept = j.correct, j.accept
     applied = jnp.where(corrected, u_star, jnp.where(ok, u, -1))
     is_prim = (applied >= PRIM0) & (applied < DO)
@@ -190,6 +192,8 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     pending = pending.replace(terminal=pending.terminal | (pending.valid & ep_end))
     hindsight = _hindsight(algo, push_obs, stack_task, clean, sat_all, pop_mask, unwind, exec_depth, depth2, depth3,
                            ep_end)
+    if setup.judge == "outcome" and setup.own_episodes > 0:  # the labels of the learner's own episodes alone
+        hindsight = hindsight.replace(valid=hindsight.valid & own)
     episode = EpisodeEnd(valid=ep_end, success=success2, requests=requests, cost=ep_cost, steps=w2.steps)
 
     c2 = c.replace(world=w2, stack_task=stack_task, stack_base=stack_base, depth=depth3, executing=executing,
@@ -203,6 +207,26 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     taught = jnp.where(ask & (u_star < T.N_TASKS), u_star, -1)
     return Advance(conv=c2, emission=emission, pops=Pops(stack_task, pop_mask, sat_all), started=is_do,
                    cut=exec_end & unwind, episode_end=ep_end, taught=taught)
+
+
+# odd uint32 weights of the start layout's 100 cell codes and 2 agent coordinates (own_episode)
+_LAYOUT_HASH = (np.random.RandomState(0).randint(0, 2 ** 31, size=102).astype(np.uint32) * 2 + 1).astype(np.uint32)
+
+
+def own_episode(setup: Setup, c: Conversation):
+    """Whether the episode of ``c`` is one of the learner's own (bool): a hash of its start layout
+    (the root's push state) falls in the first ``setup.own_episodes`` of its range.  Stateless:
+    each episode's layout is drawn afresh, so episodes are chosen independently, at that rate."""
+    if setup.own_episodes <= 0:
+        return jnp.array(False)
+    if setup.own_episodes >= 1:
+        return jnp.array(True)
+    codes = jnp.concatenate([c.push_obs.cells[0].reshape(-1), c.push_obs.agent[0]]).astype(jnp.uint32)  # [102]
+    h = jnp.sum(codes * jnp.asarray(_LAYOUT_HASH), dtype=jnp.uint32)  # (mod 2^32), then murmur3's avalanche
+    h = (h ^ (h >> 16)) * jnp.uint32(0x85EBCA6B)
+    h = (h ^ (h >> 13)) * jnp.uint32(0xC2B2AE35)
+    h = h ^ (h >> 16)
+    return (h >> 8).astype(jnp.float32) < setup.own_episodes * 2.0 ** 24
 
 
 def _transition(obs, top, legal, u, reward, u_star, ask, corrected, accept) -> Transition:
@@ -326,7 +350,7 @@ def make(config: Config) -> Protocol:
     setup = Setup(algo=algo, teacher=config.teacher, main=main, t_star=t_star, episode_cap=episode_cap,
                   decision_cap=decision_cap, exec_caps=exec_caps, rho_floor=config.rho_floor,
                   task_levels=T.tree_levels(main) if config.level_rule == "tree" else None,
-                  judge=config.hindsight_judge)
+                  judge=config.hindsight_judge, own_episodes=config.own_episodes)
 
     def new_conversation(w: W.WorldState) -> Conversation:
         return CV.new(w, main, algo.silent)

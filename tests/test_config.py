@@ -69,6 +69,10 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(replay_ratio=float("nan")), ("replay_ratio",)),
     (dict(kernel_init="orthogonal"), ("orthogonal",) + KERNEL_INITS),
     (dict(frl_eps_start=0.1, frl_eps_end=0.5), ("frl epsilon", "end <= start")),
+    (dict(own_episodes=1.5), ("own_episodes", "[0, 1]")),
+    (dict(own_episodes=float("nan")), ("own_episodes", "[0, 1]")),
+    (dict(own_episodes=True), ("own_episodes", "[0, 1]")),
+    (dict(algo="frl", own_episodes=0.2), ("own_episodes", "frl")),
 ])
 def test_bad_config_is_rejected_naming_what_is_allowed(kwargs, names):
     with pytest.raises(ValueError) as err:

@@ -28,7 +28,7 @@ OTHER = dict(
     frl_eps_fraction=0.2,
     eval_layouts=10, eval_seed=3, heldout_states=64,
     lane_map="vmap", devices=1, do_rule="gate", do_explore="open", encoder=(16, 32, 64, 64),
-    success_labels="outcomes", margin_push="down", hindsight_judge="shortest", jcom="head")
+    success_labels="outcomes", margin_push="down", hindsight_judge="shortest", jcom="head", own_episodes=0.25)
 
 
 def test_every_field_lives_in_exactly_one_concern():

@@ -238,3 +238,47 @@ def test_the_outcome_judge_judges_an_explored_decision_by_its_greedy_alternative
     assert _labels(ems) == [(2, 1, GET_WOOD, 0.0)]
     ems = _run([(GET_WOOD, GET_WOOD, False), (UP, UP, False), (UP, UP, False)], decision_cap=3, **base)
     assert _labels(ems) == [(2, 0, MAKE_STICK, 0.0), (2, 1, GET_WOOD, 0.0)]
+
+
+def test_in_the_learners_own_episodes_its_decisions_are_applied_and_judged_by_the_outcome():
+    """own_episodes (beta 0 in a fraction of the episodes): at own_episodes 1 and beta 1 the
+    rejected greedy UP is applied as the learner took it (not replaced by the teacher's PICKUP),
+    the learner then picks the wood itself, and the 'outcome' judge labels get_wood 1; the
+    teacher's judge, on the same conversation, 0."""
+    script = [(GET_WOOD, GET_WOOD, False), (UP, UP, False), (PICKUP, PICKUP, False), (DONE, DONE, False)]
+    for judge, label in (("outcome", 1.0), ("teacher", 0.0)):
+        ems = _run(script, hindsight_judge=judge, own_episodes=1.0)
+        assert ems[1].instructive[0] == 1 and ems[1].accepted[0] == 0  # still asked, still wrong
+        assert ems[2].accepted[0] == 1  # PICKUP came from the learner: UP was applied, not replaced
+        assert _labels(ems) == [(3, 1, GET_WOOD, label)], judge
+
+
+def test_with_own_episodes_the_outcome_judge_labels_only_them():
+    """At a rate so small that no layout's hash falls under it, no episode is the learner's own:
+    under 'outcome' no hindsight label is written (only the own episodes' labels are unbiased),
+    under 'teacher' the labels are written as before; [do]'s outcomes are labels either way."""
+    script = [(GET_WOOD, GET_WOOD, False), (DO, DO, True), (PICKUP, PICKUP, False), (DONE, DONE, False)]
+    assert _labels(_run(script, hindsight_judge="outcome", own_episodes=1e-9)) == []
+    assert _labels(_run(script, hindsight_judge="teacher", own_episodes=1e-9)) == [(3, 1, GET_WOOD, 1.0)]
+    assert _outcomes(_run(script, hindsight_judge="outcome", own_episodes=1e-9)) == [(3, GET_WOOD, 1.0)]
+
+
+def test_own_episodes_are_chosen_at_their_rate_by_the_start_layout():
+    """Over 4,000 fresh training layouts the share of own episodes is the rate (within 4 standard
+    errors), the choice is a function of the layout alone, and rates 0 and 1 take none / all."""
+    from ceil_jax import world as W
+    cfg = Config(algo="ceil", task="make_stick", n_worlds=1)
+    proto = P.make(cfg)
+    keys = jax.random.split(jax.random.PRNGKey(3), 4000)
+    convs = jax.vmap(proto.new_conversation)(jax.vmap(W.reset, in_axes=(0, None, None))(keys, cfg.task_id,
+                                                                                        cfg.layout_params))
+    base = P.Setup(algo=proto.algo, teacher="top_down", main=cfg.task_id, t_star=proto.t_star, episode_cap=1,
+                   decision_cap=1, exec_caps=proto.exec_caps, rho_floor=0.01, task_levels=None)
+    for rate in (0.1, 0.25, 0.5):
+        own = np.asarray(jax.vmap(lambda c, r=rate: P.own_episode(base._replace(own_episodes=r), c))(convs))
+        assert abs(own.mean() - rate) < 4 * np.sqrt(rate * (1 - rate) / own.size), (rate, own.mean())
+        again = np.asarray(jax.vmap(lambda c, r=rate: P.own_episode(base._replace(own_episodes=r), c))(convs))
+        assert (own == again).all()
+    for rate, share in ((0.0, 0.0), (1.0, 1.0)):
+        assert np.asarray(jax.vmap(lambda c, r=rate: P.own_episode(base._replace(own_episodes=r), c))(convs)).mean() \
+            == share
