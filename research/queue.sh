@@ -79,7 +79,15 @@ run shape_hil_c64x2 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,6
 # is the reference for what the schedule costs in learning.
 DECAY=(--beta-end 0 --beta-decay 0.5)  # (options of their own: --set refuses them)
 run proxy_coal_ceil_head_outcome_decay "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome "${DECAY[@]}"
-run proxy_coal_ceil_head_outcome_decay_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome "${DECAY[@]}"
+# Measured: with beta 1 -> 0 over the first 60K the learner follows itself too soon: 104-112
+# requests and 3.8-4.3 cost an episode at 80K, 0.07 +/- 0.05 success at 120K, while the estimate
+# was calibrated (0.008 against 0.01 at 80K).  The tau-0.5 twin was stopped at its start.
+# (stopped: run proxy_coal_ceil_head_outcome_decay_tau05 ... --tau 0.5 ... "${DECAY[@]}")
+# So a quarter of the episodes are the learner's own (beta 0 there, chosen by the start layout's
+# hash) and only they give hindsight labels; the others keep the teacher's corrections.
+OWN=(jcom=head hindsight_judge=outcome own_episodes=0.25)
+run proxy_coal_ceil_head_own25 "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" "${OWN[@]}"
+run proxy_coal_ceil_head_own25_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" "${OWN[@]}"
 run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" "${DECAY[@]}"
 # Issue 48, item 3 on the cheapest shape: hil, performance teacher, 4 seeds x 600K (the committed
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
