@@ -326,9 +326,10 @@ def execution_end(setup: Setup, executing, exec_depth, exec_start, do_intention,
     return ends, ends & ~popped
 
 
-def make(config: Config) -> Protocol:
-    """Build the protocol of ``config`` (computes T* and the caps once; Python-level).  T* and
-    the episode cap come from the expert on the layouts the learner trains on (``config.layout``)."""
+def make_setup(config: Config) -> tuple[Setup, int]:
+    """The Python-level constants of ``config``'s protocol, and the primitive cap of an execution
+    (SPEC 4).  T* and the episode cap come from the expert on the layouts the learner trains on
+    (``config.layout``)."""
     algo = ALGORITHMS[config.algo]
     t_star_tasks = O.t_star(config.layout_params)
     t_star = np.concatenate([t_star_tasks, np.ones(R.N_ACTIONS), [0.0, 0.0]]).astype(np.float32)
@@ -343,14 +344,22 @@ def make(config: Config) -> Protocol:
         scaled = np.maximum(1, np.round(config.exec_cap_scale * np.nan_to_num(t_star_tasks, nan=exec_cap)))
         exec_caps = np.minimum(exec_caps, scaled).astype(np.int32)
         exec_caps[main] = exec_cap
-    bank_size = config.bank_size or 4 * config.n_worlds
-    params = config.layout_params
-    known0 = np.zeros(T.N_TASKS, bool)
-    known0[[T.index(k) for k in config.known_tasks]] = True
     setup = Setup(algo=algo, teacher=config.teacher, main=main, t_star=t_star, episode_cap=episode_cap,
                   decision_cap=decision_cap, exec_caps=exec_caps, rho_floor=config.rho_floor,
                   task_levels=T.tree_levels(main) if config.level_rule == "tree" else None,
                   judge=config.hindsight_judge, own_episodes=config.own_episodes)
+    return setup, exec_cap
+
+
+def make(config: Config) -> Protocol:
+    """Build the protocol of ``config`` (computes T* and the caps once, ``make_setup``; Python-level)."""
+    setup, exec_cap = make_setup(config)
+    algo, main, t_star = setup.algo, setup.main, setup.t_star
+    episode_cap, decision_cap, exec_caps = setup.episode_cap, setup.decision_cap, setup.exec_caps
+    bank_size = config.bank_size or 4 * config.n_worlds
+    params = config.layout_params
+    known0 = np.zeros(T.N_TASKS, bool)
+    known0[[T.index(k) for k in config.known_tasks]] = True
 
     def new_conversation(w: W.WorldState) -> Conversation:
         return CV.new(w, main, algo.silent)
@@ -404,22 +413,7 @@ def make(config: Config) -> Protocol:
         em = em.replace(outcome=em.outcome.replace(exec_id=jnp.where(started, new_ids, em.outcome.exec_id)))
         # the teacher's utterances enter the known set
         known = s.known | jnp.any(a.taught[:, None] == jnp.arange(T.N_TASKS)[None, :], axis=0)
-        # rho: exponential average over the ended executions of each task (rho_rule
-        # 'executions': score 1 when the executed intention was satisfied and no cap cut it) or
-        # over every popped instance ('pops'); simultaneous ones of one task are folded in as one
-        # step of weight 1 - (1 - rate)^n toward their mean
-        if config.rho_rule == "executions":
-            out = em.outcome
-            hit = (out.intention[:, None] == jnp.arange(T.N_TASKS)) & out.valid[:, None]  # [B, 19]
-            won = (out.score > 0) & ~a.cut
-            n = hit.sum(0).astype(jnp.float32)
-            sat = (hit & won[:, None]).sum(0).astype(jnp.float32)
-        else:
-            hit = (a.pops.task[..., None] == jnp.arange(T.N_TASKS)) & a.pops.popped[..., None]  # [B, 8, 19]
-            n = hit.sum((0, 1)).astype(jnp.float32)
-            sat = (hit & a.pops.satisfied[..., None]).sum((0, 1)).astype(jnp.float32)
-        keep = (1.0 - config.rho_rate) ** n
-        rho = jnp.where(n > 0, keep * s.rho + (1 - keep) * sat / jnp.maximum(n, 1), s.rho)
+        rho = _rho(config, s.rho, em.outcome, a)
         # finished episodes restart on fresh layouts
         worlds, cursor = W.reset_done(conv.world, ep_end, s.bank, s.cursor)
         fresh = jax.vmap(new_conversation)(worlds)
@@ -440,6 +434,25 @@ def make(config: Config) -> Protocol:
                     micro_step=micro_step,
                     refresh_bank=refresh_bank, new_conversation=new_conversation, legal_one=legal_one,
                     advance=advance_one)
+
+
+def _rho(config: Config, rho, outcome: Outcome, a: Advance):
+    """The performance teacher's rho [19] after one micro-step of every conversation: an
+    exponential average over the ended executions of each task (rho_rule 'executions': score 1
+    when the executed intention was satisfied and no cap cut it) or over every popped instance
+    ('pops'); simultaneous ones of one task are folded in as one step of weight
+    1 - (1 - rate)^n toward their mean."""
+    if config.rho_rule == "executions":
+        hit = (outcome.intention[:, None] == jnp.arange(T.N_TASKS)) & outcome.valid[:, None]  # [B, 19]
+        won = (outcome.score > 0) & ~a.cut
+        n = hit.sum(0).astype(jnp.float32)
+        sat = (hit & won[:, None]).sum(0).astype(jnp.float32)
+    else:
+        hit = (a.pops.task[..., None] == jnp.arange(T.N_TASKS)) & a.pops.popped[..., None]  # [B, 8, 19]
+        n = hit.sum((0, 1)).astype(jnp.float32)
+        sat = (hit & a.pops.satisfied[..., None]).sum((0, 1)).astype(jnp.float32)
+    keep = (1.0 - config.rho_rate) ** n
+    return jnp.where(n > 0, keep * rho + (1 - keep) * sat / jnp.maximum(n, 1), rho)
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
