@@ -218,6 +218,24 @@ def _init_program(c: _Parts) -> Callable:
     return init
 
 
+def _do_diagnostics(q, q_com, logit, legal, executing, tau, greedy):
+    """[do]'s diagnostics of one micro-step of every lane [L, B]: over the talking decisions
+    where [do] is legal, their count, where the classifier's mask was open, where the greedy
+    decision was [do] there, and the sums of Q([do]) - the best talking Q where the mask was open
+    and over all of them (jcom 'head': Q_com([do]) against Q_com of the talking decision Q picks).
+    Returns float32 [L, 5] (the last five STAT_NAMES)."""
+    do_legal = legal[..., DO] & ~executing
+    mask_open = do_legal & (jax.nn.sigmoid(logit) >= tau[:, None])
+    if q_com is None:
+        gap = q[..., DO] - jnp.max(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
+    else:
+        say = jnp.argmax(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
+        gap = q_com[..., DO] - jnp.take_along_axis(q_com, say[..., None], axis=-1)[..., 0]
+    gap = jnp.where(do_legal, gap, 0.0)
+    return jnp.stack([do_legal.sum(1), mask_open.sum(1), (mask_open & (greedy == DO)).sum(1),
+                      jnp.where(mask_open, gap, 0.0).sum(1), gap.sum(1)], axis=1).astype(jnp.float32)
+
+
 def _act_program(c: _Parts) -> Callable:
     """``act(learner, values, eps_frl, beta, active, limit)``: one chunk of micro-steps of every
     world of every lane, inserted into the replay (see ``act``'s own docstring)."""
@@ -247,18 +265,7 @@ def _act_program(c: _Parts) -> Callable:
             ks = jax.vmap(jax.random.split)(k)
             q, q_com = N.split_q(q)
             ch = jax.vmap(pick)(q, logit, legal, values, eps, ks[:, 0], q_com=q_com)
-            # [do]'s diagnostics: talking decisions where it is legal, the mask, Q([do]) - best talk
-            do_legal = legal[..., DO] & ~conv.executing
-            mask_open = do_legal & (jax.nn.sigmoid(logit) >= values.tau[:, None])
-            # (jcom 'head': Q_com([do]) against Q_com of the talking decision Q picks)
-            if q_com is None:
-                gap = q[..., DO] - jnp.max(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
-            else:
-                say = jnp.argmax(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
-                gap = q_com[..., DO] - jnp.take_along_axis(q_com, say[..., None], axis=-1)[..., 0]
-            gap = jnp.where(do_legal, gap, 0.0)
-            do_stats = jnp.stack([do_legal.sum(1), mask_open.sum(1), (mask_open & (ch.greedy == DO)).sum(1),
-                                  jnp.where(mask_open, gap, 0.0).sum(1), gap.sum(1)], axis=1).astype(jnp.float32)
+            do_stats = _do_diagnostics(q, q_com, logit, legal, conv.executing, values.tau, ch.greedy)
             ps, em = jax.vmap(proto.micro_step)(ps, ch.u, ch.gate, ks[:, 1], values, limit, ch.greedy)
             em_active = jnp.sum(em.stepped, axis=1) > 0  # a lane held at its limit adds no diagnostics
             return ps, (em, jnp.where(em_active[:, None], do_stats, 0.0))
