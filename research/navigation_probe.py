@@ -40,11 +40,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--intentions", choices=("one", "tree"), default="tree")
     ap.add_argument("--loss", choices=("margin", "ce"), default="margin")
-    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--lr", type=float, default=None, help="(default: the default preset's hil rate)")
     ap.add_argument("--init", default="lecun_normal", choices=C.KERNEL_INITS)
-    ap.add_argument("--intention-input", default="early", choices=("late", "early"),
+    recipe = C.preset_fields("default", "hil")
+    ap.add_argument("--intention-input", default=recipe["intention_input"], choices=C.INTENTION_INPUTS,
                     help="SPEC 6b: the intention only after the encoder (late, paper) or also as input planes (early)")
-    ap.add_argument("--norm", default="layer", choices=("none", "layer"), help="SPEC 6b: LayerNorm before every ReLU")
+    ap.add_argument("--norm", default=recipe["norm"], choices=C.NORMS, help="SPEC 6b: LayerNorm before every ReLU")
     ap.add_argument("--updates", type=int, default=3000)
     ap.add_argument("--samples", type=int, default=200_000, help="training states (fresh layouts)")
     ap.add_argument("--held-out", type=int, default=8000)
@@ -52,6 +53,8 @@ def main():
     ap.add_argument("--every", type=int, default=250)
     ap.add_argument("--seed", type=int, default=2, help="key of the network initialisation")
     a = ap.parse_args()
+    values = C.Config(algo="hil").values()  # the default preset's (the one home of defaults)
+    lr = float(values.lr) if a.lr is None else a.lr
     task = T.index("bake_pork")
     names = ("make_stick",) if a.intentions == "one" else C.DEFAULT_KNOWN[:10]
     intentions = np.array([T.index(n) for n in names], np.int32)
@@ -64,7 +67,7 @@ def main():
     legal = jnp.zeros((P.N_DECISIONS,), bool).at[P.PRIM0:P.PRIM0 + 4].set(True)
     net = N.QNetwork(kernel_init=a.init, intention_input=a.intention_input, norm=a.norm)
     params = net.init(jax.random.PRNGKey(a.seed), *N.dummy_inputs())["params"]
-    opt = optax.adam(a.lr)
+    opt = optax.adam(lr)
     opt_state = opt.init(params)
     zero_inv = jnp.zeros((1, 19), jnp.uint8)
 
@@ -77,7 +80,7 @@ def main():
         q = q_moves(p, cells, agent, intent)
         label = act + P.PRIM0
         if a.loss == "margin":
-            return jnp.mean(L.margins(q, label, jnp.broadcast_to(legal, q.shape), 0.8))
+            return jnp.mean(L.margins(q, label, jnp.broadcast_to(legal, q.shape), values.margin))
         return jnp.mean(optax.softmax_cross_entropy_with_integer_labels(jnp.where(legal, q, -1e9), label))
 
     tr = tuple(jnp.asarray(x) for x in train)
@@ -106,7 +109,7 @@ def main():
     k, losses, t0 = jax.random.PRNGKey(a.seed + 100), [], time.perf_counter()
     for i in range(a.updates + 1):
         if i % a.every == 0:
-            print(json.dumps({"benchmark": "navigation_probe", "intentions": a.intentions, "loss": a.loss, "lr": a.lr,
+            print(json.dumps({"benchmark": "navigation_probe", "intentions": a.intentions, "loss": a.loss, "lr": lr,
                               "init": a.init, "intention_input": a.intention_input, "norm": a.norm, "seed": a.seed, "train_samples": int(tr[0].shape[0]),
                               "updates": i, "train_loss": round(float(np.mean(losses[-50:])), 4) if losses else None,
                               "held_out_move_accuracy": round(float(accuracy(params, *test)), 4),

@@ -32,7 +32,7 @@ from ceil_jax import world as W
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--loss", choices=("margin", "ce"), default="margin")
-    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--lr", type=float, default=None, help="(default: the default preset's hil rate)")
     ap.add_argument("--init", default="lecun_normal")
     ap.add_argument("--updates", type=int, default=4000)
     ap.add_argument("--records", type=int, default=110_000)
@@ -72,13 +72,15 @@ def main():
     dummy = N.dummy_inputs()
     params = net.init(jax.random.PRNGKey(a.seed), grid_of(dummy[0][..., 0], jnp.ones((1, 2), jnp.int32)),
                       *dummy[1:])["params"]
-    opt = optax.adam(a.lr)
+    default = Config(algo="hil").values()  # the default preset's (the one home of defaults)
+    lr = float(default.lr) if a.lr is None else a.lr
+    opt = optax.adam(lr)
     opt_state = opt.init(params)
 
     def loss(p, b):
         q = q_of(p, b)
         if a.loss == "margin":
-            return jnp.mean(L.margins(q, b.label, b.legal, 0.8))
+            return jnp.mean(L.margins(q, b.label, b.legal, default.margin))
         return jnp.mean(optax.softmax_cross_entropy_with_integer_labels(jnp.where(b.legal, q, -1e9), b.label))
 
     @jax.jit
@@ -106,7 +108,7 @@ def main():
         if i % a.every == 0:
             move_acc, other_acc = accuracy(params, test)
             fit_move, _ = accuracy(params, seen)
-            print(json.dumps({"benchmark": "margin_probe", "loss": a.loss, "lr": a.lr, "init": a.init, "input": a.input, "seed": a.seed,
+            print(json.dumps({"benchmark": "margin_probe", "loss": a.loss, "lr": lr, "init": a.init, "input": a.input, "seed": a.seed,
                               "updates": i, "train_loss": round(float(np.mean(losses[-50:])), 4) if losses else None,
                               "held_out_move_accuracy": round(float(move_acc), 4),
                               "held_out_other_accuracy": round(float(other_acc), 4),
