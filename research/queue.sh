@@ -87,7 +87,12 @@ run proxy_coal_ceil_head_outcome_decay "${PROXY[@]}" --algo ceil --set "encoder=
 # hash) and only they give hindsight labels; the others keep the teacher's corrections.
 OWN=(jcom=head hindsight_judge=outcome own_episodes=0.25)
 run proxy_coal_ceil_head_own25 "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" "${OWN[@]}"
-run proxy_coal_ceil_head_own25_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" "${OWN[@]}"
+# Measured at 80K: own_episodes 0.25 learns far slower than the teacher's corrections everywhere
+# (0.03 / 0.02 against 0.45 with jcom=head at beta 1; 53-57 requests an episode, the own episodes
+# long), and the estimate still under-rates (0.002 / 0.009 against 0.03 / 0.02).  Its tau-0.5 twin
+# was taken off.  The other way to a mask that opens where the learner is competent: keep the
+# shortest-path judge (estimate ~0.2 where success is ~0.5-0.6, session 31) and set tau there.
+run proxy_coal_ceil_head_paths_tau02 "${PROXY[@]}" --algo ceil --tau 0.2 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=shortest
 run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" "${DECAY[@]}"
 # Issue 48, item 3 on the cheapest shape: hil, performance teacher, 4 seeds x 600K (the committed
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
