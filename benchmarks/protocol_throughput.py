@@ -17,7 +17,7 @@ import time
 import jax
 
 from ceil_jax import Config
-from ceil_jax import policies as Pol
+from ceil_jax import scripted as Pol
 from ceil_jax import protocol as P
 
 

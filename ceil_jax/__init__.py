@@ -7,7 +7,7 @@ from . import devices  # first: CEIL_JAX_HOST_DEVICES CPU devices, before JAX's 
 devices.configure_host_devices()
 devices.configure_processes()  # CEIL_JAX_COORDINATOR etc.: jax.distributed over several processes
 
-from . import rules, tasks, world, oracle, config, protocol, policies  # noqa: F401,E402
+from . import rules, tasks, world, oracle, config, protocol, scripted  # noqa: F401,E402
 from .config import Config, Values  # noqa: F401,E402
 from . import network, replay, losses, learner, training, driver  # noqa: F401,E402
 from .training import make_train  # noqa: F401,E402

@@ -21,7 +21,7 @@ from . import conversation as CV
 from . import evaluation as EV
 from . import network as N
 from . import oracle as O
-from . import policies as Pol
+from . import scripted as Pol
 from . import protocol as P
 from . import replay as RB
 from . import tasks as T

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import conversation as CV
 from . import oracle as O
-from . import policies as PO
+from . import scripted as PO
 from . import protocol as P
 from . import world as W
 from .config import ActingConfig, Config

@@ -65,7 +65,7 @@ def test_every_config_field_the_protocol_reads_keys_the_held_out_sets():
     root = pathlib.Path(ceil_jax.__file__).parent
     read = set()
     for name in ("protocol.py", "conversation.py", "teachers.py", "records.py", "decisions.py", "algorithms.py",
-                 "evaluation.py", "oracle.py", "policies.py", "heldout.py", "world.py", "tasks.py", "rules.py"):
+                 "evaluation.py", "oracle.py", "scripted.py", "heldout.py", "world.py", "tasks.py", "rules.py"):
         read |= set(re.findall(r"\b(?:config|cfg)\.([a-z_]+)", (root / name).read_text()))
     read = {derived.get(r, r) for r in read} & set(FIELDS)
     assert "episode_cap" in read and "algo" in read and "beta" in read  # the scan finds the reads

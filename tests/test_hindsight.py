@@ -151,7 +151,7 @@ def test_calibration_compares_the_estimate_where_pushed_with_the_instances_label
     0.25 and its row holds 0.25 x n, n completed, n pushed; no other task is pushed.  A policy that
     pushes get_wood at every root decision (estimates by intention: 0.6 for get_wood, 0.3
     otherwise) records get_wood at 0.6 and each of its instances with its label."""
-    from ceil_jax import policies as Pol
+    from ceil_jax import scripted as Pol
     executor = Pol.oracle_executor()
     BAKE = N("bake_pork")
 

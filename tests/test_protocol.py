@@ -12,7 +12,7 @@ import pytest
 from ceil_jax import Config
 from ceil_jax import evaluation as EV
 from ceil_jax import oracle as O
-from ceil_jax import policies as Pol
+from ceil_jax import scripted as Pol
 from ceil_jax import protocol as P
 from ceil_jax import rules as R
 from ceil_jax import tasks as T

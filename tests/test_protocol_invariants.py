@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from ceil_jax import oracle as O
-from ceil_jax import policies as POL
+from ceil_jax import scripted as POL
 from ceil_jax import protocol as P
 from ceil_jax import tasks as T
 from ceil_jax.config import Config

@@ -93,7 +93,7 @@ def test_stored_labels_match_the_oracle_recomputed_from_the_stored_compact_state
 
     from ceil_jax import Config
     from ceil_jax import oracle as O
-    from ceil_jax import policies as POL
+    from ceil_jax import scripted as POL
     from ceil_jax import protocol as P
     from ceil_jax import world as W
 

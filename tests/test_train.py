@@ -315,7 +315,7 @@ def test_evaluation_uses_the_learners_known_set(monkeypatch):
     never done) and otherwise follows the expert (which solves every layout)."""
     from types import SimpleNamespace
 
-    from ceil_jax import policies as POL
+    from ceil_jax import scripted as POL
     from ceil_jax import tasks as T
 
     expert, get_iron = POL.oracle_executor(), T.index("get_iron")
