@@ -174,7 +174,9 @@ class ProtocolConfig:
     the instance's completion judging it ('outcome'; the same as 'shortest' where beta is 1).
     own_episodes: the fraction of training episodes that are the learner's own: beta is 0 in them
     (every decision applied as the learner took it; the teacher still answers each talking one),
-    whatever the schedule says elsewhere.  Which episodes are chosen by a hash of the start layout
+    whatever the schedule says elsewhere, and the learner takes its greedy decisions there (no
+    exploration: an explored [done] or push, applied, would end instances the greedy policy
+    completes).  Which episodes are chosen by a hash of the start layout
     (``protocol.own_episode``: no state, the layouts are drawn afresh each episode).  With
     hindsight_judge 'outcome' and own_episodes > 0 only their instances give hindsight labels: the
     learner's own policy completed each or did not, so the labels measure what the test measures

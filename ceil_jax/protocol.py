@@ -106,6 +106,7 @@ class Protocol(NamedTuple):
     new_conversation: Callable  # (WorldState) -> Conversation
     legal_one: Callable  # (Conversation, known) -> bool [30] for one conversation, before the gate
     advance: Callable  # (Conversation, u, gate, key, known, rho, values, beta=0, greedy=None) -> Advance
+    own: Callable  # (Conversation) -> bool: its episode is one of the learner's own (config.own_episodes)
 
 
 def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Values, beta=0.0, greedy=None) -> Advance:
@@ -433,7 +434,7 @@ def make(config: Config) -> Protocol:
                     exec_cap=exec_cap, exec_caps=exec_caps, init=init, banks=banks, start=start, legal=legal,
                     micro_step=micro_step,
                     refresh_bank=refresh_bank, new_conversation=new_conversation, legal_one=legal_one,
-                    advance=advance_one)
+                    advance=advance_one, own=lambda c: own_episode(setup, c))
 
 
 def _rho(config: Config, rho, outcome: Outcome, a: Advance):

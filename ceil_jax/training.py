@@ -265,6 +265,11 @@ def _act_program(c: _Parts) -> Callable:
             ks = jax.vmap(jax.random.split)(k)
             q, q_com = N.split_q(q)
             ch = jax.vmap(pick)(q, logit, legal, values, eps, ks[:, 0], q_com=q_com)
+            if c.config.own_episodes > 0:  # the learner's own episodes: its greedy decisions, the mask unexplored
+                own = jax.vmap(jax.vmap(proto.own))(conv)  # [L, B]
+                mask = jax.nn.sigmoid(logit) >= values.tau[:, None]
+                ch = ch._replace(u=jnp.where(own, ch.greedy, ch.u),
+                                 gate=jnp.where(own, mask if c.config.do_rule != "none" else ch.gate, ch.gate))
             do_stats = _do_diagnostics(q, q_com, logit, legal, conv.executing, values.tau, ch.greedy)
             ps, em = jax.vmap(proto.micro_step)(ps, ch.u, ch.gate, ks[:, 1], values, limit, ch.greedy)
             em_active = jnp.sum(em.stepped, axis=1) > 0  # a lane held at its limit adds no diagnostics

@@ -93,6 +93,11 @@ run proxy_coal_ceil_head_own25 "${PROXY[@]}" --algo ceil --set "encoder=(16,32,6
 # was taken off.  The other way to a mask that opens where the learner is competent: keep the
 # shortest-path judge (estimate ~0.2 where success is ~0.5-0.6, session 31) and set tau there.
 run proxy_coal_ceil_head_paths_tau02 "${PROXY[@]}" --algo ceil --tau 0.2 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=shortest
+# own_episodes 0.25 at 120K: 0.19 / 0.21, the estimate 0.026 against the learner's 0.19 / 0.21:
+# its own episodes explored (eps_talk 0.05, the explored decisions applied: a random [done] or
+# push ends instances its greedy policy completes).  So in its own episodes the learner takes its
+# greedy decisions, and a tenth of the episodes are its own.
+run proxy_coal_ceil_head_own10g "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome own_episodes=0.1
 run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" "${DECAY[@]}"
 # Issue 48, item 3 on the cheapest shape: hil, performance teacher, 4 seeds x 600K (the committed
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3

@@ -282,3 +282,21 @@ def test_own_episodes_are_chosen_at_their_rate_by_the_start_layout():
     for rate, share in ((0.0, 0.0), (1.0, 1.0)):
         assert np.asarray(jax.vmap(lambda c, r=rate: P.own_episode(base._replace(own_episodes=r), c))(convs)).mean() \
             == share
+
+
+def test_in_the_learners_own_episodes_it_takes_its_greedy_decisions():
+    """own_episodes 1: every episode is the learner's own and it does not explore there, so a
+    tiny ceil run at eps_talk 1 (every talking decision a random one elsewhere) ends in exactly
+    the state of the same run at eps_talk 0; without own episodes the two runs differ."""
+    import jax.tree_util as tu
+    from ceil_jax import driver as DR
+    from train_helpers import tiny
+
+    def final(own, eps):
+        cfg = tiny(algo="ceil", own_episodes=own, hindsight_judge="outcome", eval_layouts=2)
+        run = DR.Run(cfg, jax.random.PRNGKey(0), [cfg.values(eps_talk=eps, eps_exec=eps)]).run()
+        return tu.tree_leaves(run.learner.replay.records)
+
+    same = [np.array_equal(a, b) for a, b in zip(final(1.0, 1.0), final(1.0, 0.0))]
+    assert all(same)
+    assert not all(np.array_equal(a, b) for a, b in zip(final(0.0, 1.0), final(0.0, 0.0)))
