@@ -194,9 +194,10 @@ def efficiency_figure(folders: list[str], path: str, title: str) -> str:
     _column_axes(axes[1], runs, "requests_per_episode", "feedback requests per training episode")
     _success_axes(axes[2], runs, seeds_thin=False)
     handles, names = axes[0].get_legend_handles_labels()
-    fig.legend(handles, names, loc="lower center", ncol=min(3, len(names)), fontsize=7, frameon=False)
+    fig.legend(handles, names, loc="lower center", ncol=min(2, len(names)), fontsize=7, frameon=False)
     fig.suptitle(textwrap.fill(f"{title} (band: min-max over seeds)", 160), fontsize=9)
-    fig.tight_layout(rect=(0, LEGEND_INCHES / fig.get_figheight() * (1 + (len(names) - 1) // 3), 1, 1))
+    rows = (len(names) + 1) // 2  # the legend's, 0.16 inch each below the panels
+    fig.tight_layout(rect=(0, (0.15 + 0.16 * rows) / fig.get_figheight(), 1, 0.95))
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
