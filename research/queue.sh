@@ -98,6 +98,11 @@ run proxy_coal_ceil_head_paths_tau02 "${PROXY[@]}" --algo ceil --tau 0.2 --set "
 # push ends instances its greedy policy completes).  So in its own episodes the learner takes its
 # greedy decisions, and a tenth of the episodes are its own.
 run proxy_coal_ceil_head_own10g "${PROXY[@]}" --algo ceil --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome own_episodes=0.1
+# Measured there at 80-90K: the estimate at the start states 0.26 / 0.19 against 0.27 / 0.26 and
+# 0.28 against 0.30: calibrated within 0.10 (every earlier label: a quarter to an eighth).  With
+# the estimate meaning what it says, tau 0.5 opens the root where the learner completes it half
+# the time.
+run proxy_coal_ceil_head_own10g_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome own_episodes=0.1
 run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" "${DECAY[@]}"
 # Issue 48, item 3 on the cheapest shape: hil, performance teacher, 4 seeds x 600K (the committed
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
