@@ -293,7 +293,7 @@ def test_in_the_learners_own_episodes_it_takes_its_greedy_decisions():
     from train_helpers import tiny
 
     def final(own, eps):
-        cfg = tiny(algo="ceil", own_episodes=own, hindsight_judge="outcome", eval_layouts=2)
+        cfg = tiny(algo="ceil", own_episodes=own, hindsight_judge="outcome", eval_layouts=2, budget=64, eval_every=64)
         run = DR.Run(cfg, jax.random.PRNGKey(0), [cfg.values(eps_talk=eps, eps_exec=eps)]).run()
         return tu.tree_leaves(run.learner.replay.records)
 
