@@ -104,11 +104,11 @@ run proxy_coal_ceil_head_own10g "${PROXY[@]}" --algo ceil --set "encoder=(16,32,
 # the time.
 run proxy_coal_ceil_head_own10g_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome own_episodes=0.1
 run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" "${DECAY[@]}"
+# Issue 48's shape screen, ceil's half: section 6's ceil (the rule of the committed reference
+# research/runs/bake_pork_ceil_defaults, same key and seeds), so only the shape differs
+run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64)" do_rule=gate success_labels=outcomes
 # Issue 48, item 3 on the cheapest shape: hil, performance teacher, 4 seeds x 600K (the committed
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
 # 0.00 at every point, a dormant encoder under get_stone))
 run perf_hil_c64 --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}"
-# Issue 48's shape screen, ceil's half: section 6's ceil (the rule of the committed reference
-# research/runs/bake_pork_ceil_defaults, same key and seeds), so only the shape differs
-run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64)" do_rule=gate success_labels=outcomes
 run shape_hil_no128 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,96,64)"
