@@ -1,40 +1,35 @@
-"""The command line of ``experiments/run.py`` (docs/usage.md): its options, their help (each with
-its default, from the preset table and ``config.SETTING_DEFAULTS``), and ``build``, which turns
-parsed options into a Config, its Values and the run's settings, refusing bad combinations
-before anything is built (``run_folder.RunError``, one line)."""
+"""The command line of ``experiments/run.py`` (docs/usage.md): its options (those that set a
+Config or Values field generated from the table of ``cli_flags``, the others below), their help
+(each with its default, from the preset table and ``config.SETTING_DEFAULTS``), and ``build``,
+which turns parsed options into a Config, its Values and the run's settings, refusing bad
+combinations before anything is built (``run_folder.RunError``, one line)."""
 from __future__ import annotations
 
 import argparse
 import ast
-import dataclasses
 import os
-from collections import Counter
 
 import jax
-import numpy as np
 
+from . import cli_flags as F
 from . import devices as DV
-from . import tasks as T
-from .config import (ALGOS, KERNELS, IMITATION_LOSSES, INTENTION_INPUTS, KERNEL_INITS, LEVEL_RULES, NORMS, PRESETS,
-                     RHO_RULES, SETTING_DEFAULTS, SETTINGS, TEACHERS, UPDATE_UNITS, MARGIN_OVER, SUCCESS_HEADS, Config,
-                     Values, DEFAULTS, FIELDS, MAX_LANES, as_written, preset_fields, preset_values, setting_config)
+from .cli_flags import ADAPT_TASKS, VALUE_FLAGS
+from .config import DEFAULTS, FIELDS, MAX_LANES, SETTINGS, Config, Values, as_written, setting_config
 from .run_folder import RunError
 
 # what --init-reset can start afresh (the learner's own initial value) instead of carrying it over.
 # Not the known set: a bake_pork policy's known set is the bake_pork tree + get_iron, which is also
 # every fresh learner's (Config.known), so carrying it over or not is the same start.
 INIT_RESETS = ("rho",)
-ADAPT_TASKS = ("bake_beef", "smelt_silver")
-# main tasks a learner can be trained on from scratch: every task with a subtask tree
-# (bake_pork is the paper's; make_stick, 11 expert steps, is the quick check that learning works)
-SCRATCH_TASKS = tuple(n for i, n in enumerate(T.NAMES) if T.CHILDREN[i, 0] >= 0)
 # One source of defaults: the CLI's are Config's (a test checks that the command line without
-# arguments builds exactly ``Config()``), and a setting's are config.SETTING_DEFAULTS (SPEC 7);
-# these tables only say them in --help.
-_D = DEFAULTS
-DEFAULT_BUDGET, DEFAULT_EVAL_EVERY, DEFAULT_TARGET_EVERY = (
-    {s: SETTING_DEFAULTS[s].get(k, _D[k]) for s in SETTINGS} for k in ("budget", "eval_every", "target_every"))
-VALUE_FLAGS = {f.name: f.name.replace("_", "-") for f in dataclasses.fields(Values)}
+# arguments builds exactly ``Config()``), and a setting's are config.SETTING_DEFAULTS; these
+# tables only say them in --help.
+DEFAULT_BUDGET, DEFAULT_EVAL_EVERY, DEFAULT_TARGET_EVERY = map(F.setting_defaults, ("budget", "eval_every",
+                                                                                   "target_every"))
+# what --set takes: every Config field without an option of its own (cli_flags.FIELD_FLAGS), so a
+# field added to a concern is reachable at once; learning_starts, which follows --replay-capacity
+# unless set, is one; the layouts follow --setting
+SET_FIELDS = frozenset(FIELDS) - set(F.FLAGS) - {"layout"}
 
 
 def parse_pairs(items, allowed, what: str) -> dict:
@@ -89,10 +84,6 @@ def lane_variant(sweep: dict | None, lane: int, seeds: int) -> str:
     return f"{sweep['name']}={sweep['values'][lane // seeds]:g}" if sweep else ""
 
 
-def _per_setting(d: dict) -> str:
-    return ", ".join(f"{k} {v:,}" for k, v in d.items())
-
-
 class _Help(argparse.HelpFormatter):
     """--help with each option's default appended once, where its help does not already say it:
     a switch's is 'off', an option without a default value has its help say what it is."""
@@ -115,220 +106,85 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"error: {message} (see --help)\n")
 
 
-
-# what each sweepable value is (ceil_jax.config.Values)
-VALUE_HELP = {
-    "cost_correct": "cost of an instructive request on a correct decision",
-    "cost_wrong": "cost of an instructive request on a wrong decision",
-    "cost_evaluate": "cost of an evaluative request (one per ended execution)",
-    "lr": "Adam's learning rate", "gamma": "discount", "margin": "the max-margin lambda",
-    "eps_talk": "epsilon-greedy rate when talking", "eps_exec": "epsilon-greedy rate when executing",
-    "eps_do": "chance to open the [do] gate anyway", "tau": "the [do] gate's threshold on sigmoid(success logit)",
-    "td_weight": "weight of the TD term in the fused loss", "si_weight": "weight of the self-imitation term",
-    "success_weight": "weight of the success head's term",
-}
-
-
-def _by_algo(per: dict) -> str:
-    """'V' where every algorithm has the value V, else 'ceil/ahil V, others W'."""
-    texts = {a: _fmt(v) for a, v in per.items()}
-    common = Counter(texts.values()).most_common(1)[0][0]
-    odd = {}
-    for a, t in texts.items():
-        if t != common:
-            odd.setdefault(t, []).append(a)
-    return "".join(f"{'/'.join(algos)} {t}, " for t, algos in odd.items()) + ("others " if odd else "") + common
-
-
-def preset_default(name: str) -> str:
-    """The default of an option that the --preset sets (a Config field of the preset table, or a
-    Values field), as --help shows it: "the preset's: V under default, W under paper"."""
-    per = {p: _by_algo({a: preset_values(p, a)[name] if name in VALUE_FLAGS else preset_fields(p, a)[name]
-                        for a in ALGOS}) for p in PRESETS}
-    if len(set(per.values())) == 1:
-        return f"the preset's: {next(iter(per.values()))} under every preset"
-    return "the preset's: " + "; ".join(f"{v} under {p}" for p, v in per.items())
-
-
-def _value_default(name: str) -> str:
-    per = {preset_values(p, a)[name] for p in PRESETS for a in ALGOS}
-    return _fmt(float(next(iter(per)))) if len(per) == 1 else preset_default(name)
-
-
 def parser() -> argparse.ArgumentParser:
-    """The command line of experiments/run.py: what to run, where it runs, its recipe, its values."""
+    """The command line of experiments/run.py: one option per row of cli_flags.FIELD_FLAGS and per
+    Values field, in cli_flags.GROUPS, and the options below that set no field."""
     ap = _Parser(
         prog="experiments/run.py", formatter_class=_Help,
         description="Train CEIL or a baseline in the Mining world: from scratch, or adapting a pre-trained "
                     "policy (docs/usage.md; the experiments: docs/design.md, section 7).")
-    _run_options(ap)
-    _machine_options(ap)
-    _recipe_options(ap.add_argument_group(
-        "the recipe (docs/presets.md); each option defaults to the --preset's value for the --algo"))
-    _value_options(ap.add_argument_group("sweepable values (docs/design.md, section 6)"))
+    ap.add_argument("--quiet", action="store_true", help="no stage lines and no live progress line")
+    groups = {key: ap.add_argument_group(title) for key, title in F.GROUPS.items()}
+    groups["run"].add_argument("--setting", choices=SETTINGS, default="scratch",
+                               help="learn from scratch, or adapt an --init policy to shifted layouts (env_adapt) "
+                                    "or to a new main task (task_adapt)")
+    F.add_field_options(groups)
+    _run_options(groups["run"])
+    _start_options(groups["start"])
+    _process_options(groups["machine"])
+    F.add_value_options(groups["values"])
+    groups["values"].add_argument(
+        "--sweep", default=None, metavar="NAME=V1,V2,...",
+        help="one lane per value of a sweepable value NAME (times --seeds) in the same compiled program; seed s of "
+             "every value starts from the same key; metrics.csv gains a 'sweep' column (default: none)")
+    groups["other"].add_argument(
+        "--set", nargs="+", default=None, metavar="FIELD=VALUE",
+        help="any Config field (docs/usage.md), applied after the options above, e.g. --set exec_cap=40 "
+             "known=\"('get_wood','make_stick')\" (default: none)")
     return ap
 
 
-def _run_options(ap):
-    """What to run: the learner, teacher, setting and budget, its start, its run folder, its keys."""
-    ap.add_argument("--algo", choices=ALGOS, default="ceil", help="the learner (docs/design.md, section 6)")
-    ap.add_argument("--teacher", choices=TEACHERS, default=None,
-                    help="default: top_down from scratch, performance in the adaptation settings (the paper's)")
-    ap.add_argument("--seeds", type=int, default=_D["seeds"], help="independent learners, trained in one program")
-    ap.add_argument("--budget", type=int, default=None,
-                    help=f"feedback requests per seed (default: {_per_setting(DEFAULT_BUDGET)})")
-    ap.add_argument("--setting", choices=SETTINGS, default="scratch",
-                    help="learn from scratch, or adapt an --init policy to shifted layouts (env_adapt) or to a new "
-                         "main task (task_adapt)")
-    ap.add_argument("--task", choices=SCRATCH_TASKS, default=None, metavar="TASK",
-                    help=f"main task: for task_adapt one of {', '.join(ADAPT_TASKS)}; for scratch any task with "
-                         f"subtasks ({', '.join(SCRATCH_TASKS)}); not for env_adapt (default: bake_pork, or for task_adapt "
-                         "none: it needs one)")
-    ap.add_argument("--init", default=None,
-                    help="what an adaptation starts from: a policy file (.npz, e.g. policies/*.npz) or a "
-                         "bake_pork run folder (then its snapshot is chosen by --init-success and --init-lane) "
-                         "(default: none; the adaptation settings need one)")
-    ap.add_argument("--init-success", type=float, default=None,
-                    help="with a run folder: start from the snapshot whose unseen success is closest to this "
-                         "(default: none; a run folder needs it)")
-    ap.add_argument("--init-lane", type=int, default=None,
-                    help="with a run folder of several seeds: the seed (lane) whose snapshot to start from "
-                         "(default: the run's only lane)")
-    ap.add_argument("--init-unchecked", action="store_true",
-                    help="start from the --init policy even if its algorithm or teacher differ from this "
-                         "run's or its success is 0 (refused otherwise: docs/design.md, section 7b)")
-    ap.add_argument("--init-reset", default="", metavar="PARTS",
-                    help=f"comma-separated, of {', '.join(INIT_RESETS)}: start these afresh (rho at 0, as a fresh "
-                         "learner's) instead of carrying them over from the --init policy (default: none; the "
-                         "parameters and known set are always carried)")
-    ap.add_argument("--eval-every", type=int, default=None,
-                    help="requests per seed between evaluations; each falls at the end of the first chunk that "
-                         "reaches its multiple, up to --worlds x --chunk requests past it (default: the smaller of "
-                         f"--budget / 10 and {_per_setting(DEFAULT_EVAL_EVERY)})")
-    ap.add_argument("--eval-layouts", type=int, default=_D["eval_layouts"], help="fixed unseen layouts per evaluation")
-    ap.add_argument("--checkpoint-every", type=int, default=None,
-                    help="requests per seed between resumable checkpoints (default: 5 x --eval-every)")
-    ap.add_argument("--out", default=None, help="run folder (default: runs/<setting>-<algo>-<teacher>)")
-    ap.add_argument("--resume", action="store_true",
-                    help="continue the interrupted run in --out, given its arguments")
-    ap.add_argument("--extend", default=None, metavar="RUN_FOLDER",
-                    help="continue a finished scratch run folder to a larger --budget in a new --out, with its "
-                         "arguments otherwise (its metrics, snapshots and final state are carried over; the "
-                         "folder itself is left as it is) (default: none)")
-    ap.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
-    ap.add_argument("--first-seed", type=int, default=0,
-                    help="the index of this run's first seed in --key's stream: seeds N .. N + --seeds - 1, "
-                         "so that the seeds of one experiment can run as separate run folders (metrics.csv "
-                         "numbers them so; the evaluation layouts are --key's whatever N)")
+def _run_options(g):
+    """The run's checkpoints and keys."""
+    g.add_argument("--checkpoint-every", type=int, default=None,
+                   help="requests per seed between resumable checkpoints (default: 5 x --eval-every)")
+    g.add_argument("--key", type=int, default=0, help="PRNG seed of the whole run")
+    g.add_argument("--first-seed", type=int, default=0,
+                   help="the index of this run's first seed in --key's stream: seeds N .. N + --seeds - 1, so that "
+                        "the seeds of one experiment can run as separate run folders (metrics.csv numbers them so; "
+                        "the evaluation layouts are --key's whatever N)")
 
 
-def _machine_options(ap):
-    """How a run computes (sizes, devices, processes, kernels), what it prints, any other field."""
-    ap.add_argument("--worlds", type=int, default=_D["n_worlds"], help="conversations per learner")
-    ap.add_argument("--chunk", type=int, default=_D["chunk"], help="micro-steps per jitted chunk")
-    ap.add_argument("--batch-size", type=int, default=None,
-                    help=f"records per update (default: {preset_default('batch_size')})")
-    ap.add_argument("--replay-ratio", type=float, default=None,
-                    help=f"gradient samples per micro-step or request, --update-unit (default: "
-                         f"{preset_default('replay_ratio')})")
-    ap.add_argument("--replay-capacity", type=int, default=_D["replay_capacity"], help="records per learner")
-    ap.add_argument("--kernel-init", choices=KERNEL_INITS, default=_D["kernel_init"],
-                    help="the Q-network's kernel initialiser (the paper leaves it open)")
-    ap.add_argument("--devices", type=int, default=None,
-                    help="local devices the seeds spread over (default: all; docs/performance.md, 'Lanes over "
-                         "devices')")
-    ap.add_argument("--host-devices", type=int, default=None,
-                    help="CPU devices JAX starts with (default: JAX's one; applied by experiments/run.py "
-                    "before JAX starts, or set CEIL_JAX_HOST_DEVICES)")
-    ap.add_argument("--coordinator", default=None, metavar="HOST:PORT",
-                    help="several processes (hosts) training one run: the address of process 0's coordinator; "
-                    "with --num-processes and --process-id, applied by experiments/run.py before JAX starts "
-                    "(docs/performance.md, 'Lanes over devices': several processes) (default: none, one process)")
-    ap.add_argument("--num-processes", type=int, default=None,
-                    help="processes of the run, with --coordinator (default: none, one process)")
-    ap.add_argument("--process-id", type=int, default=None,
-                    help="this process's index, 0-N-1, with --coordinator (default: none, one process)")
-    ap.add_argument("--kernels", choices=KERNELS, default=_D["kernels"],
-                    help="how the network's layers are computed (the same function either way)")
-    ap.add_argument("--quiet", action="store_true", help="no stage lines and no live progress line")
-    ap.add_argument("--set", nargs="+", default=None, metavar="FIELD=VALUE",
-                    help="any Config field (docs/usage.md), applied after the options above, e.g. --set exec_cap=40 "
-                         "known=\"('get_wood','make_stick')\" (default: none)")
+def _start_options(g):
+    """What an adaptation starts from; the run folder, and what continues one."""
+    g.add_argument("--init", default=None,
+                   help="what an adaptation starts from: a policy file (.npz, e.g. policies/*.npz) or a bake_pork run "
+                        "folder (then its snapshot is chosen by --init-success and --init-lane) (default: none; the "
+                        "adaptation settings need one)")
+    g.add_argument("--init-success", type=float, default=None,
+                   help="with a run folder: start from the snapshot whose unseen success is closest to this "
+                        "(default: none; a run folder needs it)")
+    g.add_argument("--init-lane", type=int, default=None,
+                   help="with a run folder of several seeds: the seed (lane) whose snapshot to start from "
+                        "(default: the run's only lane)")
+    g.add_argument("--init-unchecked", action="store_true",
+                   help="start from the --init policy even if its algorithm or teacher differ from this run's or its "
+                        "success is 0 (refused otherwise: docs/design.md, section 7b)")
+    g.add_argument("--init-reset", default="", metavar="PARTS",
+                   help=f"comma-separated, of {', '.join(INIT_RESETS)}: start these afresh (rho at 0, as a fresh "
+                        "learner's) instead of carrying them over from the --init policy (default: none; the "
+                        "parameters and known set are always carried)")
+    g.add_argument("--out", default=None, help="run folder (default: runs/<setting>-<algo>-<teacher>)")
+    g.add_argument("--resume", action="store_true", help="continue the interrupted run in --out, given its arguments")
+    g.add_argument("--extend", default=None, metavar="RUN_FOLDER",
+                   help="continue a finished scratch run folder to a larger --budget in a new --out, with its "
+                        "arguments otherwise (its metrics, snapshots and final state are carried over; the folder "
+                        "itself is left as it is) (default: none)")
 
 
-def _recipe_options(p):
-    """The recipe's options (docs/presets.md), each defaulting to the --preset's value."""
-    p.add_argument("--preset", choices=PRESETS, default="default",
-                   help="'paper': the paper's recipe read literally; 'default': the measured recipe (docs/presets.md)")
-    p.add_argument("--intention-input", choices=INTENTION_INPUTS, default=None,
-                   help="the intention enters after the encoder only (late) or also as input planes (early) "
-                        f"(default: {preset_default('intention_input')})")
-    p.add_argument("--norm", choices=NORMS, default=None,
-                   help=f"LayerNorm before every ReLU (default: {preset_default('norm')})")
-    p.add_argument("--imitation-loss", choices=IMITATION_LOSSES, default=None,
-                   help=f"the imitation loss; ce for hil and fil only (default: {preset_default('imitation_loss')})")
-    p.add_argument("--beta", type=float, default=None, help="chance that a wrong talking decision is replaced "
-                   "by the teacher's answer (0: follow the learner, the paper's Algorithm 1; 1: follow the teacher) "
-                   f"(default: {preset_default('beta')})")
-    p.add_argument("--beta-end", type=float, default=None,
-                   help=f"beta at the end of its linear schedule (default: {preset_default('beta_end')})")
-    p.add_argument("--beta-decay", type=float, default=None, help="fraction of the budget over which beta "
-                   f"goes from --beta to --beta-end (default: {preset_default('beta_decay')})")
-    p.add_argument("--td-corrected", choices=("yes", "no"), default=None,
-                   help=f"whether corrected decisions enter the TD term (default: {preset_default('td_corrected')})")
-    p.add_argument("--grad-clip", type=float, default=None,
-                   help=f"global gradient-norm clip, 0: none (default: {preset_default('grad_clip')})")
-    p.add_argument("--exec-cap-scale", type=float, default=None, metavar="K",
-                   help="an execution of a subtask i ends after K x T*(i) primitive steps (default: none: what is "
-                        "left of the episode's, docs/design.md, section 4)")
-    p.add_argument("--batch-shares", default=None, metavar="uniform|T,X,O",
-                   help="'uniform' or the fractions of transition, exec and outcome records per batch "
-                        f"(default: {preset_default('batch_shares')})")
-    p.add_argument("--update-unit", choices=UPDATE_UNITS, default=None,
-                   help="--replay-ratio counts gradient samples per micro-step or per request "
-                        f"(default: {preset_default('update_unit')})")
-    p.add_argument("--success-head", choices=SUCCESS_HEADS, default=None,
-                   help="whether the success head's loss trains the shared layers (shared) or the head alone "
-                        f"(default: {preset_default('success_head')})")
-    p.add_argument("--margin-over", choices=MARGIN_OVER, default=None,
-                   help="competitors of a label in the imitation term: all other legal decisions, or the "
-                        f"ones the teacher would reject (default: {preset_default('margin_over')})")
-    p.add_argument("--rho-rule", choices=RHO_RULES, default=_D["rho_rule"],
-                   help="what moves the performance teacher's rho: the learner's executions (docs/design.md, "
-                        "section 7b) or every popped instance (the rule before it)")
-    p.add_argument("--level-rule", choices=LEVEL_RULES, default=_D["level_rule"],
-                   help="an utterance's level: the uttered task's distance to the root (docs/design.md, section "
-                        "7b) or the stack depth (the rule before it)")
-    p.add_argument("--target-every", type=int, default=None,
-                   help=f"updates between target-network copies (default: {_per_setting(DEFAULT_TARGET_EVERY)})")
-
-
-def _value_options(g):
-    """One option per Values field (default: the preset's), and --sweep."""
-    for name, flag in VALUE_FLAGS.items():
-        g.add_argument(f"--{flag}", dest=name, type=float, default=None,
-                       help=f"{VALUE_HELP.get(name, name)} (default: {_value_default(name)})")
-    g.add_argument("--sweep", default=None, metavar="NAME=V1,V2,...",
-                   help="one lane per value of a sweepable value NAME (times --seeds) in the same compiled program; "
-                        "seed s of every value starts from the same key; metrics.csv gains a 'sweep' column "
-                        "(default: none)")
-
-
-def _fmt(v):
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, (np.floating, float)):
-        return f"{float(v):g}"
-    return ",".join(f"{x:.3g}" for x in v) if isinstance(v, tuple) else str(v)
-
-
-def _shares(text):
-    if text is None or text == "uniform":
-        return text
-    try:
-        return tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise RunError(f"--batch-shares must be 'uniform' or three comma-separated fractions, got {text!r}") from None
+def _process_options(g):
+    """The CPU devices and processes a run starts with (experiments/run.py applies them before JAX)."""
+    g.add_argument("--host-devices", type=int, default=None,
+                   help="CPU devices JAX starts with (default: JAX's one; applied by experiments/run.py before JAX "
+                        "starts, or set CEIL_JAX_HOST_DEVICES)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="several processes (hosts) training one run: the address of process 0's coordinator; with "
+                        "--num-processes and --process-id, applied by experiments/run.py before JAX starts "
+                        "(docs/performance.md, 'Lanes over devices': several processes) (default: none, one process)")
+    g.add_argument("--num-processes", type=int, default=None,
+                   help="processes of the run, with --coordinator (default: none, one process)")
+    g.add_argument("--process-id", type=int, default=None,
+                   help="this process's index, 0-N-1, with --coordinator (default: none, one process)")
 
 
 def build(args) -> tuple[Config, Values, dict]:
@@ -395,24 +251,8 @@ def _check_start(args) -> tuple:
 
 def _fields(args) -> dict:
     """The Config fields the options give (None: the setting's or the preset's), --set's on top."""
-    fields = dict(algo=args.algo, teacher=args.teacher, task=args.task, seeds=args.seeds, budget=args.budget,
-                  n_worlds=args.worlds, chunk=args.chunk, batch_size=args.batch_size,
-                  replay_ratio=args.replay_ratio, replay_capacity=args.replay_capacity,
-                  eval_every=args.eval_every, eval_layouts=args.eval_layouts,
-                  learning_starts=min(_D["learning_starts"], args.replay_capacity), kernel_init=args.kernel_init,
-                  preset=args.preset, intention_input=args.intention_input, norm=args.norm,
-                  imitation_loss=args.imitation_loss, beta=args.beta, beta_end=args.beta_end,
-                  beta_decay=args.beta_decay, grad_clip=args.grad_clip, batch_shares=_shares(args.batch_shares),
-                  td_corrected=None if args.td_corrected is None else args.td_corrected == "yes",
-                  target_every=args.target_every,
-                  update_unit=args.update_unit,
-                  margin_over=args.margin_over, success_head=args.success_head,
-                  exec_cap_scale=args.exec_cap_scale, kernels=args.kernels, devices=args.devices,
-                  rho_rule=args.rho_rule, level_rule=args.level_rule)
-    # --set: the Config fields without an option of their own (learning_starts follows
-    # --replay-capacity unless set), resolved with the preset like the others
-    free = set(FIELDS) - set(fields) - {"layout"} | {"learning_starts"}  # (the layouts: --setting)
-    return fields | parse_pairs(args.set, free, "--set")
+    fields = F.field_values(args) | {"learning_starts": min(DEFAULTS["learning_starts"], args.replay_capacity)}
+    return fields | parse_pairs(args.set, SET_FIELDS, "--set")
 
 
 def _check_processes(args):

@@ -253,6 +253,34 @@ def test_set_reaches_every_config_field_without_an_option_of_its_own():
     assert "exec_cap" in str(e.value) and "batch_size" not in str(e.value).split("one of:")[1]
 
 
+def test_every_config_field_has_a_way_in_and_every_flag_of_the_table_sets_its_own_field():
+    """Issue 47: each Config field is set by its own option (a row of cli_flags.FIELD_FLAGS) or by
+    --set FIELD=VALUE (the layouts by --setting), so a field added to a concern later is never
+    without a way in; each row is a real field, and its option sets that field and no other."""
+    from ceil_jax import cli_flags as F
+    parse = CLI.parser().parse_args
+    assert set(F.FLAGS) <= set(C.FIELDS), set(F.FLAGS) - set(C.FIELDS)
+    assert not set(F.FLAGS) & CLI.SET_FIELDS and "layout" not in set(F.FLAGS) | CLI.SET_FIELDS
+    assert set(F.FLAGS) | CLI.SET_FIELDS | {"layout"} == set(C.FIELDS)
+    options = {s for action in CLI.parser()._actions for s in action.option_strings}
+    base = F.field_values(parse([]))
+    for name, row in F.FLAGS.items():
+        assert F.flag_of(name) in options, name
+        if row.choices:
+            text = next(c for c in row.choices if (row.read(c) if row.read else c) != base[name])
+        else:
+            text = "0.5,0.25,0.25" if name == "batch_shares" else "7"
+        given = F.field_values(parse([F.flag_of(name), text]))
+        assert {k for k in given if given[k] != base[k]} == {name}, (name, text)
+    default = C.Config()
+    for name in sorted(CLI.SET_FIELDS):  # each reaches the fields, and Config takes its default value back
+        value = getattr(default, name)
+        args = parse(["--set", f"{name}={value!r}"])
+        assert CLI._fields(args)[name] == value and CLI.build(args)[0] == default, name
+    assert {"exec_cap", "learning_starts", "heldout_states"} <= CLI.SET_FIELDS  # (fields without an option)
+    assert CLI.build(parse(["--setting", "env_adapt", "--init", "x"]))[0].layout == "shifted"
+
+
 @pytest.mark.parametrize("argv, says", [
     (["--sweep", "nosuch=1,2"], "NAME one of: cost_correct"),
     (["--sweep", "cost_wrong"], "NAME=V1,V2"),
