@@ -300,7 +300,12 @@ class ScheduleConfig:
     ``beta`` to ``beta_end`` over the first ``beta_decay`` fraction of the budget (beta 0 is
     Algorithm 1 as written, "follow the learner"; 1 "follow the teacher").  Executions are never
     corrected.
-    frl_eps_*: frl's epsilon decays from start to end over the first fraction of the budget."""
+    frl_eps_*: frl's epsilon decays from start to end over the first fraction of the budget.
+    redo_every, redo_threshold (issue 48; ReDo, Sokar et al. 2023): every ``redo_every`` updates
+    (0: never) the units of every hidden layer whose mean activation on a replay batch is at most
+    ``redo_threshold`` times their layer's mean are recycled: their incoming weights drawn afresh,
+    their outgoing weights zeroed (the network's output on that batch is unchanged), and their
+    optimizer moments reset (``recycle``)."""
 
     budget: int = 150_000
     seeds: int = 1
@@ -315,6 +320,8 @@ class ScheduleConfig:
     frl_eps_start: float = 1.0
     frl_eps_end: float = 0.05
     frl_eps_fraction: float = 0.1
+    redo_every: int = 0
+    redo_threshold: float = 0.1
 
 
 @dataclasses.dataclass(frozen=True)

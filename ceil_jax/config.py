@@ -148,6 +148,12 @@ class Config:
         _positive_int("devices", self.devices, allow_none=True)
         if not (0 <= self.frl_eps_end <= self.frl_eps_start <= 1 and 0 < self.frl_eps_fraction <= 1):
             raise ValueError("frl epsilon schedule needs 0 <= end <= start <= 1 and 0 < fraction <= 1")
+        every = self.redo_every
+        if isinstance(every, bool) or not isinstance(every, numbers.Integral) or every < 0:
+            raise ValueError(f"redo_every must be an integer >= 0 (updates between recycles; 0: never), got {every!r}")
+        rt = _number("redo_threshold", self.redo_threshold)
+        if not (0.0 <= rt < 1.0):
+            raise ValueError(f"redo_threshold must lie in [0, 1) (a share of the layer's mean activation), got {rt!r}")
 
     def _check_6b(self):
         _choice("intention_input", self.intention_input, INTENTION_INPUTS)

@@ -85,6 +85,7 @@ class Run:
             "acc_execs": np.zeros((self.lanes, 2, T.N_TASKS)),
             "acc_losses": np.zeros((self.lanes, len(LOSS_NAMES) + len(DIAG_NAMES))), "acc_updates": np.zeros(self.lanes),
             "tot_stats": np.zeros((self.lanes, len(STAT_NAMES))), "update_credit": [0.0] * self.lanes,
+            "acc_recycled": np.zeros(self.lanes),
         }
         self.rows: list[dict] = []
         self._stepped = False  # whether this process has run a chunk of this run (the first compiles)
@@ -176,12 +177,14 @@ class Run:
 
     def _learn(self, due: np.ndarray):
         """``due`` [L] updates per lane (the lanes with fewer due are masked out of the later
-        ones), each lane's target synced after every ``target_every``-th of its updates.  The
+        ones), each lane's target synced after every ``target_every``-th of its updates (and its
+        dormant units recycled after every ``redo_every``-th, when that is not 0).  The
         schedule is computed on the host from the update counts at the chunk's start, so nothing
         waits for the device between updates; the loss terms come back once, after the chunk."""
         tr, every = self.trainer, self.config.target_every
         before = DV.host(self.learner.updates)
-        terms, masks = [], []
+        terms, masks, recycled = [], [], []
+        redo_every, threshold = self.config.redo_every, jnp.full(self.lanes, self.config.redo_threshold, jnp.float32)
         for i in range(int(due.max(initial=0))):
             mask = due > i  # lanes that still have an update due in this chunk
             self.learner, lterms = tr.update(self.learner, self.values, jnp.asarray(mask))
@@ -190,10 +193,16 @@ class Run:
             sync = mask & ((before + i + 1) % every == 0)  # a masked lane has made updates 0..i of this chunk
             if sync.any():
                 self.learner = tr.sync_target(self.learner, jnp.asarray(sync))
+            if redo_every and (redo := mask & ((before + i + 1) % redo_every == 0)).any():
+                # ReDo (recycle.py): the dormant units of the lanes at a multiple of redo_every recycled
+                self.learner, counts = tr.recycle(self.learner, threshold, jnp.asarray(redo))
+                recycled.append(counts)
         self.counters["updates"] += len(terms)
         for lterms, mask in zip(terms, masks):
             self.counters["acc_losses"] += DV.host(lterms) * mask[:, None]
             self.counters["acc_updates"] += mask
+        for counts in recycled:
+            self.counters["acc_recycled"] += DV.host(counts).sum(1)
 
     def _evaluate_due(self, final=False):
         t0 = time.perf_counter()
@@ -282,6 +291,7 @@ class Run:
             row[f"calib_estimate_{name}"] = est[i] / pushes[i] if pushes[i] else float("nan")
             row[f"calib_success_{name}"] = won[i] / pushes[i] if pushes[i] else float("nan")
             row[f"calib_pushes_{name}"] = int(pushes[i]) if np.isfinite(pushes[i]) else 0
+        row["recycled_units"] = int(self.counters["acc_recycled"][lane])
         row["wall_s"] = self.counters["wall_s"] + self.counters["compile_s"]
         self.rows.append(row)
         self.counters["acc_stats"][lane] = 0
@@ -289,6 +299,7 @@ class Run:
         self.counters["acc_execs"][lane] = 0
         self.counters["acc_losses"][lane] = 0
         self.counters["acc_updates"][lane] = 0
+        self.counters["acc_recycled"][lane] = 0
 
     def run(self, progress: Callable[[dict], None] | None = None, stop_after_chunks: int | None = None,
             on_rows: Callable[[list[dict]], None] | None = None, after_chunk: Callable[["Run"], None] | None = None):

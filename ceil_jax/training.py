@@ -31,6 +31,7 @@ from . import heldout as HO
 from . import losses as L
 from . import network as N
 from . import protocol as P
+from . import recycle as RC
 from . import replay as RB
 from . import tasks as T
 from . import trees
@@ -63,6 +64,7 @@ class Trainer(NamedTuple):
     act: Callable
     update: Callable
     sync_target: Callable
+    recycle: Callable  # (learner, threshold [L], active [L]) -> (learner, units recycled [L, layers]): recycle.program
     evaluate: Callable  # (learner, values, lane) -> (success rate, success [n])
     heldout: Callable  # (learner, lane) -> (navigation accuracy, other accuracy) on expert-labelled states
     layout: DV.Layout  # the devices the lanes live on
@@ -392,6 +394,7 @@ def _build(config: Config, lanes: int) -> Trainer:
     def sync_target(learner: Learner, active):
         return learner.replace(target=trees.where(active, jax.tree.map(jnp.copy, learner.params), learner.target))
 
+    recycle = RC.program(c.net, config.batch_size, c.on_mesh)
     evaluate_one, heldout_one = _evaluation(evaluation_config(config))
 
     def evaluate(learner: Learner, values: Values, lane: int):
@@ -404,9 +407,9 @@ def _build(config: Config, lanes: int) -> Trainer:
         return None if mine is None else heldout_one(mine)
 
     if layout.processes > 1:  # the host-made arguments as host values (Layout.host_args)
-        act, update, sync_target = (_with_host_args(f, layout) for f in (act, update, sync_target))
+        act, update, sync_target, recycle = (_with_host_args(f, layout) for f in (act, update, sync_target, recycle))
     return Trainer(config=config, proto=proto, terms=proto.algo.terms, lanes=lanes, init=init, act=act, update=update,
-                   sync_target=sync_target, evaluate=evaluate, heldout=heldout, layout=layout, place=layout.place)
+                   sync_target=sync_target, recycle=recycle, evaluate=evaluate, heldout=heldout, layout=layout, place=layout.place)
 
 
 def _with_host_args(program, layout: DV.Layout) -> Callable:
@@ -431,7 +434,7 @@ def metric_columns() -> tuple[str, ...]:
             + tuple(f"executions_{n}" for n in T.NAMES) + tuple(f"exec_success_{n}" for n in T.NAMES)
             + DO_COLUMNS + ("calib_main_estimate", "calib_main_success")
             + tuple(f"calib_{part}_{n}" for part in CALIB_PARTS for n in T.NAMES)
-            + ("wall_s",))
+            + ("recycled_units", "wall_s"))
 
 
 # [do]'s diagnostics since the previous point (SPEC 7c; STAT_NAMES' do_*): talking decisions where

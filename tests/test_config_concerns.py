@@ -25,7 +25,7 @@ OTHER = dict(
     replay_capacity=5000, replay_split=(0.6, 0.3, 0.1), batch_size=64, batch_shares=(1.0, 0.0, 0.0),
     budget=1000, seeds=2, replay_ratio=4.0, update_unit="micro_step", learning_starts=10, target_every=10,
     eval_every=100, beta=0.5, beta_end=0.5, beta_decay=0.5, frl_eps_start=0.9, frl_eps_end=0.1,
-    frl_eps_fraction=0.2,
+    frl_eps_fraction=0.2, redo_every=500, redo_threshold=0.05,
     eval_layouts=10, eval_seed=3, heldout_states=64,
     lane_map="vmap", devices=1, do_rule="gate", do_explore="open", encoder=(16, 32, 64, 64),
     success_labels="outcomes", margin_push="down", hindsight_judge="shortest", jcom="head", own_episodes=0.25)

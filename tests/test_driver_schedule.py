@@ -1,6 +1,6 @@
-"""The driver's schedule: target copies after every target_every-th update, updates per request
-made (or per micro-step), beta's linear schedule, and a lane past its budget frozen while the
-others go on."""
+"""The driver's schedule: target copies after every target_every-th update, dormant units
+recycled after every redo_every-th, updates per request made (or per micro-step), beta's linear
+schedule, and a lane past its budget frozen while the others go on."""
 
 import jax
 import numpy as np
@@ -108,3 +108,26 @@ def test_a_resumed_runs_first_chunk_counts_as_compiling_not_as_training(tmp_path
     resumed.step()  # then training
     assert not resumed.finished() and resumed.counters["chunks"] == 4
     assert resumed.counters["wall_s"] - before["wall_s"] >= 0.5
+
+
+def test_the_driver_recycles_every_redo_every_updates_of_each_lane():
+    config = tiny(seeds=2, redo_every=3, redo_threshold=0.5)  # the seeds test's program, and the recycle
+    run = DR.Run(config, jax.random.PRNGKey(0))
+    calls = []
+    inner = run.trainer.recycle
+
+    def spy(learner, threshold, active):
+        calls.append((np.asarray(learner.updates).tolist(), np.asarray(active).tolist(), np.asarray(threshold).tolist()))
+        return inner(learner, threshold, active)
+
+    run.trainer = run.trainer._replace(recycle=spy)
+    run.run()
+    updates = np.asarray(run.learner.updates)
+    assert updates.min() >= 3
+    # one call at each multiple of 3 of a lane's updates, with that lane active and the threshold given
+    for lane in range(2):
+        at = [u[lane] for u, a, _ in calls if a[lane]]
+        assert at == list(range(3, int(updates[lane]) + 1, 3))
+    assert all(t == [0.5, 0.5] for _, _, t in calls)
+    total = sum(r["recycled_units"] for r in run.rows)
+    assert total > 0  # at half the layer's mean some units of a fresh network are always below
