@@ -111,4 +111,9 @@ run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,6
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
 # 0.00 at every point, a dormant encoder under get_stone))
 run perf_hil_c64 --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}"
+# Issue 48, item 3's remedy on the controlled case: hil, performance teacher, seed 3, the paper's
+# shape (research/runs/scratch_perf_hil_s3: 0.00 at every point to 600K, 3 of 64 last-conv
+# channels alive under get_stone at 600K), with ReDo (recycle.py): every 1,000 updates the units
+# scoring at most 0.1 of their layer's mean recycled; everything else equal (key 0, seed 3)
+run redo_perf_hil_s3 --algo hil --teacher performance --seeds 1 --first-seed 3 --budget 600000 --set redo_every=1000 redo_threshold=0.1
 run shape_hil_no128 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,96,64)"
