@@ -100,7 +100,7 @@ def config_dict(config: Config) -> dict:
 # gate and its classifier learnt from the outcomes of [do] alone.)
 ADDED_FIELDS = {"rho_rule": "pops", "level_rule": "depth", "kernels": "flax", "exec_noops": "imitate",
                 "encoder": list(PAPER_ENCODER), "jcom": "shared", "do_explore": "take", "hindsight_judge": "teacher",
-                "margin_push": "both", "own_episodes": 0.0, "redo_every": 0, "redo_threshold": 0.1}
+                "margin_push": "both", "own_episodes": 0.0, "own_mode": "talk", "redo_every": 0, "redo_threshold": 0.1}
 
 
 def added_fields(saved: dict) -> dict:

@@ -58,6 +58,11 @@ SUCCESS_LABELS = ("hindsight", "outcomes")
 # 'outcome' labels as 'shortest' does; at beta 0 a talked instance is the learner's own policy
 # but for exploration, and 'outcome' labels whether that policy completes it.
 HINDSIGHT_JUDGES = ("teacher", "shortest", "outcome")
+# What the learner does in its own episodes (own_episodes): 'talk' (every talking decision its
+# greedy one, applied as taken at beta 0, each still a request) or 'execute' (its first decision
+# is [do] of the main task, executed greedily: the episode is a test episode, one evaluative
+# request, and its instances' labels are what the test measures).
+OWN_MODES = ("talk", "execute")
 # Where the communication objective's values live (SPEC 7c's known risk, measured on the get_coal
 # proxy: the margin lifts the talking decisions' Q-values and TD's bootstrap carries the lift up
 # the tree, 1.3 above Q([do]) at the start states where J_com's values differ by ~0.1):
@@ -180,7 +185,11 @@ class ProtocolConfig:
     (``protocol.own_episode``: no state, the layouts are drawn afresh each episode).  With
     hindsight_judge 'outcome' and own_episodes > 0 only their instances give hindsight labels: the
     learner's own policy completed each or did not, so the labels measure what the test measures
-    (elsewhere a corrected decision counts as a mistake, which under-rates the learner)."""
+    (elsewhere a corrected decision counts as a mistake, which under-rates the learner).
+    own_mode: OWN_MODES, what the learner does in its own episodes: 'talk' as above, or
+    'execute' (ceil and ahil): its first decision there is [do] of the main task, executed with
+    its greedy decisions (the mask opened for it), so an own episode costs one evaluative
+    request and is a test episode from a training layout."""
 
     algo: str = "ceil"
     teacher: str = "top_down"
@@ -197,6 +206,7 @@ class ProtocolConfig:
     level_rule: str = "tree"
     hindsight_judge: str = "teacher"
     own_episodes: float = 0.0
+    own_mode: str = "talk"
 
 
 @dataclasses.dataclass(frozen=True)

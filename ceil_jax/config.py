@@ -24,7 +24,7 @@ from . import tasks as T
 from . import world as W
 from .presets import ALGOS, PAPER_LR, PRESET_TABLE, PRESETS, SPEC_VALUES, preset_fields, preset_values  # noqa: F401
 from .concerns import (ALGO_DO_RULE, CONCERNS, DEFAULT_KNOWN, DEFAULTS, DO_EXPLORES, DO_RULES, EXEC_NOOPS,  # noqa: F401
-                       FIELD_CONCERN, FIELDS, HAS_EXECUTIONS, HINDSIGHT_JUDGES, IMITATION_LOSSES, INTENTION_INPUTS,
+                       FIELD_CONCERN, FIELDS, HAS_EXECUTIONS, HINDSIGHT_JUDGES, OWN_MODES, IMITATION_LOSSES, INTENTION_INPUTS,
                        JCOMS, KERNEL_INITS, KERNELS, LANE_MAPS, LEVEL_RULES, MARGIN_OVER, MARGIN_PUSHES, MAX_CHANNELS,
                        MAX_LANES, NORMS, RHO_RULES, SETTING_DEFAULTS, SETTINGS, SUCCESS_HEADS, SUCCESS_LABELS, TEACHERS,
                        UPDATE_UNITS, ActingConfig, EvaluationConfig, LossConfig, NetworkConfig, PlacementConfig,
@@ -183,6 +183,11 @@ class Config:
             raise ValueError(f"own_episodes must be a fraction of the episodes in [0, 1], got {self.own_episodes!r}")
         if self.own_episodes > 0 and self.algo == "frl":
             raise ValueError("own_episodes is for the learners that talk: frl's episodes are silent")
+        _choice("own_mode", self.own_mode, OWN_MODES)
+        if self.own_mode == "execute" and (self.own_episodes == 0 or self.algo not in HAS_EXECUTIONS):
+            raise ValueError(f"own_mode 'execute' makes the learner's own episodes executions of the main task: it "
+                             f"needs own_episodes > 0 (got {self.own_episodes!r}) and a learner that executes "
+                             f"({', '.join(HAS_EXECUTIONS)}; got {self.algo!r})")
         if self.margin_push != "both" and self.algo != "ceil":
             raise ValueError(f"margin_push {self.margin_push!r} is only for ceil: {self.algo} has no TD term to set "
                              "the labels' values (its value must stay 'both')")

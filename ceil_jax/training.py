@@ -238,6 +238,19 @@ def _do_diagnostics(q, q_com, logit, legal, executing, tau, greedy):
                       jnp.where(mask_open, gap, 0.0).sum(1), gap.sum(1)], axis=1).astype(jnp.float32)
 
 
+def _own_decisions(ch, own, conv, legal, logit, tau, do_rule: str, own_mode: str):
+    """The choices ``ch`` [L, B] with the learner's own episodes' (``own`` bool [L, B]) replaced:
+    its greedy decisions there, the mask unexplored; with ``own_mode='execute'`` its first
+    decision of the episode is [do] of the main task (the gate opened for it)."""
+    mask = jax.nn.sigmoid(logit) >= tau[:, None]
+    u = jnp.where(own, ch.greedy, ch.u)
+    gate = jnp.where(own, mask if do_rule != "none" else ch.gate, ch.gate)
+    if own_mode == "execute":
+        first = own & (conv.decisions == 0) & (conv.depth == 1) & legal[..., DO]
+        u, gate = jnp.where(first, DO, u), gate | first
+    return ch._replace(u=u, gate=gate)
+
+
 def _act_program(c: _Parts) -> Callable:
     """``act(learner, values, eps_frl, beta, active, limit)``: one chunk of micro-steps of every
     world of every lane, inserted into the replay (see ``act``'s own docstring)."""
@@ -267,11 +280,9 @@ def _act_program(c: _Parts) -> Callable:
             ks = jax.vmap(jax.random.split)(k)
             q, q_com = N.split_q(q)
             ch = jax.vmap(pick)(q, logit, legal, values, eps, ks[:, 0], q_com=q_com)
-            if c.config.own_episodes > 0:  # the learner's own episodes: its greedy decisions, the mask unexplored
-                own = jax.vmap(jax.vmap(proto.own))(conv)  # [L, B]
-                mask = jax.nn.sigmoid(logit) >= values.tau[:, None]
-                ch = ch._replace(u=jnp.where(own, ch.greedy, ch.u),
-                                 gate=jnp.where(own, mask if c.config.do_rule != "none" else ch.gate, ch.gate))
+            if c.config.own_episodes > 0:
+                ch = _own_decisions(ch, jax.vmap(jax.vmap(proto.own))(conv), conv, legal, logit, values.tau,
+                                    c.config.do_rule, c.config.own_mode)
             do_stats = _do_diagnostics(q, q_com, logit, legal, conv.executing, values.tau, ch.greedy)
             ps, em = jax.vmap(proto.micro_step)(ps, ch.u, ch.gate, ks[:, 1], values, limit, ch.greedy)
             em_active = jnp.sum(em.stepped, axis=1) > 0  # a lane held at its limit adds no diagnostics

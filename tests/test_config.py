@@ -73,6 +73,9 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(own_episodes=float("nan")), ("own_episodes", "[0, 1]")),
     (dict(own_episodes=True), ("own_episodes", "[0, 1]")),
     (dict(algo="frl", own_episodes=0.2), ("own_episodes", "frl")),
+    (dict(own_mode="fly"), ("fly", "talk", "execute")),
+    (dict(own_mode="execute"), ("own_mode 'execute'", "own_episodes > 0")),
+    (dict(algo="hil", own_episodes=0.1, own_mode="execute"), ("own_mode 'execute'", "ceil, ahil", "'hil'")),
 ])
 def test_bad_config_is_rejected_naming_what_is_allowed(kwargs, names):
     with pytest.raises(ValueError) as err:

@@ -300,3 +300,49 @@ def test_in_the_learners_own_episodes_it_takes_its_greedy_decisions():
     same = [np.array_equal(a, b) for a, b in zip(final(1.0, 1.0), final(1.0, 0.0))]
     assert all(same)
     assert not all(np.array_equal(a, b) for a, b in zip(final(0.0, 1.0), final(0.0, 0.0)))
+
+
+def test_own_episodes_that_execute_are_greedy_executions_of_the_main_task_from_the_start():
+    """own_mode 'execute' at own_episodes 1: every episode's first decision is [do] of the main
+    task and the rest is the execution, greedy: no instructive request, one evaluative request
+    per ended episode, every outcome the main task's, every utterance that [do] (level IV), and
+    a run at eps_exec 1 ends in exactly the state of the run at eps_exec 0."""
+    import jax.tree_util as tu
+    from ceil_jax import driver as DR
+    from ceil_jax import tasks as T
+    from ceil_jax.replay import OUTCOME
+    from ceil_jax.training import STAT_NAMES
+    from train_helpers import tiny
+
+    cfg = tiny(algo="ceil", own_episodes=1.0, own_mode="execute", hindsight_judge="outcome", eval_layouts=2,
+               budget=12, eval_every=12)
+
+    def run(eps):
+        return DR.Run(cfg, jax.random.PRNGKey(0), [cfg.values(eps_talk=eps, eps_exec=eps, eps_do=eps)]).run()
+
+    a, b = run(1.0), run(0.0)
+    assert all(np.array_equal(x, y) for x, y in zip(tu.tree_leaves(a.learner.replay.records),
+                                                     tu.tree_leaves(b.learner.replay.records)))
+    stats = dict(zip(STAT_NAMES, a.counters["tot_stats"][0]))
+    assert stats["instructive"] == 0 and stats["episodes"] >= 12
+    assert stats["evaluative"] == stats["episodes"] == stats["requests"]
+    recs = a.learner.replay.records
+    outcome = np.asarray(recs.kind[0]) == OUTCOME
+    # the [do]s' outcomes and the hindsight labels of the instances pushed inside the executions:
+    # the main task and its subtasks only
+    held = set(np.asarray(recs.intention[0])[outcome].tolist())
+    assert T.index(cfg.task) in held and held <= _subtree(T.index(cfg.task))
+    levels = sum(np.array([r[f"level_{k}"] for k in ("I", "II", "III", "IV")]) for r in a.rows)
+    in_flight = int(np.asarray(a.learner.proto.conv.executing[0]).sum())  # started, not ended at the budget
+    assert levels[:3].sum() == 0 and levels[3] == stats["episodes"] + in_flight
+
+
+def _subtree(task: int) -> set:
+    """The task and every task below it in the subtask trees."""
+    from ceil_jax import tasks as T
+    out = {task}
+    for child in T.CHILDREN[task]:
+        if child >= 0:
+            out |= _subtree(int(child))
+    return out
+
