@@ -104,6 +104,11 @@ run proxy_coal_ceil_head_own10g "${PROXY[@]}" --algo ceil --set "encoder=(16,32,
 # the time.
 run proxy_coal_ceil_head_own10g_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome own_episodes=0.1
 run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" "${DECAY[@]}"
+# Measured there (docs/results.md, session 32): calibrated (0.26 / 0.32 against 0.33 / 0.36), but
+# own episodes that talk cost requests (0.6x the talking ceil's success at 120K).  With own_mode
+# 'execute' an own episode is a greedy execution of get_coal from the start (one evaluative
+# request): the labels come from test episodes on training layouts at almost no request.
+run proxy_coal_ceil_head_own10x_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome own_episodes=0.1 own_mode=execute
 # Issue 48's shape screen, ceil's half: section 6's ceil (the rule of the committed reference
 # research/runs/bake_pork_ceil_defaults, same key and seeds), so only the shape differs
 run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64)" do_rule=gate success_labels=outcomes
