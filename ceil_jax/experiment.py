@@ -165,7 +165,7 @@ def _train(run, lanes: list, opts: dict, quiet: bool, log, where: dict, t_start:
     before = {k: run.counters.get(k, 0.0) for k in ("compile_s", "wall_s", "eval_s")}
     every = opts["checkpoint_every"]
     # time spent writing outputs, and the next checkpoint (requests of the slowest seed)
-    io = {"s": 0.0, "next_ckpt": (int(run.requests().min()) // every + 1) * every}
+    io = {"s": 0.0, "next_ckpt": (int(run.requests().min()) // every + 1) * every, "saved": False}
 
     def on_rows(rows):  # each evaluation's policy snapshot, and metrics.csv rewritten
         t_io = time.perf_counter()
@@ -179,7 +179,8 @@ def _train(run, lanes: list, opts: dict, quiet: bool, log, where: dict, t_start:
 
     def after_chunk(_):  # a checkpoint every checkpoint_every requests of the slowest seed
         slowest = int(run.requests().min())
-        if slowest >= io["next_ckpt"] and not run.finished():
+        io["saved"] = slowest >= io["next_ckpt"] and not run.finished()
+        if io["saved"]:
             t_io = time.perf_counter()
             _save(run, ckdir, where)
             io["next_ckpt"] = (slowest // every + 1) * every
@@ -197,7 +198,8 @@ def _train(run, lanes: list, opts: dict, quiet: bool, log, where: dict, t_start:
         except _Stopped:
             if not quiet:
                 print(file=sys.stderr)
-            _save(run, ckdir, where)
+            if not io["saved"]:  # (the chunk the interrupt came in may have written its checkpoint already)
+                _save(run, ckdir, where)
             print(interrupted_line(where), file=sys.stderr)
             return 130
     if not quiet:

@@ -10,6 +10,7 @@ import sys
 import pytest
 
 from ceil_jax import checkpoint as CK
+from ceil_jax import progress as PG
 from ceil_jax import plotting as PL
 from ceil_jax import tables as TB
 from ceil_jax import cli as CLI
@@ -450,6 +451,24 @@ def test_a_sweep_trains_one_lane_per_value_from_common_keys_and_resumes_only_its
     assert run_cli(*other, "--cost-wrong", "0.1", "--out", pretrained) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cost_wrong 0.05" in err[0], err
+
+
+def test_ctrl_c_in_the_chunk_that_wrote_a_checkpoint_keeps_that_checkpoint(tmp_path, monkeypatch, capsys):
+    """A deferred Ctrl-C that lands in the chunk whose end writes a periodic checkpoint: that
+    checkpoint is the interrupt's (orbax refused a second save of the same step: exit 1 and a
+    traceback, session 33's queue), the line and exit 130 as always."""
+    args = ["--algo", "ceil", "--budget", "160", "--eval-every", "32", "--checkpoint-every", "64"]
+    part = str(tmp_path / "part")
+    ckdir = os.path.join(part, "checkpoints", "state")
+
+    class AskedOnceCheckpointed(PG.Interrupt):  # Ctrl-C "pressed" during the chunk that reached 64 requests
+        asked = property(lambda self: bool(CK.steps(ckdir)), lambda self, value: None)
+
+    monkeypatch.setattr(PG, "Interrupt", AskedOnceCheckpointed)
+    capsys.readouterr()
+    assert run_cli(*args, "--out", part) == 130
+    assert capsys.readouterr().err == "interrupted at 64 requests; checkpoint at 64; continue with --resume\n"
+    assert CK.steps(ckdir) == [64]
 
 
 def test_ctrl_c_checkpoints_the_last_chunk_and_resume_ends_as_an_uninterrupted_run(tmp_path):
