@@ -109,6 +109,11 @@ run proxy_coal_hil_decay "${PROXY[@]}" --algo hil --set "encoder=(16,32,64,64)" 
 # 'execute' an own episode is a greedy execution of get_coal from the start (one evaluative
 # request): the labels come from test episodes on training layouts at almost no request.
 run proxy_coal_ceil_head_own10x_tau05 "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome own_episodes=0.1 own_mode=execute
+# Measured there: 0.47 / 0.51 at 120K (the talking ceil 0.51 / 0.54): own episodes that execute
+# cost little learning; the estimate 0.29 / 0.38 against them, lagging a rising success because
+# the outcome ring (10% of the replay) holds every label since the start (~0.07 a request).  The
+# same with a 2,000-record outcome ring (the last ~30K requests' labels):
+run proxy_coal_ceil_head_own10x_tau05_ring2k "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
 # Issue 48's shape screen, ceil's half: section 6's ceil (the rule of the committed reference
 # research/runs/bake_pork_ceil_defaults, same key and seeds), so only the shape differs
 run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64)" do_rule=gate success_labels=outcomes
