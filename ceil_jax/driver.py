@@ -1,7 +1,8 @@
 """The Python driver of a training run: ``Run`` (the learner state plus the counters of the loop,
 one chunk of acting then its updates per ``step``, evaluations on schedule), and the API's
 ``train`` and ``sweep``.  ``Run.run`` is the one driver loop, with callbacks for new metric rows
-and for each chunk; the command line (``experiment``) and the research drivers use it.
+and for each chunk; the command line (``experiment``) and the research drivers use it.  A metric
+row is built from the counters by ``metric_rows.metric_row``.
 """
 from __future__ import annotations
 
@@ -15,13 +16,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import devices as DV
+from . import metric_rows as MR
 from . import progress as PG
 from . import replay as RB
 from . import tasks as T
 from . import world as W
 from .config import MAX_LANES, Config, Values, as_written
 from .learner import DIAG_NAMES, LOSS_NAMES
-from .training import STAT_NAMES, Trainer, make_train, stack_values
+from .metric_rows import STAT_NAMES
+from .training import Trainer, make_train, stack_values
 
 def lane_keys(key, lanes, first=0):
     """One key per lane, seeds ``first`` .. ``first + lanes - 1`` of the training stream of ``key``
@@ -248,58 +251,11 @@ class Run:
         return DV.share(out, [self.trainer.layout.lane_process(lane) for lane in lanes])
 
     def _record(self, lane, measured, req, host):
-        rate = float(measured[0])
-        acc = dict(zip(STAT_NAMES, self.counters["acc_stats"][lane]))  # since the previous point
-        tot = dict(zip(STAT_NAMES, self.counters["tot_stats"][lane]))  # since the start
-        ep = max(acc["episodes"], 1.0)
-        nupd = self.counters["acc_updates"][lane]
-        row = {"lane": lane, "requests": int(req[lane]), "episodes": int(tot["episodes"]),
-               "primitive_steps": int(host["steps"][lane].sum() + tot["episode_steps"]),
-               "micro_steps": int(tot["micro_steps"]), "updates": int(host["updates"][lane]),
-               "eval_success": rate, "eval_root_primitive_share": float(measured[1]),
-               "train_success": acc["successes"] / ep if acc["episodes"] else float("nan"),
-               "requests_per_episode": acc["episode_requests"] / ep if acc["episodes"] else float("nan"),
-               "cost_per_episode": acc["episode_cost"] / ep if acc["episodes"] else float("nan"),
-               "live_accuracy": acc["accepted"] / acc["instructive"] if acc["instructive"] else float("nan"),
-               "instructive_requests": int(acc["instructive"]), "evaluative_requests": int(acc["evaluative"]),
-               "beta": float(self.beta()[lane])}
-        row["heldout_nav_accuracy"], row["heldout_other_accuracy"] = float(measured[2]), float(measured[3])
-        lv = self.counters["acc_levels"][lane]
-        for i, name in enumerate(("I", "II", "III", "IV")):
-            row[f"level_{name}"] = int(lv[i])
-        for i, name in enumerate(tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES):
-            row[name] = self.counters["acc_losses"][lane, i] / nupd if nupd else float("nan")
-        rho = host["rho"][lane]
-        for i, name in enumerate(T.NAMES):
-            row[f"rho_{name}"] = float(rho[i])
-        n_exec, n_ok = self.counters["acc_execs"][lane]
-        row["executions"] = int(n_exec.sum())
-        row["exec_success"] = float(n_ok.sum() / n_exec.sum()) if n_exec.sum() else float("nan")
-        for i, name in enumerate(T.NAMES):
-            row[f"executions_{name}"] = int(n_exec[i])
-        for i, name in enumerate(T.NAMES):
-            row[f"exec_success_{name}"] = float(n_ok[i] / n_exec[i]) if n_exec[i] else float("nan")
-        n_do, n_open = acc["do_legal"], acc["do_open"]
-        row["do_legal"] = int(n_do)
-        row["do_mask_open_share"] = n_open / n_do if n_do else float("nan")
-        row["do_argmax_share"] = acc["do_greedy"] / n_open if n_open else float("nan")
-        row["do_q_gap_open"] = acc["do_q_gap_open"] / n_open if n_open else float("nan")
-        row["do_q_gap"] = acc["do_q_gap"] / n_do if n_do else float("nan")
-        row["calib_main_estimate"], row["calib_main_success"] = float(measured[4]), rate
-        est, won, pushes = np.asarray(measured[5:], float).reshape(3, T.N_TASKS)
-        for i, name in enumerate(T.NAMES):
-            row[f"calib_estimate_{name}"] = est[i] / pushes[i] if pushes[i] else float("nan")
-            row[f"calib_success_{name}"] = won[i] / pushes[i] if pushes[i] else float("nan")
-            row[f"calib_pushes_{name}"] = int(pushes[i]) if np.isfinite(pushes[i]) else 0
-        row["recycled_units"] = int(self.counters["acc_recycled"][lane])
-        row["wall_s"] = self.counters["wall_s"] + self.counters["compile_s"]
-        self.rows.append(row)
-        self.counters["acc_stats"][lane] = 0
-        self.counters["acc_levels"][lane] = 0
-        self.counters["acc_execs"][lane] = 0
-        self.counters["acc_losses"][lane] = 0
-        self.counters["acc_updates"][lane] = 0
-        self.counters["acc_recycled"][lane] = 0
+        """Appends ``lane``'s metric row (``metric_rows.metric_row``) to ``rows``; the lane's
+        counters since its previous point start again from 0."""
+        self.rows.append(MR.metric_row(lane, measured, req, host, self.counters, self.beta()[lane]))
+        for name in ("acc_stats", "acc_levels", "acc_execs", "acc_losses", "acc_updates", "acc_recycled"):
+            self.counters[name][lane] = 0
 
     def run(self, progress: Callable[[dict], None] | None = None, stop_after_chunks: int | None = None,
             on_rows: Callable[[list[dict]], None] | None = None, after_chunk: Callable[["Run"], None] | None = None):

@@ -14,6 +14,11 @@ XLA:CPU a convolution's backward pass inside ``lax.scan`` ran 13-20x slower than
 called from Python (measured on the pinned JAX, docs/presets.md), so updates are never scanned.
 The network's convolutions are unrolled per lane (``Config.lane_map='unroll'``): vmapping them
 over per-lane weights ran 2-3x slower.
+
+The names of act's statistics and of a metric row's columns (``STAT_NAMES``, ``metric_columns``,
+``DO_COLUMNS``, ``CALIB_PARTS``) live in metric_rows.py, the compiled test-time evaluation
+(``evaluation_config``, ``_evaluation``) in evaluation_programs.py; both are importable from here
+too (``__all__``).
 """
 from __future__ import annotations
 
@@ -26,9 +31,6 @@ import optax
 
 from . import conversation as CV
 from . import devices as DV
-from . import evaluation as EV
-from . import heldout as HO
-from . import losses as L
 from . import network as N
 from . import protocol as P
 from . import recycle as RC
@@ -39,20 +41,14 @@ from . import world as W
 from .algorithms import Terms
 from .config import Config, Values
 from .decisions import DO, N_DECISIONS, NOT_DO
-from .learner import DIAG_NAMES, LOSS_NAMES, Learner, choose, lane_losses_for
+from .evaluation_programs import evaluation_config
+from .evaluation_programs import programs as _evaluation  # looked up here by _build (a test replaces it)
+from .learner import LOSS_NAMES, Learner, choose, lane_losses_for
+from .metric_rows import CALIB_PARTS, DO_COLUMNS, STAT_NAMES, metric_columns
 
-
-# act's per-lane chunk statistics, in the order of its stats [L, STAT_NAMES] (built from a dict of
-# these names; the driver reads them back by name): episodes ended, of them successful, their
-# requests, cost and primitive steps; requests made (instructive + evaluative + frl's rewards), of
-# them instructive and evaluative; micro-steps taken; evaluative requests the teacher judged correct.
-# Then the [do] decision's diagnostics (SPEC 7c), over the talking decisions where [do] is legal:
-# their count, of them where the classifier's mask is open, of those where the greedy decision is
-# [do], and the sums of Q([do]) - max talking Q where the mask is open and over all of them.
-STAT_NAMES = ("episodes", "successes", "episode_requests", "episode_cost", "episode_steps", "requests",
-              "instructive", "evaluative", "micro_steps", "accepted", "do_legal", "do_open", "do_greedy",
-              "do_q_gap_open", "do_q_gap")
-
+__all__ = ["Trainer", "program_config", "make_train", "stack_values",  # this module's
+           "STAT_NAMES", "metric_columns", "DO_COLUMNS", "CALIB_PARTS",  # metric_rows.py's
+           "evaluation_config"]  # evaluation_programs.py's (and _evaluation, its programs)
 
 
 class Trainer(NamedTuple):
@@ -85,57 +81,6 @@ def make_train(config: Config, lanes: int | None = None) -> Trainer:
     Built once per process for each program (configurations differing only in their schedule
     share it)."""
     return _build(program_config(config), lanes or config.seeds)
-
-
-def evaluation_config(config: Config) -> Config:
-    """``config`` reduced to what test-time evaluation and the held-out accuracy depend on: its
-    protocol, network and evaluation sub-configurations (the others at their defaults).  Trainers
-    whose configurations agree there share one compiled evaluator."""
-    return Config(protocol=config.protocol, network=config.network, evaluation=config.evaluation)
-
-
-@functools.lru_cache(maxsize=16)
-def _evaluation(config: Config):
-    """Test-time evaluation and held-out accuracy of one lane's parameters, compiled once per
-    process for each ``evaluation_config``: ``evaluate(params, values, known) ->
-    evaluation.Evaluation`` over the eval layouts and ``heldout(params) -> (navigation accuracy,
-    other accuracy)``."""
-    proto = P.make(config)
-    algo = proto.algo
-    net = N.for_config(config)
-
-    def greedy_policy(pv, key, conv, legal):
-        params, values = pv
-        q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
-                             conv.world.inventory, CV.intention(conv))
-        q, q_com = N.split_q(q)
-        ch = choose(q, logit, legal, values, jnp.zeros(q.shape[0]), key, rule=config.do_rule, greedy=True, q_com=q_com)
-        if not algo.terms.success:  # no classifier to calibrate
-            return ch.u, ch.gate
-        return ch.u, ch.gate, jax.nn.sigmoid(logit)
-
-    evaluator = EV.make_evaluator(proto, greedy_policy, config.eval_layouts)
-    eval_keys = EV.eval_keys(config.eval_seed, config.eval_layouts)
-
-    def evaluate(params, values: Values, known) -> EV.Evaluation:
-        return evaluator((params, values), known, eval_keys, jax.random.PRNGKey(config.eval_seed))
-
-    heldout_set = []  # built on first use: (cells, agent, inventory, intention, legal, correct, nav)
-
-    @jax.jit
-    def heldout_accuracy(params, cells, agent, inventory, intention, legal, correct, nav):
-        q, _ = net.apply({"params": params}, jax.vmap(W.planes)(cells, agent), inventory, intention)
-        q = N.split_q(q)[0]
-        choice = jnp.argmax(jnp.where(legal & NOT_DO, q, -jnp.inf), axis=-1)
-        hit = jnp.take_along_axis(correct, choice[:, None], axis=1)[:, 0]
-        return L.masked_mean(hit.astype(jnp.float32), nav), L.masked_mean(hit.astype(jnp.float32), ~nav)
-
-    def heldout(params):
-        if not heldout_set:
-            heldout_set.extend(HO.expert_states(proto, config.heldout_states, config.eval_seed))
-        return tuple(float(x) for x in heldout_accuracy(params, *heldout_set))
-
-    return evaluate, heldout
 
 
 class _Parts(NamedTuple):
@@ -433,26 +378,3 @@ def _with_host_args(program, layout: DV.Layout) -> Callable:
 def stack_values(values: list[Values]) -> Values:
     return jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v, jnp.float32) for v in x]), *values)
 
-
-def metric_columns() -> tuple[str, ...]:
-    return (("lane", "requests", "episodes", "primitive_steps", "micro_steps", "updates", "eval_success",
-             "eval_root_primitive_share", "train_success", "requests_per_episode", "cost_per_episode",
-             "live_accuracy", "instructive_requests", "evaluative_requests", "heldout_nav_accuracy",
-             "heldout_other_accuracy", "beta")
-            + tuple(f"level_{x}" for x in ("I", "II", "III", "IV"))
-            + tuple(f"loss_{n}" for n in LOSS_NAMES) + DIAG_NAMES
-            + tuple(f"rho_{n}" for n in T.NAMES) + ("executions", "exec_success")
-            + tuple(f"executions_{n}" for n in T.NAMES) + tuple(f"exec_success_{n}" for n in T.NAMES)
-            + DO_COLUMNS + ("calib_main_estimate", "calib_main_success")
-            + tuple(f"calib_{part}_{n}" for part in CALIB_PARTS for n in T.NAMES)
-            + ("recycled_units", "wall_s"))
-
-
-# [do]'s diagnostics since the previous point (SPEC 7c; STAT_NAMES' do_*): talking decisions where
-# [do] was legal, the share of them where the classifier's mask was open, the share of those where
-# the greedy decision was [do], and the mean of Q([do]) - max talking Q where the mask was open and
-# over all of them.
-DO_COLUMNS = ("do_legal", "do_mask_open_share", "do_argmax_share", "do_q_gap_open", "do_q_gap")
-# Calibration at each evaluation (evaluation.Evaluation.calibration), per task over the instances
-# the greedy episodes pushed: the mean estimate where pushed, the share completed, their count.
-CALIB_PARTS = ("estimate", "success", "pushes")
