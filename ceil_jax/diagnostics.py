@@ -75,7 +75,7 @@ def greedy_step(proto: P.Protocol, params, known, values: Values):
         n = c.depth.shape[0]
         legal = jax.vmap(proto.legal_one, in_axes=(0, None))(c, known)
         top, base = jax.vmap(CV.top)(c)
-        q, _ = N.apply(params, jax.vmap(W.planes)(c.world.cells, c.world.agent), c.world.inventory, top, net)
+        q = N.split_q(N.apply(params, jax.vmap(W.planes)(c.world.cells, c.world.agent), c.world.inventory, top, net)[0])[0]
         u = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=1).astype(jnp.int32)
         correct = jax.vmap(TE.judge)(c.world, top, base, u).correct
         a = jax.vmap(proto.advance, in_axes=(0, 0, None, 0, None, None, None))(
@@ -151,7 +151,9 @@ def noisy_evaluator(config: Config, values: Values, n_layouts: int):
         params, eps = pe
         q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
                              conv.world.inventory, CV.intention(conv))
-        return choose(q, logit, legal, values, jnp.full(q.shape[0], eps), key, rule=config.do_rule, greedy=False)[:2]
+        q, q_com = N.split_q(q)  # (jcom 'head': J_com's values decide [do], as in training's evaluation)
+        return choose(q, logit, legal, values, jnp.full(q.shape[0], eps), key, rule=config.do_rule, greedy=False,
+                      q_com=q_com)[:2]
 
     evaluator = EV.make_evaluator(proto, policy, n_layouts)
     layouts = EV.eval_keys(config.eval_seed, n_layouts)

@@ -13,7 +13,9 @@ against the outcome it estimates (calibration).  One JSON line per snapshot, app
     python research/probes/root_gate.py policies/ceil_performance.npz --tau 0.9
 
 The default tau is the run's (its config.json's values; for a policy file, its configuration's
-preset value, ``snapshots.probe_targets``).
+preset value, ``snapshots.probe_targets``).  With ``jcom='head'`` it also reports J_com's own
+values there: Q_com([do]) against Q_com of the talking decision Q picks, and the share of start
+states where [do] would win the argmax (SPEC 7c: what decides [do] where the mask is open).
 """
 from __future__ import annotations
 
@@ -48,16 +50,27 @@ def summarise(p: np.ndarray, success: np.ndarray, tau: float, shut_decisions: li
             "shut_decisions": dict(Counter(shut_decisions).most_common())}
 
 
+def q_com_summary(q_com_do, q_com_talk) -> dict:
+    """With ``jcom='head'``: J_com's own values at the start states, Q_com([do]) [n] against
+    Q_com of the talking decision Q picks [n] (which [do] must beat where the mask is open)."""
+    do, talk = np.asarray(q_com_do, float), np.asarray(q_com_talk, float)
+    return {"q_com_do_mean": round(float(do.mean()), 4), "q_com_talk_mean": round(float(talk.mean()), 4),
+            "q_com_do_wins_share": round(float((do > talk).mean()), 4)}
+
+
 def start_states(config, params, known, n: int):
-    """(estimate [n], greedy non-[do] decision [n]) at the first ``n`` evaluation layouts' start
-    states: a fresh conversation, talking, the main task alone on the stack."""
+    """(estimate [n], greedy non-[do] decision [n], and with ``jcom='head'`` (Q_com([do]) [n],
+    Q_com of that decision [n]), else None) at the first ``n`` evaluation layouts' start states: a
+    fresh conversation, talking, the main task alone on the stack."""
     proto, net = P.make(config), N.for_config(config)
     conv = jax.vmap(proto.new_conversation)(W.resets(EV.eval_keys(config.eval_seed, n), config.task_id, config.layout_params))
     legal = jax.vmap(proto.legal_one, in_axes=(0, None))(conv, jnp.asarray(known, bool))
     q, logit = net.apply({"params": params}, jax.vmap(W.planes)(conv.world.cells, conv.world.agent),
                          conv.world.inventory, CV.intention(conv))
+    q, q_com = N.split_q(q)
     u = jnp.argmax(jnp.where(legal & (jnp.arange(P.N_DECISIONS) != P.DO), q, -jnp.inf), axis=1)
-    return np.asarray(jax.nn.sigmoid(logit)), np.asarray(u)
+    com = None if q_com is None else (np.asarray(q_com[:, P.DO]), np.asarray(jnp.take_along_axis(q_com, u[:, None], 1)[:, 0]))
+    return np.asarray(jax.nn.sigmoid(logit)), np.asarray(u), com
 
 
 def main(argv=None) -> int:
@@ -85,10 +98,11 @@ def main(argv=None) -> int:
     evaluate = D.noisy_evaluator(config, values, n)
     for label, path in snaps:
         params, known = SN.policy_params(path, config)
-        p, u = start_states(config, params, known, n)
+        p, u, com = start_states(config, params, known, n)
         ev = evaluate(params, known, 0.0)
         shut = [P.DECISION_NAMES[int(d)] for d, pi in zip(u, p) if pi < tau]
-        D.emit({**label, "probe": "root_gate", **summarise(p, ev.success, round(tau, 4), shut)}, args.out)
+        extra = {} if com is None else q_com_summary(*com)
+        D.emit({**label, "probe": "root_gate", **summarise(p, ev.success, round(tau, 4), shut), **extra}, args.out)
     return 0
 
 

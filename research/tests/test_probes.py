@@ -246,6 +246,12 @@ def test_root_gate_summarises_a_hand_made_start():
     assert rg.summarise([0.1], [False], 0.9, ["get_coal"])["success_where_open"] is None
 
 
+def test_root_gate_summarises_j_coms_values_by_hand():
+    """Q_com([do]) -0.2, -0.2, -0.2 against the picked talk's -0.5, -0.1, -0.3: [do] wins at 2 of 3."""
+    s = probe("root_gate").q_com_summary([-0.2, -0.2, -0.2], [-0.5, -0.1, -0.3])
+    assert s == {"q_com_do_mean": -0.2, "q_com_talk_mean": -0.3, "q_com_do_wins_share": round(2 / 3, 4)}
+
+
 def test_root_gate_refuses_a_learner_without_a_gate_before_compiling(capsys, tmp_path):
     """hil has no [do] gate: the shipped hil policy is refused with a one-line error naming ceil and ahil."""
     rg = probe("root_gate")
