@@ -71,6 +71,10 @@ OWN_MODES = ("talk", "execute")
 # picks the talking decision, and [do] is taken where the mask is open and Q_com([do]) is above
 # Q_com of that decision: the argmax of J_com's values over [do] and what the learner would say).
 JCOMS = ("shared", "head")
+# Q_com's TD bootstrap (jcom 'head'): 'none' (r + gamma V(s') as is) or 'zero' (V(s') at most
+# 0: every reward of the communication objective is a cost, so no true value is above 0; on the
+# get_coal proxy one seed's Q_com rated talking +0.32 at the start states, session 33).
+JCOM_BOUNDS = ("none", "zero")
 # What the margin (and self-imitation) terms move (SPEC 7c's known risk): 'both' (SPEC 6: the
 # label's Q-value up and the best competitor's down) or 'down' (only the competitor down, the
 # label's value held, so that TD alone sets the values [do] is compared with; algorithms with TD
@@ -240,13 +244,15 @@ class NetworkConfig:
     convolution in order (a 1x1, the stride-2 3x3, any number of 3x3 layers on the 4x4 map, a last
     1x1; at least 3 entries; the paper's is network.PAPER_ENCODER, (16, 32, 64, 96, 128, 64));
     jcom: JCOMS, whether J_com's values are Q's own ('shared') or a separate head ('head': ceil
-    with do_rule 'argmax' only)."""
+    with do_rule 'argmax' only); jcom_bound: JCOM_BOUNDS, whether the head's TD bootstrap is
+    bounded by 0 ('zero'; jcom 'head' only)."""
 
     intention_input: str | None = None
     norm: str | None = None
     success_head: str | None = None
     encoder: tuple[int, ...] | None = None
     jcom: str = "shared"
+    jcom_bound: str = "none"
     kernel_init: str = "lecun_normal"
     kernels: str = "fast"
 

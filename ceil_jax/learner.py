@@ -108,7 +108,7 @@ def choose(q, logit, legal, values: Values, eps, key, *, rule: str, greedy: bool
 
 
 def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: bool = True,
-                    margin_over: str = "all", margin_push: str = "both"):
+                    margin_over: str = "all", margin_push: str = "both", jcom_bound: str = "none"):
     """The fused loss of one lane's batch for an algorithm's ``terms``:
     ``(q [B,30], logit [B], q_next_target [B,30], records, self-imitation weight [B], values,
     full=None) -> [td, margin, self_imitation, success, total, *DIAG_NAMES]``; every term is a mean
@@ -119,7 +119,8 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
     execution's score, for self-imitation; OUTCOME for the success head).
     total = td_weight * td + margin + si_weight * self_imitation + success_weight * success.
     ``q`` and ``q_next`` may carry Q_com beside Q (``network.split_q``, ``Config.jcom='head'``):
-    then TD trains Q_com alone (``losses.policy_td_errors``) and the other terms Q.
+    then TD trains Q_com alone (``losses.policy_td_errors``; ``jcom_bound`` 'zero': its
+    bootstrap at most 0) and the other terms Q.
     ``margin_push`` 'down': the margin and self-imitation terms push only the competitors down
     (the label's Q-value held), so TD alone sets the labels' values (``losses.margins``).
     Diagnostics: the spread of Q over the legal decisions, the margin against wrong decisions only
@@ -157,7 +158,7 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
             td = zero
         elif q_com is not None:  # jcom 'head': TD trains Q_com alone, bootstrapped on what Q would say
             td = mean(L.policy_td_errors(q_com, recs.decision, recs.reward, q_com_next, q_next, recs.next_legal,
-                                         recs.terminal, v.gamma), "td")
+                                         recs.terminal, v.gamma, 0.0 if jcom_bound == "zero" else None), "td")
         else:
             td = mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
                       "td")

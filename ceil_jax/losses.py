@@ -26,18 +26,23 @@ def td_errors(q, decision, reward, q_next_target, next_legal, terminal, gamma):
     return (q_sa - jax.lax.stop_gradient(target)) ** 2
 
 
-def policy_td_errors(q_com, decision, reward, q_com_next, q_next, next_legal, terminal, gamma):
+def policy_td_errors(q_com, decision, reward, q_com_next, q_next, next_legal, terminal, gamma, bound=None):
     """Squared TD errors [B] of the communication objective's own values (``Config.jcom='head'``):
     (Q_com(s,u) - (r + gamma * V(s')))^2 with V(s') Q_com's value of what the learner does at s':
     the larger of Q_com(s', [do]) where [do] is in the next legal mask and Q_com(s', u') for u'
-    the talking decision the (target) Q picks there; 0 past the end or with no legal decision."""
+    the talking decision the (target) Q picks there; 0 past the end or with no legal decision.
+    ``bound`` (``Config.jcom_bound='zero'``: 0.0): V(s') at most this (every reward of the
+    communication objective is a cost, so no true value is above 0)."""
     q_sa = jnp.take_along_axis(q_com, decision[:, None], axis=1)[:, 0]
     talk = next_legal & (jnp.arange(N_DECISIONS) != DO)
     say = jnp.argmax(jnp.where(talk, q_next, NEG), axis=1)
     v_say = jnp.where(jnp.any(talk, axis=1), jnp.take_along_axis(q_com_next, say[:, None], axis=1)[:, 0], NEG)
     v_do = jnp.where(next_legal[:, DO], q_com_next[:, DO], NEG)
     has_next = jnp.any(next_legal, axis=1) & ~terminal
-    target = reward + gamma * jnp.where(has_next, jnp.maximum(v_say, v_do), 0.0)
+    v = jnp.maximum(v_say, v_do)
+    if bound is not None:
+        v = jnp.minimum(v, bound)
+    target = reward + gamma * jnp.where(has_next, v, 0.0)
     return (q_sa - jax.lax.stop_gradient(target)) ** 2
 
 

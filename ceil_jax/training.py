@@ -279,7 +279,7 @@ def _update_program(c: _Parts) -> Callable:
     net_lanes, planes, local_batch = c.net_lanes, c.planes, c.local_batch
     batch, nl, splits = config.batch_size, c.layout.lanes_per_group, c.layout.batch_splits
     lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over,
-                                  config.margin_push)
+                                  config.margin_push, config.jcom_bound)
     # kernels='fast' also leaves out arithmetic whose result no loss term reads, where a batch's
     # kinds sit at known places (fixed batch_shares: transitions, then executions, then outcomes,
     # and no batch split): the target network's forward pass on non-TRANSITION records, and the

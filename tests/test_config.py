@@ -74,6 +74,8 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(own_episodes=True), ("own_episodes", "[0, 1]")),
     (dict(algo="frl", own_episodes=0.2), ("own_episodes", "frl")),
     (dict(own_mode="fly"), ("fly", "talk", "execute")),
+    (dict(jcom_bound="one"), ("one", "none", "zero")),
+    (dict(algo="ceil", jcom_bound="zero"), ("jcom_bound 'zero'", "jcom 'head'", "'shared'")),
     (dict(own_mode="execute"), ("own_mode 'execute'", "own_episodes > 0")),
     (dict(algo="hil", own_episodes=0.1, own_mode="execute"), ("own_mode 'execute'", "ceil, ahil", "'hil'")),
 ])

@@ -291,3 +291,24 @@ def test_policy_td_bootstraps_on_what_the_learner_would_do_next():
     assert np.abs(g_m[:, P.N_DECISIONS:]).sum() == 0 and g_m[0, 0] != 0
     with pytest.raises(ValueError, match="jcom 'head' is only for ceil with do_rule 'argmax'"):
         Config(algo="ceil", do_rule="gate", jcom="head")
+
+
+def test_policy_td_bounded_by_zero_caps_a_positive_bootstrap_only():
+    """jcom_bound 'zero': V(s') is at most 0 (a cost-only objective has no positive value): a
+    bootstrap of +0.4 counts as 0, one of -0.3 is left as it is; the fused loss passes the bound."""
+    q_com = jnp.zeros((2, P.N_DECISIONS))
+    q_next = jnp.zeros((2, P.N_DECISIONS)).at[:, 4].set(1.0)  # Q says decision 4 at s'
+    q_com_next = jnp.zeros((2, P.N_DECISIONS)).at[0, 4].set(0.4).at[1, 4].set(-0.3)
+    legal = jnp.zeros((2, P.N_DECISIONS), bool).at[:, 4].set(True)
+    args = (q_com, jnp.zeros(2, jnp.int32), jnp.full(2, -0.01), q_com_next, q_next, legal, jnp.zeros(2, bool), 0.5)
+    np.testing.assert_allclose(np.asarray(L.policy_td_errors(*args)), [(-0.01 + 0.2) ** 2, (-0.01 - 0.15) ** 2],
+                               rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(L.policy_td_errors(*args, bound=0.0)), [0.01 ** 2, (-0.01 - 0.15) ** 2],
+                               rtol=1e-5)
+    recs = _records_for_push()
+    recs = recs.replace(terminal=jnp.zeros(2, bool), next_legal=recs.legal.at[:, 1].set(True))
+    nxt = jnp.zeros((2, 2 * P.N_DECISIONS)).at[:, P.N_DECISIONS + 1].set(5.0).at[:, 1].set(1.0)
+    values = Config(preset="paper").values(td_weight=1.0)
+    td = {b: float(LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, jcom_bound=b)(
+        jnp.zeros((2, 2 * P.N_DECISIONS)), jnp.zeros(2), nxt, recs, jnp.ones(2), values)[0]) for b in ("none", "zero")}
+    assert td["zero"] < td["none"]  # the +5 bootstrap capped at 0
