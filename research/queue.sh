@@ -117,7 +117,8 @@ run proxy_coal_ceil_head_own10x_tau05_ring2k "${PROXY[@]}" --algo ceil --tau 0.5
 # Measured: calibrated (mean |gap| 0.05 over 90K-120K), 0.43 / 0.48, cost 0.41 / 0.53 an episode
 # (hil 0.51), level IV 4.2% / 1.4%: at the start states Q_com([do]) wins on seed 0 where the mask
 # opens (88%), but on seed 1 Q_com rates the talk +0.32 (a cost-only value cannot exceed 0), so
-# [do] never wins there.  Next (session 34): Q_com's TD target bounded by 0, on this proxy.
+# [do] never wins there.  So Q_com's TD bootstrap bounded by 0:
+run proxy_coal_ceil_head_own10x_tau05_ring2k_bound "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head jcom_bound=zero hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
 # Issue 48's shape screen, ceil's half: section 6's ceil (the rule of the committed reference
 # research/runs/bake_pork_ceil_defaults, same key and seeds), so only the shape differs
 run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64)" do_rule=gate success_labels=outcomes
