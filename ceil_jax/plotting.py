@@ -194,9 +194,11 @@ def efficiency_figure(folders: list[str], path: str, title: str) -> str:
     _column_axes(axes[1], runs, "requests_per_episode", "feedback requests per training episode")
     _success_axes(axes[2], runs, seeds_thin=False)
     handles, names = axes[0].get_legend_handles_labels()
-    fig.legend(handles, names, loc="lower center", ncol=min(2, len(names)), fontsize=7, frameon=False)
+    ncol = 1 if max(map(len, names), default=0) > 95 else min(2, len(names))  # long labels: one column, inside the width
+    fig.legend(handles, names, loc="lower center", ncol=ncol, fontsize=7, frameon=False)
     fig.suptitle(textwrap.fill(f"{title} (band: min-max over seeds)", 160), fontsize=9)
-    rows = (len(names) + 1) // 2  # the legend's, 0.16 inch each below the panels
+    rows = -(-len(names) // ncol)  # the legend's, 0.16 inch each below the panels
+    fig.set_figheight(max(4.2, 3.6 + 0.16 * rows))  # the panels keep their height as the legend grows
     fig.tight_layout(rect=(0, (0.15 + 0.16 * rows) / fig.get_figheight(), 1, 0.95))
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     fig.savefig(path, dpi=110)

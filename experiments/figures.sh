@@ -25,11 +25,12 @@ V=docs/figures/variants
 "$PY" experiments/plot.py "$R"/adapt_{env,beef,silver}_ceil "$R"/adapt_{env,beef,silver}_ceil_rho0 \
   --name adaptation_rho_carried_or_reset --out $V
 "$PY" experiments/plot.py "$R"/bake_pork_hil "$R"/shape_hil_* --name encoder_shape --out $V
+"$PY" experiments/plot.py "$R"/bake_pork_ceil_defaults "$R"/shape_ceil_* --name encoder_shape_ceil --out $V
 "$PY" experiments/plot.py "$R"/proxy_coal_* --name spec7c_recipe_on_get_coal --out $V
 # SPEC 7c's headline picture on the proxy: the teacher's effort per episode against requests
 "$PY" -c "import sys; from ceil_jax import plotting as PL; print('wrote', PL.efficiency_figure(sys.argv[2:], sys.argv[1], 'SPEC 7c on the get_coal proxy, performance teacher: the effort per training episode'))" \
   $V/spec7c_efficiency_get_coal.png "$R"/proxy_coal_ceil_head "$R"/proxy_coal_ceil_head_paths "$R"/proxy_coal_ceil_head_paths_tau02 \
-  "$R"/proxy_coal_ceil_gate "$R"/proxy_coal_hil
+  "$R"/proxy_coal_ceil_gate "$R"/proxy_coal_hil "$R"/proxy_coal_ceil_head_own10x_tau05 "$R"/proxy_coal_ceil_head_own10x_tau05_ring2k
 # the README's figure: ceil and hil from scratch, top-down teacher, 2 seeds x 600K requests
 "$PY" experiments/plot.py "$RUNS"/bake_pork_ceil_defaults "$RUNS"/bake_pork_hil --out docs/figures/readme
 # every committed run's outcome per seed, rho at the end (experiments/run_table.py)
