@@ -75,6 +75,11 @@ JCOMS = ("shared", "head")
 # 0: every reward of the communication objective is a cost, so no true value is above 0; on the
 # get_coal proxy one seed's Q_com rated talking +0.32 at the start states, session 33).
 JCOM_BOUNDS = ("none", "zero")
+# Q_com's target (jcom 'head'): 'td' (r + gamma V(s'), bootstrapped, as jcom_bound says) or 'mc'
+# (the discounted return its episode actually paid from the decision on, replay.returns: no
+# bootstrap, so no overrating compounds through it; on the proxy Q_com rated talking the root
+# through at -0.09 to +0.32 where it cost ~0.4, session 33).
+JCOM_TARGETS = ("td", "mc")
 # What the margin (and self-imitation) terms move (SPEC 7c's known risk): 'both' (SPEC 6: the
 # label's Q-value up and the best competitor's down) or 'down' (only the competitor down, the
 # label's value held, so that TD alone sets the values [do] is compared with; algorithms with TD
@@ -245,7 +250,8 @@ class NetworkConfig:
     1x1; at least 3 entries; the paper's is network.PAPER_ENCODER, (16, 32, 64, 96, 128, 64));
     jcom: JCOMS, whether J_com's values are Q's own ('shared') or a separate head ('head': ceil
     with do_rule 'argmax' only); jcom_bound: JCOM_BOUNDS, whether the head's TD bootstrap is
-    bounded by 0 ('zero'; jcom 'head' only)."""
+    bounded by 0 ('zero'; jcom 'head' only); jcom_target: JCOM_TARGETS, the head's target, TD
+    ('td') or its episode's return from the decision on ('mc'; jcom 'head' only)."""
 
     intention_input: str | None = None
     norm: str | None = None
@@ -253,6 +259,7 @@ class NetworkConfig:
     encoder: tuple[int, ...] | None = None
     jcom: str = "shared"
     jcom_bound: str = "none"
+    jcom_target: str = "td"
     kernel_init: str = "lecun_normal"
     kernels: str = "fast"
 

@@ -24,7 +24,7 @@ from . import tasks as T
 from . import world as W
 from .presets import ALGOS, PAPER_LR, PRESET_TABLE, PRESETS, SPEC_VALUES, preset_fields, preset_values  # noqa: F401
 from .concerns import (ALGO_DO_RULE, CONCERNS, DEFAULT_KNOWN, DEFAULTS, DO_EXPLORES, DO_RULES, EXEC_NOOPS,  # noqa: F401
-                       FIELD_CONCERN, FIELDS, HAS_EXECUTIONS, HINDSIGHT_JUDGES, OWN_MODES, JCOM_BOUNDS, IMITATION_LOSSES, INTENTION_INPUTS,
+                       FIELD_CONCERN, FIELDS, HAS_EXECUTIONS, HINDSIGHT_JUDGES, OWN_MODES, JCOM_BOUNDS, JCOM_TARGETS, IMITATION_LOSSES, INTENTION_INPUTS,
                        JCOMS, KERNEL_INITS, KERNELS, LANE_MAPS, LEVEL_RULES, MARGIN_OVER, MARGIN_PUSHES, MAX_CHANNELS,
                        MAX_LANES, NORMS, RHO_RULES, SETTING_DEFAULTS, SETTINGS, SUCCESS_HEADS, SUCCESS_LABELS, TEACHERS,
                        UPDATE_UNITS, ActingConfig, EvaluationConfig, LossConfig, NetworkConfig, PlacementConfig,
@@ -209,6 +209,13 @@ class Config:
         if self.jcom_bound != "none" and self.jcom != "head":
             raise ValueError(f"jcom_bound {self.jcom_bound!r} bounds the TD target of J_com's own head: it needs "
                              f"jcom 'head' (got {self.jcom!r})")
+        _choice("jcom_target", self.jcom_target, JCOM_TARGETS)
+        if self.jcom_target != "td" and self.jcom != "head":
+            raise ValueError(f"jcom_target {self.jcom_target!r} is the target of J_com's own head: it needs "
+                             f"jcom 'head' (got {self.jcom!r})")
+        if self.jcom_target == "mc" and self.jcom_bound != "none":
+            raise ValueError(f"jcom_bound {self.jcom_bound!r} bounds a TD bootstrap, and jcom_target 'mc' has none: "
+                             "use jcom_bound 'none' with it")
         if self.exec_noops != "imitate" and self.algo not in HAS_EXECUTIONS:
             raise ValueError(f"exec_noops {self.exec_noops!r} is only for {' and '.join(HAS_EXECUTIONS)}: "
                              f"{self.algo} writes no execution records (its value must stay 'imitate')")

@@ -33,6 +33,9 @@ class Conversation:
     decisions: jax.Array  # int32 this episode
     requests: jax.Array  # int32 this episode
     cost: jax.Array  # float32 this episode
+    episode_id: jax.Array  # int32 unique per learner (protocol numbers them; -1: none)
+    talk_return: jax.Array  # float32 the discounted return of this episode's transitions so far
+    talk_discount: jax.Array  # float32 gamma^t, t the transitions so far this episode
 
 
 def top(c: Conversation):
@@ -57,7 +60,8 @@ def new(w: W.WorldState, main: int, silent: bool) -> Conversation:
         executing=jnp.array(silent), exec_depth=jnp.int32(1 if silent else 0),
         exec_id=jnp.int32(-1), exec_start=jnp.int32(0), do_obs=empty.obs, do_intention=jnp.int32(main),
         pending=empty, push_obs=push_obs, clean=jnp.ones(DEPTH, bool), decisions=jnp.int32(0),
-        requests=jnp.int32(0), cost=jnp.float32(0))
+        requests=jnp.int32(0), cost=jnp.float32(0), episode_id=jnp.int32(-1), talk_return=jnp.float32(0),
+        talk_discount=jnp.float32(1))
 
 
 def legal(c: Conversation, known, talk_mask, exec_mask):

@@ -106,8 +106,11 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
                           decision=u, exec_id=c.exec_id)
     success2 = W.success(w2)
     reward = _reward(algo, u, cost_i, values, w, success2)
-    pending = trees.where(ok & (talking | algo.silent), _transition(obs, top, allowed, u, reward, u_star, ask,
-                                                                    corrected, j.accept), pending)
+    new_t = ok & (talking | algo.silent)
+    pending = trees.where(new_t, _transition(obs, top, allowed, u, reward, u_star, ask, corrected, j.accept,
+                                             c.episode_id, c.talk_return, c.talk_discount), pending)
+    talk_return = jnp.where(new_t, c.talk_return + c.talk_discount * reward, c.talk_return)
+    talk_discount = jnp.where(new_t, c.talk_discount * values.gamma, c.talk_discount)
 
     # 4. the end of an execution: its instance popped, or a cap hit (then unwind from it up)
     exec_end, unwind, prim_cap, dec_cap, sat_all, pop_mask, depth3 = _pops(
@@ -133,7 +136,7 @@ def advance(setup: Setup, c: Conversation, u, gate, key, known, rho, values: Val
     c2 = c.replace(world=w2, stack_task=stack_task, stack_base=stack_base, depth=depth3, executing=executing,
                    exec_depth=exec_depth, exec_start=exec_start, do_obs=do_obs, do_intention=do_intention,
                    pending=pending, push_obs=push_obs, clean=clean, decisions=decisions, requests=requests,
-                   cost=ep_cost)
+                   cost=ep_cost, talk_return=talk_return, talk_discount=talk_discount)
     emission = Emission(transition=out_t, exec=exec_rec, outcome=outcome, hindsight=hindsight, episode=episode,
                         levels=levels.astype(jnp.int32), instructive=instructive,
                         accepted=(ask & j.correct).astype(jnp.int32), evaluative=evaluative,
@@ -216,12 +219,15 @@ def own_episode(setup: Setup, c: Conversation):
     return (h >> 8).astype(jnp.float32) < setup.own_episodes * 2.0 ** 24
 
 
-def _transition(obs, top, legal, u, reward, u_star, ask, corrected, accept) -> Transition:
+def _transition(obs, top, legal, u, reward, u_star, ask, corrected, accept, episode_id, return_before,
+                discount) -> Transition:
     """The talking transition a decision ``u`` starts (its next state filled in when the next
-    talking decision meets it)."""
+    talking decision meets it), with its episode's id, the episode's discounted return before it
+    and gamma^t."""
     return Transition(valid=jnp.array(True), obs=obs, intention=top, legal=legal, decision=u,
                       reward=jnp.float32(reward), label=u_star, has_label=ask, next_obs=obs, next_intention=top,
-                      next_legal=legal, terminal=jnp.array(False), corrected=corrected, accept=accept)
+                      next_legal=legal, terminal=jnp.array(False), corrected=corrected, accept=accept,
+                      episode_id=episode_id, return_before=jnp.float32(return_before), discount=jnp.float32(discount))
 
 
 def _teacher(setup: Setup, c: Conversation, top, base, u, ask, key, rho, values: Values, beta):

@@ -26,7 +26,7 @@ LOSS_NAMES = ("td", "margin", "self_imitation", "success", "total")
 # Diagnostics computed with the losses of every update (not trained): the spread of Q over the
 # legal decisions (max - min, mean over labelled transitions) and the share of each record kind in
 # the batch (EMPTY records, drawn from a kind with nothing stored yet, are in none).
-DIAG_NAMES = ("q_spread", "margin_vs_wrong", "batch_transition", "batch_exec", "batch_outcome")
+DIAG_NAMES = ("q_spread", "margin_vs_wrong", "batch_transition", "batch_exec", "batch_outcome", "return_gap")
 
 
 @struct.dataclass
@@ -108,7 +108,8 @@ def choose(q, logit, legal, values: Values, eps, key, *, rule: str, greedy: bool
 
 
 def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: bool = True,
-                    margin_over: str = "all", margin_push: str = "both", jcom_bound: str = "none"):
+                    margin_over: str = "all", margin_push: str = "both", jcom_bound: str = "none",
+                    jcom_target: str = "td"):
     """The fused loss of one lane's batch for an algorithm's ``terms``:
     ``(q [B,30], logit [B], q_next_target [B,30], records, self-imitation weight [B], values,
     full=None) -> [td, margin, self_imitation, success, total, *DIAG_NAMES]``; every term is a mean
@@ -120,18 +121,23 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
     total = td_weight * td + margin + si_weight * self_imitation + success_weight * success.
     ``q`` and ``q_next`` may carry Q_com beside Q (``network.split_q``, ``Config.jcom='head'``):
     then TD trains Q_com alone (``losses.policy_td_errors``; ``jcom_bound`` 'zero': its
-    bootstrap at most 0) and the other terms Q.
+    bootstrap at most 0; ``jcom_target`` 'mc': regressed on the return its episode paid from the
+    decision on, ``records.ret``, over the TD records whose return is known) and the other terms Q.
     ``margin_push`` 'down': the margin and self-imitation terms push only the competitors down
     (the label's Q-value held), so TD alone sets the labels' values (``losses.margins``).
     Diagnostics: the spread of Q over the legal decisions, the margin against wrong decisions only
     (whichever margin is trained; its gap to the full margin is the part owed to other correct
-    decisions), and the batch share of each record kind.
+    decisions), the batch share of each record kind, and ``return_gap``: the mean of the value
+    that J_com's decisions read (Q_com with a head, else Q) at the decision taken, minus the
+    return its episode paid from there (TRANSITION records whose episode has ended; positive:
+    the teacher's remaining effort under-rated).
 
     ``full``: the whole batch when ``records`` is one device's slice of it (``devices.Layout``'s
     batch splits): every mean then divides this slice's sum by the whole batch's count, so the
     slices' terms (and gradients) add up to the whole batch's."""
 
     push = margin_push == "both"
+    mc = jcom_target == "mc"
 
     def lane_losses(q, logit, q_next, recs, weight, v: Values, full=None):
         """Loss terms [5] and diagnostics [5] of one lane's batch (or of its slice)."""
@@ -140,8 +146,10 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
             kind = r.kind
             is_t, is_x, is_o = kind == RB.TRANSITION, kind == RB.EXEC, kind == RB.OUTCOME
             labelled = is_t & r.has_label
-            return dict(t=is_t, x=is_x, o=is_o, labelled=labelled,
-                        td=is_t if td_corrected else is_t & ~r.corrected,
+            td = is_t if td_corrected else is_t & ~r.corrected
+            known = is_t & ~jnp.isnan(r.ret)
+            return dict(t=is_t, x=is_x, o=is_o, labelled=labelled, known=known,
+                        td=td & known if mc else td,
                         spread=labelled & jnp.any(r.legal & NOT_DO, 1))
 
         m = masks(recs)
@@ -156,6 +164,9 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
         q_next, q_com_next = N.split_q(q_next)
         if not terms.td:
             td = zero
+        elif q_com is not None and mc:  # jcom 'head', target 'mc': Q_com regressed on the episode's return
+            q_sa = jnp.take_along_axis(q_com, recs.decision[:, None], axis=1)[:, 0]
+            td = mean((q_sa - jnp.nan_to_num(recs.ret)) ** 2, "td")
         elif q_com is not None:  # jcom 'head': TD trains Q_com alone, bootstrapped on what Q would say
             td = mean(L.policy_td_errors(q_com, recs.decision, recs.reward, q_com_next, q_next, recs.next_legal,
                                          recs.terminal, v.gamma, 0.0 if jcom_bound == "zero" else None), "td")
@@ -178,8 +189,10 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
         no_do = recs.legal & NOT_DO
         spread = jnp.max(jnp.where(no_do, q, L.NEG), 1) - jnp.min(jnp.where(no_do, q, -L.NEG), 1)
         share = lambda k: jnp.sum(m[k].astype(jnp.float32)) / n_full  # noqa: E731
+        valued = jnp.take_along_axis(q if q_com is None else q_com, recs.decision[:, None], axis=1)[:, 0]
+        gap = mean(valued - jnp.nan_to_num(recs.ret), "known")
         total = v.td_weight * td + margin + v.si_weight * si + v.success_weight * succ
         return jnp.stack([td, margin, si, succ, total, mean(spread, "spread"), vs_wrong, share("t"), share("x"),
-                          share("o")])
+                          share("o"), gap])
 
     return lane_losses

@@ -135,6 +135,7 @@ def make(config: Config) -> Protocol:
     def start(start: W.WorldState, bank: W.WorldState) -> ProtocolState:
         """A fresh protocol state on these starting layouts [B] and bank [M] (traceable)."""
         conv = jax.vmap(new_conversation)(start)
+        conv = conv.replace(episode_id=jnp.arange(config.n_worlds, dtype=jnp.int32))
         return ProtocolState(conv=conv, known=jnp.asarray(known0), rho=jnp.zeros(T.N_TASKS, jnp.float32),
                              bank=bank, cursor=jnp.int32(0), next_exec_id=jnp.int32(0), requests=jnp.int32(0),
                              episodes=jnp.int32(0), beta=jnp.float32(config.beta))
@@ -168,6 +169,9 @@ def make(config: Config) -> Protocol:
         rho = _rho(config, s.rho, em.outcome, a)
         # finished episodes restart on fresh layouts
         conv, cursor = _restart_finished(a.conv, ep_end, s.bank, s.cursor, new_conversation)
+        # episode ids: the first B episodes 0..B-1, then each new one the next in world order
+        new_ids = config.n_worlds + s.episodes + jnp.cumsum(ep_end.astype(jnp.int32)) - 1
+        conv = conv.replace(episode_id=jnp.where(ep_end, new_ids, conv.episode_id))
         step_requests = jnp.sum(em.instructive + em.evaluative + em.rewards)
         s = s.replace(conv=conv, known=known, rho=rho, cursor=cursor,
                       next_exec_id=s.next_exec_id + jnp.sum(started.astype(jnp.int32)),

@@ -2,8 +2,11 @@
 
   transition  a talking decision (or a [do] spanning its execution, or an frl primitive) once its
               next talking state is known: (obs, intention, legal, decision, reward, label,
-              next obs, next intention, next legal, terminal).  It is emitted one talking
-              micro-step late, when the next state's legal mask (with its gate) exists;
+              next obs, next intention, next legal, terminal), and where it sits in its episode
+              (the episode's id, its discounted return before it and gamma^t), so that the
+              return from it on is known once the episode ends (``replay.returns``).  It is
+              emitted one talking micro-step late, when the next state's legal mask (with its
+              gate) exists;
   exec        a decision taken inside an execution, tagged with the execution id;
   outcome     an ended execution: id, score f and the (obs, intention) at its [do];
   hindsight   the intention instances popped this step (SPEC 7c), one slot per stack entry: the
@@ -56,6 +59,9 @@ class Transition:
     terminal: jax.Array  # bool
     corrected: jax.Array  # bool: the teacher's answer was applied instead of this wrong decision
     accept: jax.Array  # bool [30]: the decisions the teacher accepts as correct at obs (SPEC 4 step 3)
+    episode_id: jax.Array  # int32 the episode's id, unique per learner (-1: none)
+    return_before: jax.Array  # float32 the episode's discounted return before this decision, sum_k<t gamma^k r_k
+    discount: jax.Array  # float32 gamma^t, t the talking decisions before this one in the episode
 
 
 @struct.dataclass
@@ -118,4 +124,5 @@ def empty_transition() -> Transition:
     snap = Snapshot(jnp.zeros((R.SIZE, R.SIZE), jnp.uint8), jnp.zeros(2, jnp.int32), jnp.zeros(R.N_ITEMS, jnp.uint8))
     z, f = jnp.int32(0), jnp.array(False)
     legal = jnp.zeros(N_DECISIONS, bool)
-    return Transition(f, snap, z, legal, z, jnp.float32(0), z, f, snap, z, legal, f, f, legal)
+    return Transition(f, snap, z, legal, z, jnp.float32(0), z, f, snap, z, legal, f, f, legal, jnp.int32(-1),
+                      jnp.float32(0), jnp.float32(1))

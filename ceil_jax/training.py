@@ -273,13 +273,13 @@ def _act_program(c: _Parts) -> Callable:
 
 
 def _update_program(c: _Parts) -> Callable:
-    """``update(learner, values, active) -> (learner, loss terms [L, 10])``: one fused update of
+    """``update(learner, values, active) -> (learner, loss terms [L, 11])``: one fused update of
     every active lane on a batch drawn from its replay."""
     config, terms, shares, adam = c.config, c.proto.algo.terms, c.shares, c.adam
     net_lanes, planes, local_batch = c.net_lanes, c.planes, c.local_batch
     batch, nl, splits = config.batch_size, c.layout.lanes_per_group, c.layout.batch_splits
     lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over,
-                                  config.margin_push, config.jcom_bound)
+                                  config.margin_push, config.jcom_bound, config.jcom_target)
     # kernels='fast' also leaves out arithmetic whose result no loss term reads, where a batch's
     # kinds sit at known places (fixed batch_shares: transitions, then executions, then outcomes,
     # and no batch split): the target network's forward pass on non-TRANSITION records, and the
@@ -300,7 +300,7 @@ def _update_program(c: _Parts) -> Callable:
         else:
             recs, weight = full, full_weight
         grid = planes(recs.cells, recs.agent.astype(jnp.int32))
-        if terms.td:
+        if terms.td and not (config.jcom == "head" and config.jcom_target == "mc"):  # 'mc': no bootstrap
             nt = n_transition or local_batch  # only TRANSITION records have a TD target
             head = lambda x: x[:, :nt]  # noqa: E731
             q_next, _ = net_lanes(learner.target, planes(head(recs.next_cells), head(recs.next_agent).astype(jnp.int32)),
@@ -324,7 +324,7 @@ def _update_program(c: _Parts) -> Callable:
         def loss_fn(params):
             q, logit = network(params)
             terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values, full if splits > 1 else None)
-            return terms_[:, len(LOSS_NAMES) - 1].sum(), terms_  # [L, 10]
+            return terms_[:, len(LOSS_NAMES) - 1].sum(), terms_  # [L, 11]
 
         grads, terms_ = jax.grad(loss_fn, has_aux=True)(learner.params)
         if splits > 1:  # the slices' gradients (and terms) add up to the whole batch's

@@ -119,6 +119,12 @@ run proxy_coal_ceil_head_own10x_tau05_ring2k "${PROXY[@]}" --algo ceil --tau 0.5
 # opens (88%), but on seed 1 Q_com rates the talk +0.32 (a cost-only value cannot exceed 0), so
 # [do] never wins there.  So Q_com's TD bootstrap bounded by 0:
 run proxy_coal_ceil_head_own10x_tau05_ring2k_bound "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head jcom_bound=zero hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
+# Measured there: the bound lowers the cost per episode (0.41 / 0.43) but seed 1 still takes [do]
+# at 1% of the open-mask decisions: Q_com rates the talk it would pick at -0.09 (a bound at 0 is
+# looser than a root [do]'s -0.2), while talking an episode through costs ~0.4.  So Q_com without
+# a bootstrap: regressed on the discounted return its episode actually paid from the decision on
+# (jcom_target=mc, replay.returns); every run now reports return_gap (Q_com minus that return).
+run proxy_coal_ceil_head_own10x_tau05_ring2k_mc "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
 # Issue 48's shape screen, ceil's half: section 6's ceil (the rule of the committed reference
 # research/runs/bake_pork_ceil_defaults, same key and seeds), so only the shape differs
 run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64)" do_rule=gate success_labels=outcomes
@@ -126,6 +132,10 @@ run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,6
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
 # 0.00 at every point, a dormant encoder under get_stone))
 run perf_hil_c64 --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}"
+# Measured there at 390K: seeds 1 and 2 at 0.79 / 0.56, seeds 0 and 3 at 0.01 / 0.00 (the
+# paper's shape: seed 0 0.5 by then, seed 3 0.00 throughout).  So the remedy on the same shape,
+# seeds and key: ReDo every 1,000 updates (units scoring at most 0.1 of their layer's mean)
+run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" redo_every=1000 redo_threshold=0.1
 # Issue 48, item 3's remedy on the controlled case: hil, performance teacher, seed 3, the paper's
 # shape (research/runs/scratch_perf_hil_s3: 0.00 at every point to 600K, 3 of 64 last-conv
 # channels alive under get_stone at 600K), with ReDo (recycle.py): every 1,000 updates the units

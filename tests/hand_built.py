@@ -86,7 +86,4 @@ def fresh_state(proto, key) -> P.ProtocolState:
     k_bank, k_start = jax.random.split(key)
     start = make_bank_jit(k_start, cfg.task_id, cfg.layout_params, cfg.n_worlds)
     bank = make_bank_jit(k_bank, cfg.task_id, cfg.layout_params, cfg.bank_size or 4 * cfg.n_worlds)
-    return P.ProtocolState(conv=jax.vmap(proto.new_conversation)(start), known=known_mask(cfg.known_tasks),
-                           rho=jnp.zeros(T.N_TASKS, jnp.float32), bank=bank, cursor=jnp.int32(0),
-                           next_exec_id=jnp.int32(0), requests=jnp.int32(0), episodes=jnp.int32(0),
-                           beta=jnp.float32(cfg.beta))
+    return proto.start(start, bank)

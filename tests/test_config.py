@@ -76,6 +76,9 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(own_mode="fly"), ("fly", "talk", "execute")),
     (dict(jcom_bound="one"), ("one", "none", "zero")),
     (dict(algo="ceil", jcom_bound="zero"), ("jcom_bound 'zero'", "jcom 'head'", "'shared'")),
+    (dict(jcom_target="tv"), ("tv", "td", "mc")),
+    (dict(algo="ceil", jcom_target="mc"), ("jcom_target 'mc'", "jcom 'head'", "'shared'")),
+    (dict(algo="ceil", jcom="head", jcom_target="mc", jcom_bound="zero"), ("jcom_bound 'zero'", "'mc' has none")),
     (dict(own_mode="execute"), ("own_mode 'execute'", "own_episodes > 0")),
     (dict(algo="hil", own_episodes=0.1, own_mode="execute"), ("own_mode 'execute'", "ceil, ahil", "'hil'")),
 ])

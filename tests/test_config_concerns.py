@@ -28,7 +28,8 @@ OTHER = dict(
     frl_eps_fraction=0.2, redo_every=500, redo_threshold=0.05,
     eval_layouts=10, eval_seed=3, heldout_states=64,
     lane_map="vmap", devices=1, do_rule="gate", do_explore="open", encoder=(16, 32, 64, 64),
-    success_labels="outcomes", margin_push="down", hindsight_judge="shortest", jcom="head", jcom_bound="zero", own_episodes=0.25,
+    success_labels="outcomes", margin_push="down", hindsight_judge="shortest", jcom="head", jcom_bound="zero", jcom_target="mc",
+    own_episodes=0.25,
     own_mode="execute")
 
 
@@ -65,7 +66,8 @@ def test_bad_construction_is_refused_naming_what_is_allowed():
 
 # Fields whose other value the base algorithm refuses: compared on ceil instead.
 BASE_OF = {"exec_noops": dict(algo="ceil"), "do_rule": dict(algo="ceil"), "margin_push": dict(algo="ceil"), "jcom": dict(algo="ceil"),
-           "own_mode": dict(algo="ceil", own_episodes=0.1), "jcom_bound": dict(algo="ceil", jcom="head")}
+           "own_mode": dict(algo="ceil", own_episodes=0.1), "jcom_bound": dict(algo="ceil", jcom="head"),
+           "jcom_target": dict(algo="ceil", jcom="head")}
 
 
 def _changed(field):

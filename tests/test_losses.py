@@ -253,8 +253,9 @@ def test_margin_push_down_holds_the_labels_value_and_moves_only_the_competitor()
         Config(algo="ahil", margin_push="down")
 
 
-def _records_for_push():
-    """A labelled TRANSITION (label 0) and an EXEC record (decision 0), legal {0, 1}."""
+def _records_for_push(ret=(jnp.nan, jnp.nan)):
+    """A labelled TRANSITION (label 0) and an EXEC record (decision 0), legal {0, 1}; ``ret``:
+    their returns as ``replay.sample`` fills them in (NaN: unknown)."""
     n = 2
     legal = jnp.zeros((n, P.N_DECISIONS), bool).at[:, [0, 1]].set(True)
     z = jnp.zeros(n, jnp.int32)
@@ -264,7 +265,8 @@ def _records_for_push():
                       decision=z, reward=jnp.zeros(n), label=z, has_label=jnp.asarray([True, False]),
                       next_cells=snap["cells"], next_agent=snap["agent"], next_inventory=snap["inventory"],
                       next_intention=z, next_legal=legal, terminal=jnp.ones(n, bool), corrected=jnp.zeros(n, bool),
-                      exec_id=z, score=jnp.zeros(n), accept=jnp.zeros((n, P.N_DECISIONS), bool))
+                      exec_id=z, score=jnp.zeros(n), accept=jnp.zeros((n, P.N_DECISIONS), bool), episode_id=z,
+                      return_before=jnp.zeros(n), discount=jnp.ones(n), ret=jnp.asarray(ret, jnp.float32))
 
 
 def test_policy_td_bootstraps_on_what_the_learner_would_do_next():
@@ -312,3 +314,29 @@ def test_policy_td_bounded_by_zero_caps_a_positive_bootstrap_only():
     td = {b: float(LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, jcom_bound=b)(
         jnp.zeros((2, 2 * P.N_DECISIONS)), jnp.zeros(2), nxt, recs, jnp.ones(2), values)[0]) for b in ("none", "zero")}
     assert td["zero"] < td["none"]  # the +5 bootstrap capped at 0
+
+
+def test_jcom_target_mc_regresses_q_com_on_the_known_return_and_reports_the_gap():
+    """jcom_target 'mc': the TD term is the mean of (Q_com(s,u) - ret)^2 over the transitions whose
+    return is known, the target network's values unused; its gradient reaches Q_com alone.  The
+    'td' target of the same records is the bootstrap's.  ``return_gap`` (the last diagnostic):
+    the mean of Q_com(s,u) - ret over them (0.1 - (-0.3) = 0.4 here)."""
+    recs = _records_for_push(ret=(-0.3, jnp.nan))  # the TRANSITION's return -0.3; the EXEC record none
+    q60 = jnp.zeros((2, 2 * P.N_DECISIONS)).at[0, P.N_DECISIONS].set(0.1)  # Q_com(s, 0) = 0.1
+    values = Config(preset="paper").values(td_weight=1.0)
+    junk = jnp.full((2, 2 * P.N_DECISIONS), 7.0)  # a target network's values: must not matter
+    mc = LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, jcom_target="mc")
+    out = np.asarray(mc(q60, jnp.zeros(2), junk, recs, jnp.ones(2), values))
+    assert out[0] == pytest.approx(0.4 ** 2, rel=1e-5)
+    assert out[-1] == pytest.approx(0.4, rel=1e-5) and LR.DIAG_NAMES[-1] == "return_gap"
+    g = np.asarray(jax.grad(lambda q: mc(q, jnp.zeros(2), junk, recs, jnp.ones(2), values)[0])(q60))
+    assert np.abs(g[:, :P.N_DECISIONS]).sum() == 0 and g[0, P.N_DECISIONS] == pytest.approx(2 * 0.4, rel=1e-5)
+    assert np.abs(g[1]).sum() == 0  # the EXEC record has no target
+    td = LR.lane_losses_for(A.ALGORITHMS["ceil"].terms)  # the bootstrap: r + gamma * 7 (terminal: r = 0)
+    out_td = np.asarray(td(q60, jnp.zeros(2), junk, recs, jnp.ones(2), values))
+    assert out_td[0] == pytest.approx(0.1 ** 2, rel=1e-5)  # terminal=True in these records: target 0
+    assert out_td[-1] == pytest.approx(0.4, rel=1e-5)  # the gap is reported whatever the target
+    # no known return: no term (0), no gap
+    none = LR.lane_losses_for(A.ALGORITHMS["ceil"].terms, jcom_target="mc")(
+        q60, jnp.zeros(2), junk, _records_for_push(), jnp.ones(2), values)
+    assert float(none[0]) == 0.0 and float(none[-1]) == 0.0

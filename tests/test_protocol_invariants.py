@@ -2,7 +2,9 @@
 
 3. a random legal policy never breaks the protocol's bookkeeping invariants, for every algorithm
    (requests, costs, the stack and caps, per-episode accounting, records, execution ids, levels,
-   the known set and rho, each re-derived here from what each step saw and did);
+   the known set and rho, each re-derived here from what each step saw and did; the episode ids
+   and discounted returns the transitions carry, and the return from each decision on that the
+   replay derives from them, against sums over the emitted rewards);
 micro_step compiling once: test_no_retrace.py; silent execution's one request per episode and the evaluator's regression test: test_protocol.py;
 the teachers' answers and rho: test_teachers.py; SPEC 7b: test_protocol_signals.py; bad
 configurations: test_config.py.
@@ -20,6 +22,7 @@ import pytest
 from ceil_jax import oracle as O
 from ceil_jax import scripted as POL
 from ceil_jax import protocol as P
+from ceil_jax import replay as RB
 from ceil_jax import tasks as T
 from ceil_jax.config import Config
 
@@ -395,6 +398,70 @@ def _check_levels_known_rho(t):
             np.testing.assert_array_equal(after["rho"], 0.0)
 
 
+def _check_episode_returns(t, worlds=16):
+    """Episode ids (the first B episodes 0..B-1, then each new one the next in world order), each
+    transition's discounted return before it and gamma^t, and ``replay.returns`` (the return from
+    a decision to its episode's end, NaN while the episode runs), against sums over the emitted
+    rewards of the first ``worlds`` worlds; for a talking learner the undiscounted return of an
+    episode is minus its cost (every cost is one transition's reward)."""
+    em, B, L, cv, talking, silent, u = t.em, t.B, t.L, t.cv, t.talking, t.silent, t.u
+    tr, ep = em.transition, em.episode
+    gamma = float(CHUNK_VALUES[0].gamma)
+    assert all(float(v.gamma) == gamma for v in CHUNK_VALUES)
+    makes = (talking | silent) & np.ones_like(u, bool)
+    last = np.maximum.accumulate(np.where(makes, t.t_idx, -1), axis=0)
+    maker = np.concatenate([np.full((1, B), -1), last[:-1]], 0)
+    # the id of each world's k-th episode, independently of the code's counter
+    ends_t, ends_b = np.nonzero(ep.valid)  # row-major: time, then world order
+    ids = {(b, 0): b for b in range(B)}
+    count = np.zeros(B, int)
+    for j, (te, b) in enumerate(zip(ends_t, ends_b)):
+        count[b] += 1
+        ids[(b, count[b])] = B + j
+    per_episode = {}  # (world, k) -> [(reward, return_before, discount, emitted at, made at)]
+    for b in range(worlds):
+        for tt in np.flatnonzero(tr.valid[:, b]):
+            m = maker[tt, b]
+            k = int(ep.valid[:m, b].sum())  # episodes of world b ended before the decision at m
+            assert tr.episode_id[tt, b] == ids[(b, k)]
+            per_episode.setdefault((b, k), []).append((tr.reward[tt, b], tr.return_before[tt, b], tr.discount[tt, b], tt, m))
+    n_ended = n_costed = 0
+    for (b, k), rows in per_episode.items():
+        r = np.array([x[0] for x in rows], np.float64)
+        disc = gamma ** np.arange(len(r))
+        np.testing.assert_allclose([x[2] for x in rows], disc, rtol=1e-5)
+        np.testing.assert_allclose([x[1] for x in rows], np.concatenate([[0], np.cumsum(disc * r)[:-1]]), atol=1e-5)
+        ended = k < int(ep.valid[:, b].sum())
+        n_ended += ended
+        if ended and not silent and tr.terminal[rows[-1][3], b]:  # its last transition emitted
+            e = np.flatnonzero(ep.valid[:, b])[k]
+            if np.all(cv[rows[0][4]] == cv[e]):  # the episode within one chunk's costs (piecewise constant)
+                assert -r.sum() == pytest.approx(ep.cost[e, b], abs=1e-4)
+                n_costed += 1
+    assert n_ended > worlds and (silent or n_costed > worlds), "few ended episodes (weak test)"
+    # the replay's return from each decision on
+    sub = jax.tree.map(lambda x: x[:, :worlds], em)
+    rb = RB.insert_emission(RB.init((int(tr.valid[:, :worlds].sum()) + 1, 1, 1)), sub)
+    recs = jax.tree.map(lambda x: x[: int(tr.valid[:, :worlds].sum())], rb.records)
+    got = np.asarray(RB.returns(rb, recs))
+    expect = {}
+    for (b, k), rows in per_episode.items():
+        r = np.array([x[0] for x in rows], np.float64)
+        ended = k < int(ep.valid[:, b].sum()) and any(tr.terminal[x[3], b] for x in rows)
+        for i, x in enumerate(rows):
+            togo = np.sum(r[i:] * gamma ** np.arange(len(r) - i)) if ended else np.nan
+            expect[(ids[(b, k)], i)] = togo
+    order = np.asarray(recs.episode_id)
+    seen_i = {}
+    want = []
+    for e_id in order:
+        i = seen_i.get(int(e_id), 0)
+        seen_i[int(e_id)] = i + 1
+        want.append(expect[(int(e_id), i)])
+    np.testing.assert_allclose(got, want, atol=2e-4, rtol=1e-4)
+    assert np.isfinite(got).sum() > 0 and np.isnan(got).sum() > 0
+
+
 @pytest.mark.parametrize("name", list(RANDOM_CASES))
 def test_random_legal_policy_keeps_every_invariant(name):
     t = _trace(name)
@@ -403,3 +470,4 @@ def test_random_legal_policy_keeps_every_invariant(name):
     _check_transitions(t)
     _check_executions(t)
     _check_levels_known_rho(t)
+    _check_episode_returns(t)

@@ -73,11 +73,11 @@ def test_sampling_is_uniform_over_the_filled_part():
 
 
 def test_memory_report_is_what_a_replay_allocates():
-    """replay.nbytes (the 355 MiB a learner's 1M records take, docs/design.md) against the bytes
+    """replay.nbytes (the 378 MiB a learner's 1M records take, docs/design.md) against the bytes
     of an allocated replay's arrays: equal but for the rings' cursors (a few hundred bytes)."""
     per = RB.bytes_per_record()
     assert 250 <= per <= 400
-    assert RB.nbytes(1_000_000) == 1_000_000 * per + 8 * 1_000_000
+    assert RB.nbytes(1_000_000) == 1_000_000 * per + 8 * 1_000_000 + 8 * 1_000_000  # outcome and episode rings
     for capacity, outcomes in ((1000, 1000), (1000, 100), (4096, 512)):
         held = sum(x.nbytes for x in jax.tree.leaves(RB.init(capacity, outcomes=outcomes)))
         assert 0 <= held - RB.nbytes(capacity, outcomes) < 1024, (capacity, outcomes)
@@ -248,3 +248,34 @@ def test_changes_nothing_by_hand():
         noop = np.asarray(RB.changes_nothing(got))
         assert noop.any() and (~noop).any()
         np.testing.assert_array_equal(np.asarray(w), np.where(noop & drop, 0.0, 0.5))
+
+
+def test_returns_from_each_decision_once_its_episode_ends_and_none_once_forgotten():
+    """``returns``: episode 4's three transitions (rewards -0.01, -0.05, -0.2, the last terminal,
+    gamma 0.5) give -0.01 - 0.025 - 0.05, -0.05 - 0.1 and -0.2 once the terminal one is
+    inserted, NaN before; episode 6 takes slot 6 % 2 = 0 of the episode ring: 4 is forgotten."""
+    def ep(ids, rewards, terminal, before, disc):
+        r = recs([T] * len(ids), 0)
+        return r.replace(episode_id=jnp.asarray(ids, jnp.int32), reward=jnp.asarray(rewards, jnp.float32),
+                         terminal=jnp.asarray(terminal), return_before=jnp.asarray(before, jnp.float32),
+                         discount=jnp.asarray(disc, jnp.float32))
+    rb = RB.init((8, 1, 1))
+    assert rb.episode_id.shape == (8,)
+    rb = RB.Replay(records=rb.records, pos=rb.pos, size=rb.size, outcome_id=rb.outcome_id,
+                   outcome_score=rb.outcome_score, episode_id=jnp.full(2, -1, jnp.int32),
+                   episode_return=jnp.zeros(2, jnp.float32), seg=rb.seg)  # a 2-slot episode ring
+    rb = RB.insert(rb, ep([4, 4], [-0.01, -0.05], [False, False], [0.0, -0.01], [1.0, 0.5]))
+    held = jax.tree.map(lambda a: a[:2], rb.records)
+    assert np.isnan(np.asarray(RB.returns(rb, held))).all()  # the episode still runs
+    rb = RB.insert(rb, ep([4], [-0.2], [True], [-0.01 - 0.025], [0.25]))
+    held = jax.tree.map(lambda a: a[:3], rb.records)
+    np.testing.assert_allclose(np.asarray(RB.returns(rb, held)), [-0.085, -0.15, -0.2], rtol=1e-5)
+    # sampling fills in ``ret``; other kinds and unknown returns stay NaN
+    got, _ = RB.sample(rb, jax.random.PRNGKey(0), 64)
+    np.testing.assert_allclose(np.sort(np.unique(np.asarray(got.ret))), [-0.2, -0.15, -0.085], rtol=1e-5)
+    rb = RB.insert(rb, ep([6], [-0.01], [True], [0.0], [1.0]))  # episode 6 ends: slot 0 again
+    held = jax.tree.map(lambda a: a[:4], rb.records)
+    np.testing.assert_allclose(np.asarray(RB.returns(rb, held)), [np.nan, np.nan, np.nan, -0.01], rtol=1e-5)
+    # EXEC and OUTCOME records never have one, whatever their fields hold
+    other = recs([X, RB.OUTCOME], 0).replace(episode_id=jnp.asarray([6, 6], jnp.int32))
+    assert np.isnan(np.asarray(RB.returns(rb, other))).all()
