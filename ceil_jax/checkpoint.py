@@ -99,7 +99,7 @@ def config_dict(config: Config) -> dict:
 # (encoder, jcom: the paper's network; SPEC 7c's fields: a ceil run before them took [do] by the
 # gate and its classifier learnt from the outcomes of [do] alone.)
 ADDED_FIELDS = {"rho_rule": "pops", "level_rule": "depth", "kernels": "flax", "exec_noops": "imitate",
-                "encoder": list(PAPER_ENCODER), "jcom": "shared", "jcom_bound": "none", "jcom_target": "td", "do_explore": "take", "hindsight_judge": "teacher",
+                "encoder": list(PAPER_ENCODER), "jcom": "shared", "jcom_bound": "none", "jcom_target": "td", "activation": "relu", "do_explore": "take", "hindsight_judge": "teacher",
                 "margin_push": "both", "own_episodes": 0.0, "own_mode": "talk", "redo_every": 0, "redo_threshold": 0.1}
 
 

@@ -23,6 +23,13 @@ KERNEL_INITS = ("lecun_normal", "lecun_uniform", "he_normal", "he_uniform", "glo
 TEACHERS = ("top_down", "language", "performance")
 INTENTION_INPUTS = ("late", "early")  # SPEC 6b: after the encoder only (paper) / also as input planes
 NORMS = ("none", "layer")  # SPEC 6b: LayerNorm before every ReLU
+# The hidden layers' nonlinearity (issue 48): 'relu' (the paper's) or 'leaky_relu' (slope 0.01
+# below 0, so a unit that is negative on every input of one intention still passes a gradient;
+# measured on hil's failing seeds at 600K with (16, 32, 64, 64): the last convolution's channels
+# alive under one intention only, 5 of 64 under get_wood for seed 0 and 0 of 64 under get_stone
+# for seed 3, against 50-63 under the others, session 34).
+ACTIVATIONS = ("relu", "leaky_relu")
+LEAKY_SLOPE = 0.01
 IMITATION_LOSSES = ("margin", "ce")  # SPEC 6b: the imitation loss of hil and fil
 HAS_EXECUTIONS = ("ceil", "ahil")  # algorithms that write EXEC and OUTCOME records
 UPDATE_UNITS = ("micro_step", "request")  # what replay_ratio counts gradient samples per
@@ -251,7 +258,8 @@ class NetworkConfig:
     jcom: JCOMS, whether J_com's values are Q's own ('shared') or a separate head ('head': ceil
     with do_rule 'argmax' only); jcom_bound: JCOM_BOUNDS, whether the head's TD bootstrap is
     bounded by 0 ('zero'; jcom 'head' only); jcom_target: JCOM_TARGETS, the head's target, TD
-    ('td') or its episode's return from the decision on ('mc'; jcom 'head' only)."""
+    ('td') or its episode's return from the decision on ('mc'; jcom 'head' only); activation:
+    ACTIVATIONS, the hidden layers' nonlinearity ('leaky_relu': slope LEAKY_SLOPE below 0)."""
 
     intention_input: str | None = None
     norm: str | None = None
@@ -260,6 +268,7 @@ class NetworkConfig:
     jcom: str = "shared"
     jcom_bound: str = "none"
     jcom_target: str = "td"
+    activation: str = "relu"
     kernel_init: str = "lecun_normal"
     kernels: str = "fast"
 

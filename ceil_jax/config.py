@@ -26,7 +26,7 @@ from .presets import ALGOS, PAPER_LR, PRESET_TABLE, PRESETS, SPEC_VALUES, preset
 from .concerns import (ALGO_DO_RULE, CONCERNS, DEFAULT_KNOWN, DEFAULTS, DO_EXPLORES, DO_RULES, EXEC_NOOPS,  # noqa: F401
                        FIELD_CONCERN, FIELDS, HAS_EXECUTIONS, HINDSIGHT_JUDGES, OWN_MODES, JCOM_BOUNDS, JCOM_TARGETS, IMITATION_LOSSES, INTENTION_INPUTS,
                        JCOMS, KERNEL_INITS, KERNELS, LANE_MAPS, LEVEL_RULES, MARGIN_OVER, MARGIN_PUSHES, MAX_CHANNELS,
-                       MAX_LANES, NORMS, RHO_RULES, SETTING_DEFAULTS, SETTINGS, SUCCESS_HEADS, SUCCESS_LABELS, TEACHERS,
+                       MAX_LANES, NORMS, ACTIVATIONS, RHO_RULES, SETTING_DEFAULTS, SETTINGS, SUCCESS_HEADS, SUCCESS_LABELS, TEACHERS,
                        UPDATE_UNITS, ActingConfig, EvaluationConfig, LossConfig, NetworkConfig, PlacementConfig,
                        ProtocolConfig, ReplayConfig, ScheduleConfig, _choice, _encoder, _fractions, _number,
                        _positive_int)
@@ -161,6 +161,7 @@ class Config:
         _choice("margin_over", self.margin_over, MARGIN_OVER)
         _choice("success_head", self.success_head, SUCCESS_HEADS)
         _choice("norm", self.norm, NORMS)
+        _choice("activation", self.activation, ACTIVATIONS)
         _choice("imitation_loss", self.imitation_loss, IMITATION_LOSSES)
         self._put("encoder", _encoder(self.encoder))
         if self.imitation_loss == "ce" and self.algo not in ("hil", "fil"):

@@ -5,6 +5,7 @@ decisions and a success logit (the execution classifier).
 SPEC 6b options: ``intention_input='early'`` also tiles the one-hot intention as 19 extra input
 planes of the first convolution (16 + 19 = 35 input channels); ``norm='layer'`` puts a LayerNorm
 before every ReLU (the six convolutions and the 256 layer after the concatenation);
+``activation='leaky_relu'`` (issue 48) replaces every hidden ReLU by a leaky one (slope 0.01);
 ``success_head='detached'`` stops the success loss's gradient at the head's input.
 ``encoder`` (issue 48) gives the channels of every convolution in order: a 1x1, the stride-2 3x3
 (10x10 to 4x4), any number of 3x3 'same' layers on the 4x4 map, and a last 1x1 whose channels
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 from flax import linen as nn
 
 from . import rules as R
+from .concerns import LEAKY_SLOPE
 from . import tasks as T
 from . import world as W
 from .decisions import N_DECISIONS
@@ -111,6 +113,7 @@ class QNetwork(nn.Module):
     kernels: str = "flax"  # config.KERNELS: 'flax' (flax.linen's layers) or 'fast' (PatchConv, FastLayerNorm)
     encoder: tuple[int, ...] = PAPER_ENCODER  # channels of the convolutions: 1x1, stride-2 3x3, 3x3 ..., 1x1
     jcom: str = "shared"  # config.JCOMS: 'head' adds Q_com over the 30 decisions (q's last 30 columns)
+    activation: str = "relu"  # config.ACTIVATIONS: 'relu' (paper) or 'leaky_relu' (slope config.LEAKY_SLOPE)
 
     @nn.compact
     def __call__(self, grid, inventory, intention):
@@ -126,7 +129,7 @@ class QNetwork(nn.Module):
         def act(h):
             if self.norm == "layer":
                 h = (FastLayerNorm if fast else nn.LayerNorm)(name=next(norm_names))(h)
-            return nn.relu(h)
+            return nn.relu(h) if self.activation == "relu" else nn.leaky_relu(h, LEAKY_SLOPE)
 
         onehot = jax.nn.one_hot(intention, T.N_TASKS)
         x = grid.astype(jnp.float32)
@@ -156,7 +159,7 @@ def for_config(config) -> QNetwork:
     encoder)."""
     return QNetwork(kernel_init=config.kernel_init, intention_input=config.intention_input, norm=config.norm,
                     success_head=config.success_head, kernels=config.kernels, encoder=tuple(config.encoder),
-                    jcom=config.jcom)
+                    jcom=config.jcom, activation=config.activation)
 
 
 def split_q(q):

@@ -20,7 +20,7 @@ OTHER = dict(
     decision_cap=70, exec_cap=20, exec_cap_scale=2.0, known=("get_wood",), rho_rate=0.02, rho_floor=0.02,
     rho_rule="pops", level_rule="depth",
     n_worlds=8, bank_size=16, chunk=16,
-    intention_input="late", norm="none", success_head="detached", kernel_init="he_normal", kernels="flax",
+    intention_input="late", norm="none", activation="leaky_relu", success_head="detached", kernel_init="he_normal", kernels="flax",
     imitation_loss="ce", td_corrected=True, margin_over="wrong", grad_clip=5.0, exec_noops="drop",
     replay_capacity=5000, replay_split=(0.6, 0.3, 0.1), batch_size=64, batch_shares=(1.0, 0.0, 0.0),
     budget=1000, seeds=2, replay_ratio=4.0, update_unit="micro_step", learning_starts=10, target_every=10,

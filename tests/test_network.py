@@ -2,8 +2,10 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ceil_jax import network as N
+from ceil_jax.config import Config
 from ceil_jax import tasks as T
 from ceil_jax import world as W
 
@@ -50,6 +52,31 @@ def test_a_dead_encoder_makes_q_blind_to_the_grid():
     dead = _with_last_conv(params, 1.0, np.full(64, -1e4))
     np.testing.assert_array_equal(np.asarray(N.apply(dead, grid, inv, intent)[0]),
                                   np.asarray(N.apply(dead, other, inv, intent)[0]))
+
+
+def test_a_leaky_activation_keeps_a_gradient_through_a_silenced_layer():
+    """activation='leaky_relu': with the last convolution's bias far below every pre-activation
+    (every ReLU there off), a ReLU network's Q has no gradient left for the first convolution and
+    does not depend on the grid; the leaky one's has (slope 0.01 below 0) and does; with a live
+    encoder the two compute x and max(x, 0.01 x) of the same parameters."""
+    grid, inv, intent = _inputs()
+    params = N.init_params(jax.random.PRNGKey(1))
+    dead = _with_last_conv(params, 1.0, np.full(64, -30.0))
+    other = jnp.roll(grid, 1, axis=0)
+    for act, blind in (("relu", True), ("leaky_relu", False)):
+        net = N.QNetwork(activation=act)
+        g = jax.grad(lambda p: N.apply(p, grid, inv, intent, net)[0].sum())(dead)
+        assert (float(jnp.abs(g["Conv_0"]["kernel"]).sum()) == 0.0) == blind, act
+        same = np.array_equal(np.asarray(N.apply(dead, grid, inv, intent, net)[0]),
+                              np.asarray(N.apply(dead, other, inv, intent, net)[0]))
+        assert same == blind, act
+    _, st = N.QNetwork(activation="leaky_relu").apply({"params": params}, grid, inv, intent,
+                                                       capture_intermediates=True)
+    pre = np.asarray(st["intermediates"]["Conv_0"]["__call__"][0])
+    _, st_r = N.QNetwork().apply({"params": params}, grid, inv, intent, capture_intermediates=True)
+    np.testing.assert_allclose(pre, np.asarray(st_r["intermediates"]["Conv_0"]["__call__"][0]))  # same first layer
+    with pytest.raises(ValueError, match="activation 'tanh'.*relu, leaky_relu"):
+        Config(activation="tanh")
 
 
 def test_early_intention_input_widens_the_first_convolution_and_reaches_it():

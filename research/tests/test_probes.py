@@ -319,6 +319,33 @@ def test_flat_q_scores_a_q_head_that_cannot_tell_moves_apart():
     assert fq.score(params, net, config, stone, n)["moves_q_spread_mean"] > 0.0
 
 
+def test_dormant_by_intention_counts_a_layer_silenced_under_one_intention_only(tmp_path, capsys):
+    """A network whose second convolution is silenced under get_wood alone: the first
+    convolution's channel 0 reads only the early get_wood plane (weight 1e4) and every channel of
+    the second reads it with weight -1e4 (bias 1).  0 of its 32 units alive under get_wood (all
+    32 dormant by ReDo's score), all 32 under get_stone and in the mixed batch; a bad
+    --intentions entry is refused naming the tasks."""
+    import jax
+    import jax.numpy as jnp
+    from ceil_jax import Config, network as N, tasks as T
+    dbi = probe("dormant_by_intention")
+    config = Config(algo="hil", encoder=(16, 32, 64, 64), norm="none", intention_input="early")
+    net = N.for_config(config)
+    params = N.init_params(jax.random.PRNGKey(2), net)
+    live = dbi.count(params, net, config, ["get_wood", "get_stone"], 12, 0.1)
+    assert live["get_wood"]["alive"]["Conv_3"] > 0 and live["get_stone"]["alive"]["Conv_3"] > 0
+    c0 = params["Conv_0"]["kernel"].at[...].set(0.0).at[0, 0, 16 + T.index("get_wood"), 0].set(1e4)
+    c1 = params["Conv_1"]["kernel"].at[:, :, 0, :].set(-1e4)
+    p = dict(params) | {"Conv_0": {**params["Conv_0"], "kernel": c0, "bias": jnp.zeros(16)},
+                        "Conv_1": {**params["Conv_1"], "kernel": c1, "bias": jnp.full(32, 1.0)}}
+    got = dbi.count(p, net, config, ["get_wood", "get_stone"], 12, 0.1)
+    assert got["get_wood"]["alive"]["Conv_1"] == 0 and got["get_wood"]["redo"]["Conv_1"] == 32
+    assert got["get_stone"]["alive"]["Conv_1"] == 32
+    assert got["mixed"]["alive"]["Conv_1"] == 32  # alive under get_stone, so alive in the mixed batch
+    assert dbi.main([str(tmp_path / "none"), "0", "--intentions", "get_wod", "--out", str(tmp_path / "o.jsonl")]) == 2
+    assert "['get_wod'] not tasks; each one of get_wood" in capsys.readouterr().err
+
+
 def test_the_cost_sweep_summarises_each_price_and_seed_by_its_last_interval():
     """cost_sweep.summarise on a hand-made sweep table: per (price, seed), the last row's
     evaluative share of its interval's requests, level IV's share of its utterances, its cost and
