@@ -132,17 +132,19 @@ run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,6
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
 # 0.00 at every point, a dormant encoder under get_stone))
 run perf_hil_c64 --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}"
-# Measured there at 390K: seeds 1 and 2 at 0.79 / 0.56, seeds 0 and 3 at 0.01 / 0.00 (the
-# paper's shape: seed 0 0.5 by then, seed 3 0.00 throughout).  So the remedy on the same shape,
-# seeds and key: ReDo every 1,000 updates (units scoring at most 0.1 of their layer's mean)
-run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" redo_every=1000 redo_threshold=0.1
-# Measured on perf_hil_c64's 600K snapshots (research/results/probes/dormant_by_intention.jsonl):
+# Measured on perf_hil_c64 (hil, performance teacher, c64, 4 seeds x 600K: 0.03 / 0.85 / 0.79 /
+# 0.00; the paper's shape 0.84 / 0.78 / 0.82 / 0.00) at its 600K snapshots
+# (research/results/probes/dormant_by_intention.jsonl):
 # the failing seeds' last convolution is silent under one intention only (seed 0: 5 of 64
 # channels positive anywhere under get_wood, 50-54 under the others; seed 3: 0 under get_stone,
 # 59-63 under the others), and ReDo's score on a mixed batch flags 14-24 of its 64 channels in
 # every seed, the healthy ones too.  The second remedy leaves a gradient through a unit that is
-# negative on every input of one intention: leaky ReLU (slope 0.01), same shape, seeds and key.
+# negative on every input of one intention: leaky ReLU (slope 0.01), same shape, seeds and key;
+# run before ReDo, whose mixed-batch score would not single the failing units out.
 run perf_hil_c64_leaky --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" activation=leaky_relu
+# The first remedy on the same case (shape, seeds and key): ReDo every 1,000 updates (units
+# scoring at most 0.1 of their layer's mean recycled)
+run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" redo_every=1000 redo_threshold=0.1
 # Issue 48, item 3's remedy on the controlled case: hil, performance teacher, seed 3, the paper's
 # shape (research/runs/scratch_perf_hil_s3: 0.00 at every point to 600K, 3 of 64 last-conv
 # channels alive under get_stone at 600K), with ReDo (recycle.py): every 1,000 updates the units
