@@ -125,6 +125,9 @@ run proxy_coal_ceil_head_own10x_tau05_ring2k_bound "${PROXY[@]}" --algo ceil --t
 # a bootstrap: regressed on the discounted return its episode actually paid from the decision on
 # (jcom_target=mc, replay.returns); every run now reports return_gap (Q_com minus that return).
 run proxy_coal_ceil_head_own10x_tau05_ring2k_mc "${PROXY[@]}" --algo ceil --tau 0.5 --set "encoder=(16,32,64,64)" jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
+# Measured there: 0.54 / 0.48 at 120K, cost 0.39 / 0.38 an episode (hil 0.51), 5.3 / 5.4 requests
+# an episode (TD bounded: 8.2 / 25.1), level IV 7.6% / 10.1%, return_gap +0.02-0.04: adopted
+# for the 7c recipe; the bake_pork study runs on issue 48's settled shape and remedy.
 # Issue 48's shape screen, ceil's half: section 6's ceil (the rule of the committed reference
 # research/runs/bake_pork_ceil_defaults, same key and seeds), so only the shape differs
 run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,64,64)" do_rule=gate success_labels=outcomes
