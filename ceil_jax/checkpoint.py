@@ -179,7 +179,9 @@ def restore(directory: str, run, step: int | None = None, other_budget: bool = F
         except Exception as e:  # orbax raises several types for unreadable or mismatched data
             detail = (str(e).strip().splitlines() or [""])[0][:200]
             raise ValueError(f"checkpoint {step} in {directory} cannot be restored into this run (truncated or "
-                             f"corrupt files?): {type(e).__name__}: {detail}") from e
+                             f"corrupt files, or written by a version of ceil_jax whose learner state had other "
+                             f"fields: resume with the version that wrote it, versions.ceil_jax_commit in config.json): "
+                             f"{type(e).__name__}: {detail}") from e
     meta = out["meta"]
     if "digest" in meta and meta["digest"] != _digest(out["state"], meta):
         raise ValueError(f"checkpoint {step} in {directory} does not match the digest saved with it "

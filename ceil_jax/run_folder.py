@@ -8,6 +8,7 @@ import csv
 import json
 import os
 import platform
+import subprocess
 import sys
 from importlib import metadata
 
@@ -138,7 +139,24 @@ def versions() -> dict:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             out[pkg] = None
+    out["ceil_jax_commit"] = source_commit()
     return out
+
+
+def source_commit() -> str | None:
+    """The git commit of the checkout this package is imported from, with "+dirty" where its
+    ``ceil_jax/`` differs from that commit; None outside a git checkout (an installed wheel) or
+    without git."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "ceil_jax"], capture_output=True,
+                               text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
 
 
 # --- outputs ------------------------------------------------------------------------------------

@@ -48,6 +48,7 @@ def check_outputs(out, budget):
     assert 0.0 <= summ["final_success"]["mean"] <= 1.0 and summ["compile_s"] > 0
     cfg = json.load(open(os.path.join(out, "config.json")))
     assert cfg["versions"]["jax"] and cfg["config"]["budget"] == budget
+    assert cfg["versions"]["ceil_jax_commit"] == RF.source_commit()  # the checkout the run came from (or None)
     return rows, cfg
 
 

@@ -329,3 +329,24 @@ def test_a_bad_choice_is_one_line():
     for argv, words in ((["--algo", "ceill"], "invalid choice: 'ceill'"), (["--seeds", "two"], "invalid int value")):
         rc, err = cli_outcome(argv)
         assert rc == 2 and err.count("\n") == 1 and err.startswith("error: argument ") and words in err, err
+
+
+def test_source_commit_names_this_checkouts_commit_and_none_outside_git(tmp_path, monkeypatch):
+    """run_folder.source_commit: the 40-hex HEAD of the checkout the package is imported from
+    (git's own answer), "+dirty" exactly when git reports changes under ceil_jax/; None when git
+    cannot be run."""
+    import re
+    import subprocess
+    from ceil_jax import run_folder as RF
+    root = os.path.dirname(os.path.dirname(os.path.abspath(RF.__file__)))
+    head = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True)
+    got = RF.source_commit()
+    if head.returncode != 0:
+        assert got is None
+    else:
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--", "ceil_jax"], capture_output=True,
+                               text=True).stdout.strip()
+        assert re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", got) and got.startswith(head.stdout.strip())
+        assert got.endswith("+dirty") == bool(dirty)
+    monkeypatch.setenv("PATH", str(tmp_path))  # no git on the path
+    assert RF.source_commit() is None

@@ -61,7 +61,7 @@ def loops(config, values, named: dict, known, n: int, top_k: int = 4) -> list[di
             lg = legal[b] & (np.arange(P.N_DECISIONS) != P.DO)
 
             def best(p):
-                q = np.asarray(q_of(p, one)[0])
+                q = np.asarray(N.split_q(q_of(p, one))[0][0])  # Q's own values (jcom='head': not Q_com's)
                 return [[P.DECISION_NAMES[i], round(float(q[i]), 3)] for i in np.argsort(-np.where(lg, q, -np.inf))[:top_k]]
             inv = np.asarray(one.world.inventory[0])
             found[int(b)] = {"layout": int(b), "decision_index": t, "intention": T.NAMES[top[b]],
