@@ -79,11 +79,6 @@ def setting_values(values: Values, sweep: dict | None) -> list[Values]:
     return [Values.make(**(values_dict(values) | {sweep["name"]: v})) for v in sweep["values"]]
 
 
-def lane_variant(sweep: dict | None, lane: int, seeds: int) -> str:
-    """The sweep label ("NAME=V") of a lane, "" without a sweep."""
-    return f"{sweep['name']}={sweep['values'][lane // seeds]:g}" if sweep else ""
-
-
 class _Help(argparse.HelpFormatter):
     """--help with each option's default appended once, where its help does not already say it:
     a switch's is 'off', an option without a default value has its help say what it is."""
