@@ -135,6 +135,11 @@ run shape_ceil_c64 --algo ceil --seeds 2 --budget 300000 --set "encoder=(16,32,6
 # paper-shape runs: research/runs/scratch_perf_hil (seeds 0-1), scratch_perf_hil_s2, _s3 (seed 3
 # 0.00 at every point, a dormant encoder under get_stone))
 run perf_hil_c64 --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}"
+# Issue 45 on the proxy, run first in session 35 (the environment's restart lost runs/, the leaky run's 90K of checkpoints with it; the proxy is the short one): with Q_com on the episode's return
+# (0.54 / 0.48 at 120K) the root executes in ~40% of the episodes and level IV is 7.6% / 10.1%
+# of the utterances; the classifier's estimate (0.30 / 0.40 against 0.54 / 0.48) keeps the mask
+# shut at tau 0.5 where the learner would complete the task.  The same at tau 0.3:
+run proxy_coal_ceil_head_own10x_tau03_ring2k_mc "${PROXY[@]}" --algo ceil --tau 0.3 --set "encoder=(16,32,64,64)" jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
 # Measured on perf_hil_c64 (hil, performance teacher, c64, 4 seeds x 600K: 0.03 / 0.85 / 0.79 /
 # 0.00; the paper's shape 0.84 / 0.78 / 0.82 / 0.00) at its 600K snapshots
 # (research/results/probes/dormant_by_intention.jsonl):
@@ -145,11 +150,6 @@ run perf_hil_c64 --algo hil --teacher performance --seeds 4 --budget 600000 "${C
 # negative on every input of one intention: leaky ReLU (slope 0.01), same shape, seeds and key;
 # run before ReDo, whose mixed-batch score would not single the failing units out.
 run perf_hil_c64_leaky --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" activation=leaky_relu
-# Issue 45 on the proxy, while issue 48's remedy is measured: with Q_com on the episode's return
-# (0.54 / 0.48 at 120K) the root executes in ~40% of the episodes and level IV is 7.6% / 10.1%
-# of the utterances; the classifier's estimate (0.30 / 0.40 against 0.54 / 0.48) keeps the mask
-# shut at tau 0.5 where the learner would complete the task.  The same at tau 0.3:
-run proxy_coal_ceil_head_own10x_tau03_ring2k_mc "${PROXY[@]}" --algo ceil --tau 0.3 --set "encoder=(16,32,64,64)" jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
 # The first remedy on the same case (shape, seeds and key): ReDo every 1,000 updates (units
 # scoring at most 0.1 of their layer's mean recycled)
 run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" redo_every=1000 redo_threshold=0.1
