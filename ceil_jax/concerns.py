@@ -220,9 +220,9 @@ class ProtocolConfig:
     rho_floor: float = 0.01
     rho_rule: str = "executions"
     level_rule: str = "tree"
-    hindsight_judge: str = "teacher"
-    own_episodes: float = 0.0
-    own_mode: str = "talk"
+    hindsight_judge: str | None = None
+    own_episodes: float | None = None
+    own_mode: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,10 +265,10 @@ class NetworkConfig:
     norm: str | None = None
     success_head: str | None = None
     encoder: tuple[int, ...] | None = None
-    jcom: str = "shared"
+    jcom: str | None = None
     jcom_bound: str = "none"
-    jcom_target: str = "td"
-    activation: str = "relu"
+    jcom_target: str | None = None
+    activation: str | None = None
     kernel_init: str = "lecun_normal"
     kernels: str = "fast"
 

@@ -41,8 +41,10 @@ class Config:
     fields apply on top of the given sub-configurations); ``config.n_worlds`` reads a field from
     its concern.  Fields left None take the preset's value (``preset_fields``: intention_input,
     norm, imitation_loss, beta, beta_end, beta_decay, td_corrected, grad_clip, batch_shares,
-    replay_ratio, update_unit, margin_over, batch_size, success_head, encoder), and ``values()`` gives the
-    preset's learning rate and other Values (``preset_values``)."""
+    replay_ratio, update_unit, margin_over, batch_size, success_head, encoder, activation, jcom,
+    jcom_target, hindsight_judge, own_episodes, own_mode, replay_split; some per algorithm, J_com's
+    per do_rule), and ``values()`` gives the preset's learning rate and other Values
+    (``preset_values``)."""
 
     preset: str
     protocol: ProtocolConfig
@@ -91,7 +93,9 @@ class Config:
         _choice("algorithm", self.algo, ALGOS)
         _choice("teacher", self.teacher, TEACHERS)
         _choice("preset", self.preset, PRESETS)
-        for name, value in preset_fields(self.preset, self.algo).items():
+        if self.do_rule is not None:
+            _choice("do_rule", self.do_rule, DO_RULES)
+        for name, value in preset_fields(self.preset, self.algo, self.do_rule).items():
             if getattr(self, name) is None:
                 self._put(name, value)
         self._check_6b()
@@ -185,10 +189,10 @@ class Config:
         if self.own_episodes > 0 and self.algo == "frl":
             raise ValueError("own_episodes is for the learners that talk: frl's episodes are silent")
         _choice("own_mode", self.own_mode, OWN_MODES)
-        if self.own_mode == "execute" and (self.own_episodes == 0 or self.algo not in HAS_EXECUTIONS):
+        if self.own_mode == "execute" and self.own_episodes > 0 and self.algo not in HAS_EXECUTIONS:
             raise ValueError(f"own_mode 'execute' makes the learner's own episodes executions of the main task: it "
-                             f"needs own_episodes > 0 (got {self.own_episodes!r}) and a learner that executes "
-                             f"({', '.join(HAS_EXECUTIONS)}; got {self.algo!r})")
+                             f"needs a learner that executes ({', '.join(HAS_EXECUTIONS)}; got {self.algo!r}), or "
+                             "own_episodes 0 (no own episodes) or own_mode 'talk'")
         if self.margin_push != "both" and self.algo != "ceil":
             raise ValueError(f"margin_push {self.margin_push!r} is only for ceil: {self.algo} has no TD term to set "
                              "the labels' values (its value must stay 'both')")
@@ -205,7 +209,8 @@ class Config:
         _choice("jcom", self.jcom, JCOMS)
         if self.jcom == "head" and (self.algo, self.do_rule) != ("ceil", "argmax"):
             raise ValueError(f"jcom 'head' is only for ceil with do_rule 'argmax' (its Q_com decides [do]); "
-                             f"this is {self.algo} with do_rule {self.do_rule!r}")
+                             f"this is {self.algo} with do_rule {self.do_rule!r}: set jcom 'shared' and "
+                             "jcom_target 'td' (what a Config built afresh with this rule takes)")
         _choice("jcom_bound", self.jcom_bound, JCOM_BOUNDS)
         if self.jcom_bound != "none" and self.jcom != "head":
             raise ValueError(f"jcom_bound {self.jcom_bound!r} bounds the TD target of J_com's own head: it needs "
@@ -216,7 +221,7 @@ class Config:
                              f"jcom 'head' (got {self.jcom!r})")
         if self.jcom_target == "mc" and self.jcom_bound != "none":
             raise ValueError(f"jcom_bound {self.jcom_bound!r} bounds a TD bootstrap, and jcom_target 'mc' has none: "
-                             "use jcom_bound 'none' with it")
+                             "use jcom_bound 'none' with it, or jcom_target 'td'")
         if self.exec_noops != "imitate" and self.algo not in HAS_EXECUTIONS:
             raise ValueError(f"exec_noops {self.exec_noops!r} is only for {' and '.join(HAS_EXECUTIONS)}: "
                              f"{self.algo} writes no execution records (its value must stay 'imitate')")

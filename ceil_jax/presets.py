@@ -4,6 +4,7 @@ numbers every preset starts from.  ``config.Config`` resolves its fields left No
 every value of the default preset)."""
 from __future__ import annotations
 
+from .concerns import ALGO_DO_RULE
 from .network import PAPER_ENCODER
 
 ALGOS = ("ceil", "ahil", "hil", "fil", "frl")
@@ -18,7 +19,9 @@ SPEC_VALUES = dict(cost_correct=0.01, cost_wrong=0.05, cost_evaluate=0.2, gamma=
                    eps_exec=0.03, eps_do=0.03, tau=0.5, td_weight=1.0, si_weight=1.0, success_weight=1.0)
 
 # Presets (SPEC 6b), one table and the only home of every default: for each preset, the values that
-# fields left None at construction take (``fields``, and per algorithm ``algo_fields`` on top), and
+# fields left None at construction take (``fields``, per algorithm ``algo_fields`` on top, and per
+# (algorithm, do_rule) ``rule_fields`` on top of those: J_com's own head belongs to ceil's argmax
+# rule, and ceil run with section 6's gate to compare takes the fields without it), and
 # every ``Values`` number per algorithm (``values``: SPEC_VALUES with the preset's learning rate and
 # others; ``Values`` itself has no defaults, a run's come from ``Config.values()``).  "paper" is SPEC 6
 # read literally (Algorithm 1 follows the learner, the intention enters after the encoder, no
@@ -43,21 +46,27 @@ SPEC_VALUES = dict(cost_correct=0.01, cost_wrong=0.05, cost_evaluate=0.2, gamma=
 _GATED_FIELDS = dict(batch_size=192, replay_ratio=12.0, batch_shares=(2 / 3, 1 / 6, 1 / 6), margin_over="wrong",
                      success_head="detached")
 _GATE = {"eps_do": 0.003, "tau": 0.9}
+# SPEC 7c's fields as the SPEC writes them: J_com's values are Q's own, a hindsight label counts a
+# greedy decision the teacher accepts as no mistake, no episode is the learner's own, ReLU.
+_SPEC7C_AS_WRITTEN = dict(jcom="shared", jcom_target="td", hindsight_judge="teacher", own_episodes=0.0,
+                          own_mode="talk", activation="relu", replay_split=None)
 PRESET_TABLE = {
     "paper": {
         "fields": dict(intention_input="late", norm="none", imitation_loss="margin", beta=0.0, beta_end=0.0,
                        beta_decay=1.0, td_corrected=True, grad_clip=0.0, batch_shares="uniform", replay_ratio=2.0,
                        update_unit="micro_step", margin_over="all", batch_size=128, success_head="shared",
-                       encoder=PAPER_ENCODER),
+                       encoder=PAPER_ENCODER) | _SPEC7C_AS_WRITTEN,
         "algo_fields": {},
+        "rule_fields": {},
         "values": {a: SPEC_VALUES | {"lr": PAPER_LR[a]} for a in ALGOS},
     },
     "default": {
         "fields": dict(intention_input="early", norm="layer", imitation_loss="margin", beta=1.0, beta_end=1.0,
                        beta_decay=1.0, td_corrected=False, grad_clip=10.0, batch_shares="uniform", replay_ratio=8.0,
                        update_unit="request", margin_over="all", batch_size=128, success_head="shared",
-                       encoder=PAPER_ENCODER),
+                       encoder=PAPER_ENCODER) | _SPEC7C_AS_WRITTEN,
         "algo_fields": {"ceil": _GATED_FIELDS, "ahil": _GATED_FIELDS},
+        "rule_fields": {},
         "values": {a: SPEC_VALUES | {"lr": 1e-3} for a in ALGOS}
                   | {"ceil": SPEC_VALUES | {"lr": 1e-3, "td_weight": 0.03, "si_weight": 0.1} | _GATE,
                      "ahil": SPEC_VALUES | {"lr": 1e-3, "si_weight": 0.1} | _GATE},
@@ -67,10 +76,13 @@ PRESETS = ("default", "paper")
 assert set(PRESETS) == set(PRESET_TABLE)
 
 
-def preset_fields(preset: str, algo: str) -> dict:
-    """The values that ``preset`` gives its fields for ``algo``."""
+def preset_fields(preset: str, algo: str, do_rule: str | None = None) -> dict:
+    """The values that ``preset`` gives its fields for ``algo`` deciding [do] by ``do_rule``
+    (None: the algorithm's own, ``ALGO_DO_RULE``): the preset's ``fields``, its ``algo_fields``
+    for the algorithm on top, and its ``rule_fields`` for (algorithm, rule) on top of those."""
     p = PRESET_TABLE[preset]
-    return p["fields"] | p["algo_fields"].get(algo, {})
+    rule = ALGO_DO_RULE[algo] if do_rule is None else do_rule
+    return p["fields"] | p["algo_fields"].get(algo, {}) | p["rule_fields"].get((algo, rule), {})
 
 
 def preset_values(preset: str, algo: str) -> dict:

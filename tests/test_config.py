@@ -79,7 +79,6 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(jcom_target="tv"), ("tv", "td", "mc")),
     (dict(algo="ceil", jcom_target="mc"), ("jcom_target 'mc'", "jcom 'head'", "'shared'")),
     (dict(algo="ceil", jcom="head", jcom_target="mc", jcom_bound="zero"), ("jcom_bound 'zero'", "'mc' has none")),
-    (dict(own_mode="execute"), ("own_mode 'execute'", "own_episodes > 0")),
     (dict(algo="hil", own_episodes=0.1, own_mode="execute"), ("own_mode 'execute'", "ceil, ahil", "'hil'")),
 ])
 def test_bad_config_is_rejected_naming_what_is_allowed(kwargs, names):
