@@ -150,6 +150,13 @@ run proxy_coal_ceil_head_own10x_tau03_ring2k_mc "${PROXY[@]}" --algo ceil --tau 
 # negative on every input of one intention: leaky ReLU (slope 0.01), same shape, seeds and key;
 # run before ReDo, whose mixed-batch score would not single the failing units out.
 run perf_hil_c64_leaky --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" activation=leaky_relu
+# Measured on perf_hil_c64_leaky at 540K: 0.83 / 0.80 / 0.73 / 0.00 (ReLU: 0.03 / 0.85 / 0.79 /
+# 0.00): leaky ReLU makes seed 0 learn, seed 3 fails as with ReLU at either shape.  Adopted with
+# the cheapest shape; SPEC 7c's study (issue 45) on that recipe next, every field of the new
+# default preset written out (tau 0.3: the mask of the get_coal proxy at tau 0.3), so the run
+# does not depend on the commit it resumes under.
+S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
+run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
 # The first remedy on the same case (shape, seeds and key): ReDo every 1,000 updates (units
 # scoring at most 0.1 of their layer's mean recycled)
 run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" redo_every=1000 redo_threshold=0.1
