@@ -157,6 +157,18 @@ run perf_hil_c64_leaky --algo hil --teacher performance --seeds 4 --budget 60000
 # does not depend on the commit it resumes under.
 S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
 run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
+# The control of the leaky-ReLU result: perf_hil_c64 (ReLU) ran on a Zen 3 (cpu_id 25/1/1), the
+# leaky run on this Zen 5 (26/2/1), and a run repeats to the bit only on one kind of CPU.  Seed 0
+# with ReLU on the Zen 5 to 300K (on the Zen 3: 0.00-0.01 at every point; leaky on the Zen 5:
+# 0.44 at 300K, 0.79 at 600K)
+run control_perf_hil_c64_relu_s0 --algo hil --teacher performance --seeds 1 --first-seed 0 --budget 300000 --set "encoder=(16,32,64,64)" activation=relu
+# SPEC 7c's study (issue 45), the rest, on the same recipe: ahil with the hindsight labels (its
+# gate at the same tau), ceil with the top-down teacher, one ceil seed to 2M for the level claim
+run perf_ahil_7c --algo ahil --teacher performance --seeds 4 --budget 600000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
+run topdown_ceil_7c --algo ceil --teacher top_down --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
+# (a ring that holds every transition of the 2M, as the section-6 level run had: 2.5M records split 0.8 /
+# 0.1992 / 0.0008, so the outcome ring keeps its 2,000 records)
+run levels_perf_ceil_7c_s0_t2m --algo ceil --teacher performance --seeds 1 --budget 2000000 --replay-capacity 2500000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.8,0.1992,0.0008)"
 # The first remedy on the same case (shape, seeds and key): ReDo every 1,000 updates (units
 # scoring at most 0.1 of their layer's mean recycled)
 run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" redo_every=1000 redo_threshold=0.1
