@@ -30,7 +30,8 @@ V=docs/figures/variants
 # SPEC 7c's headline picture on the proxy: the teacher's effort per episode against requests
 "$PY" -c "import sys; from ceil_jax import plotting as PL; print('wrote', PL.efficiency_figure(sys.argv[2:], sys.argv[1], 'SPEC 7c on the get_coal proxy, performance teacher: the effort per training episode'))" \
   $V/spec7c_efficiency_get_coal.png "$R"/proxy_coal_ceil_head "$R"/proxy_coal_ceil_head_paths "$R"/proxy_coal_ceil_head_paths_tau02 \
-  "$R"/proxy_coal_ceil_gate "$R"/proxy_coal_hil "$R"/proxy_coal_ceil_head_own10x_tau05 "$R"/proxy_coal_ceil_head_own10x_tau05_ring2k
+  "$R"/proxy_coal_ceil_gate "$R"/proxy_coal_hil "$R"/proxy_coal_ceil_head_own10x_tau05 "$R"/proxy_coal_ceil_head_own10x_tau05_ring2k \
+  "$R"/proxy_coal_ceil_head_own10x_tau05_ring2k_mc "$R"/proxy_coal_ceil_head_own10x_tau03_ring2k_mc
 # the README's figure: ceil and hil from scratch, top-down teacher, 2 seeds x 600K requests
 "$PY" experiments/plot.py "$RUNS"/bake_pork_ceil_defaults "$RUNS"/bake_pork_hil --out docs/figures/readme
 # every committed run's outcome per seed, rho at the end (experiments/run_table.py)
