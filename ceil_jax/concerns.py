@@ -258,7 +258,8 @@ class NetworkConfig:
     jcom: JCOMS, whether J_com's values are Q's own ('shared') or a separate head ('head': ceil
     with do_rule 'argmax' only); jcom_bound: JCOM_BOUNDS, whether the head's TD bootstrap is
     bounded by 0 ('zero'; jcom 'head' only); jcom_target: JCOM_TARGETS, the head's target, TD
-    ('td') or its episode's return from the decision on ('mc'; jcom 'head' only); activation:
+    ('td') or its episode's return from the decision on ('mc'; jcom 'head' only; left None under
+    jcom 'shared' it is 'td'); activation:
     ACTIVATIONS, the hidden layers' nonlinearity ('leaky_relu': slope LEAKY_SLOPE below 0)."""
 
     intention_input: str | None = None

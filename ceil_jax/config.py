@@ -58,8 +58,9 @@ class Config:
 
     def __init__(self, preset: str = "default", **kw):
         parts = {}
+        given_parts = {}
         for concern, cls in CONCERNS.items():
-            part = kw.pop(concern, None)
+            part = given_parts[concern] = kw.pop(concern, None)
             if part is None:
                 part = cls()
             elif not isinstance(part, cls):
@@ -68,10 +69,14 @@ class Config:
         unknown = sorted(set(kw) - set(FIELD_CONCERN))
         if unknown:
             raise TypeError(f"Config got unknown field(s) {', '.join(unknown)}; allowed: {', '.join(FIELDS)}")
+        given = {f.name: getattr(part, f.name) for part in given_parts.values() if part is not None
+                 for f in dataclasses.fields(part) if getattr(part, f.name) is not None}
         for concern in parts:
             own = {k: v for k, v in kw.items() if FIELD_CONCERN[k] == concern}
             if own:
                 parts[concern] = dataclasses.replace(parts[concern], **own)
+        given = {k: v for k, v in (given | kw).items() if v is not None}
+        object.__setattr__(self, "_given", given)  # what was given, not resolved: ``replace`` starts from it
         object.__setattr__(self, "preset", preset)
         for concern, part in parts.items():
             object.__setattr__(self, concern, part)
@@ -95,6 +100,8 @@ class Config:
         _choice("preset", self.preset, PRESETS)
         if self.do_rule is not None:
             _choice("do_rule", self.do_rule, DO_RULES)
+        if self.jcom == "shared" and self.jcom_target is None:
+            self._put("jcom_target", "td")  # a shared Q's J_com is its own TD, whatever the preset's head takes
         for name, value in preset_fields(self.preset, self.algo, self.do_rule).items():
             if getattr(self, name) is None:
                 self._put(name, value)
@@ -244,6 +251,11 @@ class Config:
 
     preset_fields = staticmethod(preset_fields)
 
+    def given(self) -> dict:
+        """{field: value} of the flat fields this configuration was given (not resolved by its
+        preset, its rule or the defaults): what ``replace`` starts from."""
+        return dict(self._given)
+
     def as_dict(self) -> dict:
         """Every flat field and its value (what a run's config.json holds)."""
         return {name: getattr(self, name) for name in FIELDS}
@@ -274,9 +286,21 @@ class Config:
         return W.layout_params(self.layout)
 
     def replace(self, **kw) -> "Config":
-        """A copy with flat fields (or whole sub-configurations) replaced, validated again."""
-        parts = {"preset": self.preset} | {c: getattr(self, c) for c in CONCERNS}
-        return Config(**(parts | kw))
+        """This configuration built again from the fields it was given, with flat fields (or
+        whole sub-configurations) of ``kw`` replacing some (a field given None: the preset's
+        again), validated again.  The fields a preset resolved are resolved afresh, so
+        ``replace(do_rule="gate")`` on ceil takes the fields of that rule and
+        ``replace(algo="hil")`` hil's."""
+        given = self.given()
+        for k, v in kw.items():
+            if k in CONCERNS:
+                for f in dataclasses.fields(CONCERNS[k]):
+                    given.pop(f.name, None)
+                if v is not None:
+                    given |= {f.name: getattr(v, f.name) for f in dataclasses.fields(v) if getattr(v, f.name) is not None}
+            elif k != "preset":
+                given[k] = v
+        return Config(preset=kw.get("preset", self.preset), **{k: v for k, v in given.items() if v is not None})
 
     def values(self, **kw) -> "Values":
         """This configuration's Values (its preset's for its algorithm, ``preset_values``), with

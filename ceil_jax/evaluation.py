@@ -12,7 +12,7 @@ from . import tasks as T
 from . import trees
 from . import world as W
 from .decisions import DEPTH, DO, PRIM0
-from .protocol import Protocol
+from .protocol import Protocol, make
 
 
 class Evaluation(NamedTuple):
@@ -56,6 +56,10 @@ def make_evaluator(proto: Protocol, policy, n_layouts: int, chunk: int = 64):
     ``Evaluation.calibration``: each entry's estimate at the state where it was pushed, against
     its hindsight label when it was popped)."""
     cfg = proto.config
+    if cfg.hindsight_judge == "outcome" and 0 < cfg.own_episodes < 1:
+        # every evaluation episode is the learner's own greedy execution: all of them give hindsight
+        # labels (training labels only its own episodes', chosen by the start layout's hash)
+        proto = make(cfg.replace(own_episodes=1.0))
     main = cfg.task_id
     params_layout = cfg.layout_params
     prod = T.PRODUCT[main]

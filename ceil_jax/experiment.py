@@ -71,6 +71,8 @@ def _main(args, where: dict) -> int:
     log = (lambda message: None) if quiet else stage
     check_paths(args, opts)
     out = opts["out"]
+    if opts["init"] is not None:  # the policy's network where the command line names none (resumed alike)
+        config = _fit_policy_network(config, opts, args.resume)
     if args.resume:
         resume_note = check_resume(out, config, values, opts)
     elif os.path.exists(os.path.join(out, "config.json")) or (os.path.isdir(out) and os.listdir(out)):
@@ -106,6 +108,22 @@ def _main(args, where: dict) -> int:
             write_metrics(out, run.rows, opts["sweep"], config.seeds, opts["first_seed"])
         _save(run, ckdir, where)
     return _train(run, lanes, opts, quiet, log, where, t_start)
+
+
+def _fit_policy_network(config, opts: dict, resume: bool):
+    """``config`` with the network of the policy an adaptation run starts from where the command
+    line gave none (``snapshots.fit_network``): the policy's as found, or on --resume the one the
+    run folder's config.json records (``init_policy``)."""
+    if resume:
+        try:
+            info = json.load(open(os.path.join(opts["out"], "config.json"))).get("init_policy")
+        except (OSError, ValueError):
+            info = None  # (check_resume says what is wrong with the folder)
+        return SN.fit_network(config, info) if info else config
+    try:
+        return SN.fit_network(config, SN.start_info(opts["init"], opts["init_success"], opts["init_lane"]))
+    except SN.SnapshotError as e:
+        raise RunError(str(e)) from None
 
 
 def _init_policy(config, opts: dict):

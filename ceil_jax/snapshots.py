@@ -32,9 +32,9 @@ from .network import PAPER_ENCODER
 FOLDER = os.path.join("checkpoints", "evals")
 INDEX = "index.jsonl"
 # the Config fields a policy's parameters depend on (they must match to load them)
-NETWORK_FIELDS = ("intention_input", "norm", "encoder", "jcom")
+NETWORK_FIELDS = ("intention_input", "norm", "encoder", "jcom", "activation")
 # what a run folder or policy file from before a network field existed was trained with
-_BEFORE = {"encoder": PAPER_ENCODER, "jcom": "shared"}
+_BEFORE = {"encoder": PAPER_ENCODER, "jcom": "shared", "activation": "relu"}
 
 
 def _network_field(cfg: dict, name: str):
@@ -188,10 +188,43 @@ def policy_params(path: str, config: Config):
     return params_of(arrays, config), np.asarray(arrays["known"], bool)
 
 
+def fit_network(config: Config, info: dict) -> Config:
+    """``config`` with the network fields (NETWORK_FIELDS) of the policy ``info`` describes
+    (``start_info``, or a run folder's ``init_policy``) wherever ``config`` was not given them: an
+    adaptation from a policy trained with another network (the shipped policies predate the
+    default's shape and activation) takes that network; a field given explicitly stays, and
+    ``choose`` refuses it where it does not fit."""
+    given = config.given()
+    fit = {f: v for f in NETWORK_FIELDS if f not in given
+           and (v := _network_field(info, f)) is not None and v != getattr(config, f)}
+    return config.replace(**fit) if fit else config
+
+
 def choose(init: str, config: Config, target: float | None, lane: int | None, unchecked: bool) -> tuple[str, dict]:
     """The file an adaptation run of ``config`` starts from, and what it is (SPEC 7b): ``init`` a
     policy file (.npz) or a run folder (then ``target`` success is required, and ``lane`` where the
     run has several lanes).  SnapshotError names what does not fit."""
+    info = start_info(init, target, lane)
+    if not unchecked:
+        for f in MATCHED_FIELDS:
+            if info.get(f) != getattr(config, f):
+                raise SnapshotError(f"the --init policy is {f} {info.get(f)!r}, this run is {getattr(config, f)!r} "
+                                    "(pass --init-unchecked to start from it anyway)")
+        if not info["eval_success"] > 0:
+            raise SnapshotError(f"the --init policy has unseen success {info['eval_success']}: an untrained start "
+                                "(pass --init-unchecked to start from it anyway)")
+    for f in NETWORK_FIELDS:
+        trained = _network_field(info, f)
+        if trained is not None and trained != getattr(config, f):
+            raise SnapshotError(f"the --init policy was trained with {f}={trained!r}, this run has "
+                                f"{getattr(config, f)!r}: its parameters do not fit (leave {f} unset to take the "
+                                "policy's)")
+    return info["file"], info
+
+
+def start_info(init: str, target: float | None, lane: int | None) -> dict:
+    """What ``init`` (a policy file, or a run folder's snapshot closest to ``target``) is: its file,
+    algorithm, teacher, success and network fields."""
     if os.path.isfile(init):
         if target is not None or lane is not None:
             raise SnapshotError("--init-success and --init-lane choose a snapshot of a run folder; "
@@ -215,20 +248,7 @@ def choose(init: str, config: Config, target: float | None, lane: int | None, un
             raise SnapshotError(f"--init {init!r}: unreadable config.json ({type(e).__name__}: {e})") from None
         info = entry | {f: cfg.get(f) for f in MATCHED_FIELDS} | {f: _network_field(cfg, f) for f in NETWORK_FIELDS} | {
             "file": os.path.abspath(os.path.join(init, FOLDER, entry["file"])), "source": os.path.abspath(init)}
-    if not unchecked:
-        for f in MATCHED_FIELDS:
-            if info.get(f) != getattr(config, f):
-                raise SnapshotError(f"the --init policy is {f} {info.get(f)!r}, this run is {getattr(config, f)!r} "
-                                    "(pass --init-unchecked to start from it anyway)")
-        if not info["eval_success"] > 0:
-            raise SnapshotError(f"the --init policy has unseen success {info['eval_success']}: an untrained start "
-                                "(pass --init-unchecked to start from it anyway)")
-    for f in NETWORK_FIELDS:
-        trained = _network_field(info, f)
-        if trained is not None and trained != getattr(config, f):
-            raise SnapshotError(f"the --init policy was trained with {f}={trained!r}, this run has "
-                                f"{getattr(config, f)!r}: its parameters do not fit")
-    return info["file"], info
+    return info
 
 
 def load(learner, path: str, place=lambda x: x, reset=()):

@@ -175,7 +175,7 @@ def test_random_command_lines_give_a_run_or_a_one_line_error_and_touch_nothing(a
 
 
 def test_a_value_given_as_an_option_reaches_choose_unchanged_and_a_probe_reads_the_runs(tmp_path, monkeypatch):
-    """--tau 0.7 (ceil's preset says 0.9): every decision ``choose`` takes in the run sees 0.7
+    """--tau 0.7 (ceil's preset says 0.3): every decision ``choose`` takes in the run sees 0.7
     (as float32), config.json writes it as given, and ``snapshots.run_config``, what the probes
     read a run folder with, gives the run's values, every one of them."""
     seen = set()
@@ -198,7 +198,7 @@ def test_a_value_given_as_an_option_reaches_choose_unchanged_and_a_probe_reads_t
     assert (config.algo, config.n_worlds) == ("ceil", 3)
     want = C.Config(algo="ceil").values(tau=0.7)
     assert values.as_dict() == want.as_dict() and float(values.tau) == float(np.float32(0.7))
-    assert float(C.Config(algo="ceil").values().tau) == float(np.float32(0.9))  # the preset's, which the run overrode
+    assert float(C.Config(algo="ceil").values().tau) == float(np.float32(0.3))  # the preset's, which the run overrode
 
 
 KNOWN_BAD_CLI = [["--key", str(2 ** 64)], ["--out", "file"], ["--out", "under_file"], ["--init", "missing", "--setting", "env_adapt"],

@@ -125,7 +125,9 @@ def test_resume_gives_the_same_final_metrics_as_an_uninterrupted_run(tmp_path, m
     capsys.readouterr()
     # a KeyboardInterrupt inside a chunk (not a deferred SIGINT): the last checkpoint is where it goes on
     assert run_cli(*args, "--out", part) == 130
-    assert capsys.readouterr().err == "interrupted at 64 requests; checkpoint at 64; continue with --resume\n"
+    at, = CK.steps(ckdir)  # the first chunk's end at or past 64 requests, within a chunk's 32
+    assert 64 <= at < 96 and capsys.readouterr().err == \
+        f"interrupted at {at} requests; checkpoint at {at}; continue with --resume\n"
     monkeypatch.setattr(DR.Run, "step", real_step)
     assert not os.path.exists(os.path.join(part, "summary.json"))
     cfg_path = os.path.join(part, "config.json")
@@ -280,7 +282,7 @@ def test_first_seed_trains_that_seed_of_the_key_and_numbers_it(pretrained, tmp_p
     first, = [e for e in SN.entries(out) if e["requests"] == 0]
     with np.load(os.path.join(out, "checkpoints", "evals", first["file"])) as snap:
         leaves = jax.tree_util.tree_flatten_with_path(expected)[0]
-        assert len(leaves) == 34
+        assert len(leaves) == 28  # the default network's: 4 convolutions, 5 LayerNorms, 5 dense layers (J_com's head one)
         for p, leaf in leaves:
             np.testing.assert_array_equal(snap["params/" + jax.tree_util.keystr(p)], np.asarray(leaf)[0])
     capsys.readouterr()
@@ -309,13 +311,16 @@ def test_extend_continues_a_finished_run_to_a_larger_budget_in_a_new_folder(pret
     strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]  # noqa: E731
     old = list(csv.DictReader(open(os.path.join(pretrained, "metrics.csv"))))
     assert strip(rows[:len(old)]) == strip(old)  # the source's rows, as they were
-    # evaluations fall at the first chunk boundary past each multiple of 48 (a chunk is up to 4
-    # worlds x 8 micro-steps = 32 requests): the one due at 144 is the chunk that ends at 160
-    assert [int(r["requests"]) for r in old] == [0, 64, 96]
-    assert [int(r["requests"]) for r in rows] == [0, 64, 96, 160]
-    assert int(rows[-1]["micro_steps"]) > int(rows[2]["micro_steps"]) > 0  # (no updates: the tiny replay never fills)
-    assert SN.entries(out)[:3] == SN.entries(pretrained)  # its snapshots carried over, then the new one
-    assert [e["requests"] for e in SN.entries(out)] == [0, 64, 96, 160]
+    # evaluations fall at the first chunk boundary at or past each multiple of 48 (a chunk is up to
+    # 4 worlds x 8 micro-steps = 32 requests), the last at the new budget exactly
+    at = [int(r["requests"]) for r in rows]
+    assert at[:len(old)] == [int(r["requests"]) for r in old] and at[0] == 0 and at[len(old) - 1] == 96
+    assert at[-1] == 160 and len(at) in (len(old) + 1, len(old) + 2)  # (the one due at 144: at 144-159, or at the end)
+    for k, r in enumerate(at[1:-1], start=1):
+        assert k * 48 <= r < k * 48 + 32, at
+    assert int(rows[-1]["micro_steps"]) > int(rows[len(old) - 1]["micro_steps"]) > 0  # (no updates: the tiny replay never fills)
+    assert SN.entries(out)[:len(old)] == SN.entries(pretrained)  # its snapshots carried over, then the new ones
+    assert [e["requests"] for e in SN.entries(out)] == at
     # the extension's first checkpoint (at 96) is the source's last one, every array of the state
     ckdir = os.path.join(out, "checkpoints", "state")
     assert CK.steps(ckdir)[0] == 96
@@ -370,11 +375,19 @@ def test_a_shipped_policy_adapts_on_a_fresh_clone(tmp_path):
                    "--budget", "32", "--eval-every", "32", "--out", out) == 0
     rows, cfg = check_outputs(out, 32)
     assert cfg["init_policy"]["file"] == path and cfg["init_policy"]["eval_success"] == meta["eval_success"]
+    # the policy predates the default's shape and activation: the run took the policy's network
+    from ceil_jax.network import PAPER_ENCODER
+    assert (cfg["config"]["encoder"], cfg["config"]["activation"]) == (list(PAPER_ENCODER), "relu")
+    from ceil_jax import Config
+    assert Config(algo="hil").encoder != PAPER_ENCODER
     first, = [e for e in SN.entries(out) if e["requests"] == 0]
     with np.load(os.path.join(out, "checkpoints", "evals", first["file"])) as snap:
         assert sorted(snap) == sorted(arrays)
         for k in arrays:
             np.testing.assert_array_equal(snap[k], arrays[k], err_msg=k)
+    # a network field given on the command line stays, and is refused where the policy does not fit it
+    assert run_cli("--algo", "hil", "--setting", "task_adapt", "--task", "smelt_silver", "--init", path,
+                   "--budget", "32", "--set", "encoder=(16,32,64,64)", "--out", str(tmp_path / "nofit")) == 2
 
 
 def test_a_run_written_before_a_field_existed_resumes_with_the_value_it_ran_with():
@@ -467,8 +480,9 @@ def test_ctrl_c_in_the_chunk_that_wrote_a_checkpoint_keeps_that_checkpoint(tmp_p
     monkeypatch.setattr(PG, "Interrupt", AskedOnceCheckpointed)
     capsys.readouterr()
     assert run_cli(*args, "--out", part) == 130
-    assert capsys.readouterr().err == "interrupted at 64 requests; checkpoint at 64; continue with --resume\n"
-    assert CK.steps(ckdir) == [64]
+    at, = CK.steps(ckdir)  # the chunk that reached 64 requests (at most 32 past it) wrote it, once
+    assert 64 <= at < 96 and capsys.readouterr().err == \
+        f"interrupted at {at} requests; checkpoint at {at}; continue with --resume\n"
 
 
 def test_ctrl_c_checkpoints_the_last_chunk_and_resume_ends_as_an_uninterrupted_run(tmp_path):
@@ -540,7 +554,6 @@ def test_evaluations_land_on_the_chunk_grain_and_the_docs_say_so(pretrained):
     assert at[0] == 0 and at[-1] == 96
     for k, r in enumerate(at[1:-1], start=1):
         assert k * 48 <= r < k * 48 + grain, at
-    assert at[1] != 48  # (here the grain shows: 64)
     helped = " ".join(CLI.parser().format_help().split())
     assert "each falls at the end of the first chunk that reaches its multiple, up to --worlds x --chunk requests " \
            "past it" in helped

@@ -75,9 +75,12 @@ from ceil_jax.config import FIELDS as CONFIG_FIELDS
     (dict(algo="frl", own_episodes=0.2), ("own_episodes", "frl")),
     (dict(own_mode="fly"), ("fly", "talk", "execute")),
     (dict(jcom_bound="one"), ("one", "none", "zero")),
-    (dict(algo="ceil", jcom_bound="zero"), ("jcom_bound 'zero'", "jcom 'head'", "'shared'")),
+    (dict(algo="ceil", jcom="shared", jcom_bound="zero"), ("jcom_bound 'zero'", "jcom 'head'", "'shared'")),
+    (dict(algo="ceil", jcom_bound="zero"), ("jcom_bound 'zero'", "'mc' has none", "jcom_target 'td'")),  # ceil's default head is on mc
+    (dict(algo="ceil", jcom="head", do_rule="gate"), ("jcom 'head'", "do_rule 'argmax'", "'gate'", "jcom 'shared'")),
+    (dict(algo="ahil", jcom_target="mc"), ("jcom_target 'mc'", "jcom 'head'", "'shared'")),
     (dict(jcom_target="tv"), ("tv", "td", "mc")),
-    (dict(algo="ceil", jcom_target="mc"), ("jcom_target 'mc'", "jcom 'head'", "'shared'")),
+    (dict(algo="ceil", jcom="shared", jcom_target="mc"), ("jcom_target 'mc'", "jcom 'head'", "'shared'")),
     (dict(algo="ceil", jcom="head", jcom_target="mc", jcom_bound="zero"), ("jcom_bound 'zero'", "'mc' has none")),
     (dict(algo="hil", own_episodes=0.1, own_mode="execute"), ("own_mode 'execute'", "ceil, ahil", "'hil'")),
 ])

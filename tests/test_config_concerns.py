@@ -20,14 +20,14 @@ OTHER = dict(
     decision_cap=70, exec_cap=20, exec_cap_scale=2.0, known=("get_wood",), rho_rate=0.02, rho_floor=0.02,
     rho_rule="pops", level_rule="depth",
     n_worlds=8, bank_size=16, chunk=16,
-    intention_input="late", norm="none", activation="leaky_relu", success_head="detached", kernel_init="he_normal", kernels="flax",
+    intention_input="late", norm="none", activation="relu", success_head="detached", kernel_init="he_normal", kernels="flax",
     imitation_loss="ce", td_corrected=True, margin_over="wrong", grad_clip=5.0, exec_noops="drop",
     replay_capacity=5000, replay_split=(0.6, 0.3, 0.1), batch_size=64, batch_shares=(1.0, 0.0, 0.0),
     budget=1000, seeds=2, replay_ratio=4.0, update_unit="micro_step", learning_starts=10, target_every=10,
     eval_every=100, beta=0.5, beta_end=0.5, beta_decay=0.5, frl_eps_start=0.9, frl_eps_end=0.1,
     frl_eps_fraction=0.2, redo_every=500, redo_threshold=0.05,
     eval_layouts=10, eval_seed=3, heldout_states=64,
-    lane_map="vmap", devices=1, do_rule="gate", do_explore="open", encoder=(16, 32, 64, 64),
+    lane_map="vmap", devices=1, do_rule="gate", do_explore="open", encoder=(16, 32, 64, 96, 64),
     success_labels="outcomes", margin_push="down", hindsight_judge="shortest", jcom="head", jcom_bound="zero", jcom_target="mc",
     own_episodes=0.25,
     own_mode="execute")
@@ -65,14 +65,16 @@ def test_bad_construction_is_refused_naming_what_is_allowed():
 
 
 # Fields whose other value the base algorithm refuses: compared on ceil instead.
-BASE_OF = {"exec_noops": dict(algo="ceil"), "do_rule": dict(algo="ceil"), "margin_push": dict(algo="ceil"), "jcom": dict(algo="ceil"),
-           "own_mode": dict(algo="ceil", own_episodes=0.1), "jcom_bound": dict(algo="ceil", jcom="head"),
-           "jcom_target": dict(algo="ceil", jcom="head")}
+BASE_OF = {"exec_noops": dict(algo="ceil"), "do_rule": dict(algo="ceil", jcom="shared"), "margin_push": dict(algo="ceil"),
+           "jcom": dict(algo="ceil", jcom="shared", jcom_target="td"), "own_mode": dict(algo="ceil", own_mode="talk"),
+           "jcom_bound": dict(algo="ceil", jcom_target="td"), "jcom_target": dict(algo="ceil", jcom_target="td")}
 
 
 def _changed(field):
+    """The base Config and one that differs from it in ``field`` alone (every other field as the
+    base resolved it, so the preset and the rule resolve nothing afresh)."""
     base = Config(**BASE_OF.get(field, BASE))
-    other = base.replace(**{field: OTHER[field]})
+    other = Config(**(base.as_dict() | {field: OTHER[field]}))
     assert getattr(other, field) != getattr(base, field), field  # OTHER differs from the base
     return base, other
 
@@ -112,13 +114,40 @@ def test_presets_resolve_the_spec_6b_fields():
     assert Config(preset="paper", norm="layer").norm == "layer"
     # preset values: ceil's TD weight (README Results), 1 under the paper preset and for the others
     assert float(d.values().td_weight) == pytest.approx(0.03) and float(paper.values().td_weight) == 1.0
-    # the gate of ceil and ahil (README Results); the SPEC's under the paper preset and for the others
+    # the mask (ceil) and the gate (ahil) at one tau (docs/presets.md); the SPEC's under the paper preset and for
+    # the others
     for algo in ("ceil", "ahil"):
         v = Config(algo=algo).values()
-        assert (float(v.eps_do), float(v.tau)) == (pytest.approx(0.003), pytest.approx(0.9)), algo
+        assert (float(v.eps_do), float(v.tau)) == (pytest.approx(0.003), pytest.approx(0.3)), algo
     for c in (paper, Config(algo="ahil", preset="paper"), Config(algo="hil")):
         assert (float(c.values().eps_do), float(c.values().tau)) == (pytest.approx(0.03), 0.5)
     assert float(Config(algo="ahil").values().td_weight) == 1.0
     assert float(d.values().si_weight) == pytest.approx(0.1) and float(paper.values().si_weight) == 1.0
     assert (d.success_head, paper.success_head, Config(algo="hil").success_head) == ("detached", "shared", "shared")
     assert float(d.values(td_weight=0.5).td_weight) == 0.5  # an explicit value wins
+
+
+def test_spec_7c_fields_resolve_per_algorithm_and_per_do_rule():
+    """ceil's and ahil's classifier recipe is the default preset's per-algorithm fields, J_com's own
+    head its (ceil, argmax) fields: ceil with section 6's gate takes a shared Q, hil none of them, the
+    paper preset SPEC 7c as written; a field given wins, and replace resolves the rest afresh."""
+    hindsight = ("outcome", 0.1, "execute", (0.5, 0.498, 0.002))
+    as_written = ("teacher", 0.0, "talk", None)
+
+    def labels(c):
+        return (c.hindsight_judge, c.own_episodes, c.own_mode, c.replay_split)
+
+    ceil, gate, ahil, hil = Config(), Config(do_rule="gate"), Config(algo="ahil"), Config(algo="hil")
+    assert (ceil.do_rule, ceil.jcom, ceil.jcom_target) == ("argmax", "head", "mc")
+    assert (gate.jcom, gate.jcom_target, ahil.jcom, ahil.jcom_target) == ("shared", "td", "shared", "td")
+    assert labels(ceil) == labels(gate) == labels(ahil) == hindsight and labels(hil) == as_written
+    paper = Config(preset="paper")
+    assert (paper.do_rule, paper.jcom, paper.jcom_target) == ("argmax", "shared", "td") and labels(paper) == as_written
+    assert ceil.replay_segments == (500_000, 498_000, 2_000) and hil.replay_segments == (999_998, 1, 1)
+    # given fields win; a shared Q's J_com is its TD without naming it
+    assert Config(jcom="shared").jcom_target == "td" and Config(own_episodes=0.0).own_mode == "execute"
+    assert Config(hindsight_judge="shortest", own_episodes=0.25).own_episodes == 0.25
+    # replace starts again from what was given: the rule's fields follow the rule, the algorithm's the algorithm
+    assert ceil.replace(do_rule="gate") == gate and gate.replace(do_rule="argmax") == ceil
+    assert Config(n_worlds=8).replace(algo="hil") == Config(algo="hil", n_worlds=8)
+    assert ceil.replace(jcom_target="td").replace(do_rule="gate").jcom_target == "td"

@@ -102,7 +102,7 @@ def _same_training(a, b, what, strict=True):
     for k in ("requests", "episodes", "replay_size", "updates"):
         np.testing.assert_array_equal(b[k], a[k], err_msg=f"{what}: {k}")
     params = [k for k in a if k.startswith("params/")]
-    assert len(params) == 34  # 6 convolutions, 7 LayerNorms, 4 dense layers: a kernel (scale) and a bias each
+    assert len(params) == 28  # 4 convolutions, 5 LayerNorms, 5 dense layers (J_com's head one): a kernel (scale) and a bias each
     far, total = 0, 0
     for k in params:
         if strict:

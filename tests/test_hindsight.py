@@ -32,7 +32,12 @@ def on_tree():
 
 @functools.lru_cache(maxsize=None)
 def _stepper(algo="ceil", **kw):
+    """A one-world make_stick protocol; SPEC 7c's labels as written (the teacher's judge, no own
+    episodes: the default recipe's own episodes are chosen by the start layout's hash) unless ``kw``
+    names them."""
     kw.setdefault("beta", 1.0)
+    kw.setdefault("hindsight_judge", "teacher")
+    kw.setdefault("own_episodes", 0.0)
     cfg = Config(algo=algo, teacher="top_down", task="make_stick", n_worlds=1, bank_size=2, exec_cap=2, **kw)
     proto = P.make(cfg)
     return proto, jax.jit(proto.micro_step)

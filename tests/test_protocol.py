@@ -62,8 +62,10 @@ def _proto(config):
 
 def proto_for(**kw):
     """The protocol of Config(**kw); beta defaults to 0 here (Algorithm 1: the learner's own
-    decisions are applied), so the hand-counted scenarios do not depend on the preset."""
-    return _proto(Config(**({"beta": 0.0} | kw)))
+    decisions are applied) and own_episodes to 0 (the default recipe's own episodes, chosen by
+    the start layout's hash, would execute some), so the hand-counted scenarios do not depend on
+    the preset."""
+    return _proto(Config(**({"beta": 0.0, "own_episodes": 0.0} | kw)))
 
 
 POLICIES = {"talker": Pol.oracle_talker(), "flat_talker": Pol.oracle_talker(teacher_tasks=False),

@@ -86,10 +86,12 @@ def _driver(proto, policy):
 _W = dict(n_worlds=128, bank_size=128)
 RANDOM_CASES = {  # (config, policy, whether some episodes must succeed)
     # ceil keeps the rules of before SPEC 7b (rho from every pop, levels by stack depth); the
-    # others the default ones (rho from executions, levels by tree distance)
+    # others the default ones (rho from executions, levels by tree distance).  No episode is the
+    # learner's own (own_episodes 0; the default recipe's tenth are greedy executions whose
+    # decisions are not the policy's: tests/test_hindsight.py checks them)
     "ceil": (Config(algo="ceil", teacher="language", beta=0.0, episode_cap=60, exec_cap=15, rho_rule="pops",
-                    level_rule="depth", **_W), POL.random_policy(), False),
-    "ahil": (Config(algo="ahil", teacher="performance", beta=1.0, episode_cap=60, **_W),
+                    level_rule="depth", own_episodes=0.0, **_W), POL.random_policy(), False),
+    "ahil": (Config(algo="ahil", teacher="performance", beta=1.0, episode_cap=60, own_episodes=0.0, **_W),
              _mixed(POL.oracle_talker(), 0.5), False),
     "hil": (Config(algo="hil", teacher="top_down", beta=0.0, **_W), POL.random_policy(), False),  # default caps
     "fil": (Config(algo="fil", teacher="language", beta=1.0, episode_cap=100, **_W),

@@ -42,12 +42,12 @@ def _run_folder(folder, config: Config, snapshots, values=None):
 
 
 def test_probe_targets_of_a_run_folder_are_its_snapshots_under_its_own_values(tmp_path):
-    """A run with tau 0.7 (its preset's is 0.9): the probe reads tau 0.7, the run's configuration, one
+    """A run with tau 0.7 (its preset's is 0.3): the probe reads tau 0.7, the run's configuration, one
     label and file per request count asked for, in that order; what is missing is named."""
     run = _run_folder(tmp_path / "ahil_run", Config(algo="ahil", teacher="performance"), ((0, 0.0), (30720, 0.3)),
                       {"tau": 0.7})
     config, values, snaps = SN.probe_targets(run, [30720, 0], 0)
-    assert (config.algo, config.teacher) == ("ahil", "performance") and Config(algo="ahil").values().tau == np.float32(0.9)
+    assert (config.algo, config.teacher) == ("ahil", "performance") and Config(algo="ahil").values().tau == np.float32(0.3)
     assert values.tau == np.float32(0.7) and values.as_dict()["tau"] == 0.7
     assert [label for label, _ in snaps] == [{"run": "ahil_run", "lane": 0, "requests": 30720, "eval_success": 0.3},
                                              {"run": "ahil_run", "lane": 0, "requests": 0, "eval_success": 0.0}]
@@ -64,15 +64,16 @@ def test_probe_targets_of_a_run_folder_are_its_snapshots_under_its_own_values(tm
 
 def test_probe_targets_of_a_policy_file_is_its_meta(tmp_path):
     """The shipped ceil policy: its meta's fields make the configuration (the network fields it
-    predates: the paper encoder and the shared J_com), the values are that configuration's, the
+    predates: the paper encoder, the shared J_com and ReLU), the values are that configuration's, the
     label is its meta's; request counts and a snapshot file without meta are refused."""
     path = os.path.join(ROOT, "policies", "ceil_performance.npz")
     _, meta = SN.read(path)
-    assert "encoder" not in meta and "jcom" not in meta
+    assert "encoder" not in meta and "jcom" not in meta and "activation" not in meta
     config, values, [(label, file)] = SN.probe_targets(path, [], 0)
     expected = Config(algo="ceil", teacher="performance", preset=meta["preset"], task=meta["task"],
                       success_head=meta["success_head"], kernel_init=meta["kernel_init"],
-                      intention_input=meta["intention_input"], norm=meta["norm"], encoder=PAPER_ENCODER, jcom="shared")
+                      intention_input=meta["intention_input"], norm=meta["norm"], encoder=PAPER_ENCODER, jcom="shared",
+                      activation="relu")
     assert config == expected and values == expected.values() and file == path
     assert label == {"run": "ceil_performance.npz", "lane": meta["lane"], "requests": meta["requests"],
                      "eval_success": meta["eval_success"], "source": meta["source"]}

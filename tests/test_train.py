@@ -60,7 +60,10 @@ def _greedy_share(cfg, tr, run, eps):
 
 @pytest.mark.parametrize("algo", ["ceil", "ahil", "hil", "fil", "frl"])
 def test_every_algorithm_trains_for_a_tiny_budget(algo):
-    cfg = tiny(algo=algo, frl_eps_fraction=0.5)
+    # (ceil and ahil: an outcome ring that this run fills without wrapping, so the counts below are
+    # exact; the default recipe's 0.002 of the tiny replay is 8 records)
+    ring = dict(replay_split=(0.5, 0.4, 0.1)) if algo in ("ceil", "ahil") else {}
+    cfg = tiny(algo=algo, frl_eps_fraction=0.5, **ring)
     calls = []
     tr = trainer(cfg, 1)
     # the SPEC's eps_do (0.03, not the default preset's 0.003), so that a run this short executes
