@@ -162,10 +162,17 @@ run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --t
 # with ReLU on the Zen 5 to 300K (on the Zen 3: 0.00-0.01 at every point; leaky on the Zen 5:
 # 0.44 at 300K, 0.79 at 600K)
 run control_perf_hil_c64_relu_s0 --algo hil --teacher performance --seeds 1 --first-seed 0 --budget 300000 --set "encoder=(16,32,64,64)" activation=relu
+# The README's main command at the default recipe (issue 48, item 4), timed: exactly its options
+# (the default preset is the recipe above; its evaluations every 15K) with the budget that the
+# benchmark (964 requests/s for 4 seeds at the start, alone) and perf_ceil_7c's slowing (an
+# execution's silent micro-steps cost acting time) put at about an hour.  RUN ALONE: no tests
+# or benchmarks beside it.  Then the same run extended to 600K: ceil (7c) with the top-down
+# teacher, 4 seeds, the study's run.
+run main_command_7c --algo ceil --seeds 4 --budget 450000 --eval-every 15000
+run topdown_ceil_7c --algo ceil --seeds 4 --budget 600000 --eval-every 15000 --extend runs/main_command_7c
 # SPEC 7c's study (issue 45), the rest, on the same recipe: ahil with the hindsight labels (its
-# gate at the same tau), ceil with the top-down teacher, one ceil seed to 2M for the level claim
+# gate at the same tau), one ceil seed to 2M for the level claim
 run perf_ahil_7c --algo ahil --teacher performance --seeds 4 --budget 600000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
-run topdown_ceil_7c --algo ceil --teacher top_down --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
 # (a ring that holds every transition of the 2M, as the section-6 level run had: 2.5M records split 0.8 /
 # 0.1992 / 0.0008, so the outcome ring keeps its 2,000 records)
 run levels_perf_ceil_7c_s0_t2m --algo ceil --teacher performance --seeds 1 --budget 2000000 --replay-capacity 2500000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.8,0.1992,0.0008)"
