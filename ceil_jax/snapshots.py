@@ -194,10 +194,18 @@ def fit_network(config: Config, info: dict) -> Config:
     adaptation from a policy trained with another network (the shipped policies predate the
     default's shape and activation) takes that network; a field given explicitly stays, and
     ``choose`` refuses it where it does not fit."""
+    if info.get("algo") != config.algo:  # another learner's policy: ``choose`` refuses it or, unchecked, its misfit
+        return config
     given = config.given()
     fit = {f: v for f in NETWORK_FIELDS if f not in given
            and (v := _network_field(info, f)) is not None and v != getattr(config, f)}
-    return config.replace(**fit) if fit else config
+    if not fit:
+        return config
+    try:
+        return config.replace(**fit)
+    except ValueError as e:
+        raise SnapshotError(f"the --init policy's network ({', '.join(f'{k}={v!r}' for k, v in fit.items())}) "
+                            f"does not fit this run: {e}") from None
 
 
 def choose(init: str, config: Config, target: float | None, lane: int | None, unchecked: bool) -> tuple[str, dict]:

@@ -112,3 +112,23 @@ def test_ship_policies_answers_help(monkeypatch, capsys):
         _script("ship_policies").main()
     assert stop.value.code == 0
     assert "usage: experiments/ship_policies.py" in capsys.readouterr().out
+
+
+def test_an_adaptation_takes_its_policys_network_where_none_is_given():
+    """The shipped ceil policy predates the default's shape, activation and J_com head: a ceil run
+    adapting from it takes the paper's encoder, ReLU and a shared Q (its TD target with it), the
+    rest as given or the preset's; a network field given stays, and ``choose`` refuses it naming
+    the field; another learner's run is left as it is (``choose`` refuses the learner)."""
+    path = os.path.join(ROOT, "policies", "ceil_performance.npz")
+    info = SN.start_info(path, None, None)
+    fitted = SN.fit_network(Config(algo="ceil", teacher="performance", budget=500), info)
+    assert (fitted.encoder, fitted.activation, fitted.jcom, fitted.jcom_target) == (PAPER_ENCODER, "relu", "shared", "td")
+    assert (fitted.budget, fitted.own_episodes, fitted.intention_input) == (500, 0.1, info["intention_input"])
+    assert SN.choose(path, fitted, None, None, False)[0] == os.path.abspath(path)
+    given = Config(algo="ceil", teacher="performance", encoder=(16, 32, 64, 64))
+    kept = SN.fit_network(given, info)
+    assert kept.encoder == (16, 32, 64, 64) and kept.activation == "relu"
+    with pytest.raises(SN.SnapshotError, match=r"trained with encoder=\(16, 32, 64, 96, 128, 64\).*leave encoder unset"):
+        SN.choose(path, kept, None, None, False)
+    hil = Config(algo="hil", teacher="performance")
+    assert SN.fit_network(hil, info) is hil
