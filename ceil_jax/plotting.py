@@ -352,11 +352,34 @@ def panel_title(text: str) -> str:
     return textwrap.fill(text, PANEL_CHARS, break_long_words=False)
 
 
-def comparison_figures(folders: list[str], out: str, name: str | None = None) -> list[str]:
+def _split_label(text: str) -> tuple[str, list[str]]:
+    """"ceil (a=1, b=2)" -> ("ceil", ["a=1", "b=2"])."""
+    head, _, rest = text.partition(" (")
+    return head, [p for p in rest[:-1].split(", ") if p] if rest.endswith(")") else []
+
+
+def common_parts(labels: list[str]) -> tuple[list[str], list[str]]:
+    """The labels without the parts every one of them has (two or more labels), and those parts
+    in order: a figure's runs that all differ from today's defaults in one way (the committed
+    runs of an earlier recipe) say it once, in the title, not in every legend entry."""
+    split = [_split_label(t) for t in labels]
+    if len(split) < 2:
+        return labels, []
+    common = [p for p in split[0][1] if all(p in parts for _, parts in split[1:])]
+    return [_join(head, [p for p in parts if p not in common]) for head, parts in split], common
+
+
+def comparison_figures(folders: list[str], out: str, name: str | None = None, labels: str = "recipe",
+                       note: str | None = None) -> list[str]:
     """success_<setting>_<task>_<teacher>.png and levels_<...>.png for each group of the run
     folders (``groups``; the seeds of one experiment in several folders drawn as one run,
     ``merge_seeds``), each file name led by ``name_`` where a ``name`` (the question a figure of
-    variants answers) is given; returns the paths written."""
+    variants answers) is given; returns the paths written.  ``labels``: 'recipe' (the algorithm
+    and what differs from today's defaults, the parts every run shares said once in the title) or
+    'algorithm' (the algorithm alone: panels of each learner at its runs' recipe, which ``note``,
+    added to the titles, names)."""
+    if labels not in ("recipe", "algorithm"):
+        raise ValueError(f"labels must be 'recipe' or 'algorithm', got {labels!r}")
     lead = f"{name}_" if name else ""
     plt = _plt()
     runs = merge_seeds([v for f in folders for v in variants(load(f))])
@@ -365,12 +388,17 @@ def comparison_figures(folders: list[str], out: str, name: str | None = None) ->
     written = []
     for (setting, task, teacher), rs in groups(runs).items():
         rs = sorted(rs, key=lambda r: (r.config["config"]["algo"], r.label))
+        if labels == "algorithm":
+            rs = [r._replace(label=r.config["config"]["algo"]) for r in rs]
         parts = distinct_parts(rs)
-        rs = [r._replace(label=_join(r.label, p)) for r, p in zip(rs, parts)]
+        shown, common = common_parts([_join(r.label, p) for r, p in zip(rs, parts)])
+        rs = [r._replace(label=t) for r, t in zip(rs, shown)]
+        said = "; ".join(x for x in (note, f"every run: {', '.join(common)}" if common else None) if x)
         tag = f"{setting}_{task}_{teacher}"
         fig, ax = plt.subplots(figsize=(7.5, 4.5))
         _success_axes(ax, rs, seeds_thin=False)
-        ax.set_title(f"{setting}: {task}, {teacher} teacher (band: min-max over seeds)")
+        title = f"{setting}: {task}, {teacher} teacher (band: min-max over seeds)"
+        ax.set_title(textwrap.fill(f"{title}; {said}" if said else title, 95), fontsize=9 if said else None)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)  # below: never over a curve
         fig.tight_layout()
         written.append(os.path.join(out, f"{lead}success_{tag}.png"))
@@ -388,7 +416,9 @@ def comparison_figures(folders: list[str], out: str, name: str | None = None) ->
         axes = list(grid.flat)
         drawn = [_levels_axes(ax, r) for ax, r in zip(axes, talkers)]
         for ax, (r, p) in zip(axes, [(r, p) for r, p in zip(rs, parts) if r.config["config"]["algo"] != "frl"]):
-            ax.set_title(panel_title(_join(label(r.config, levels=True), p)), fontsize=PANEL_FONT)
+            own = r.label if labels == "algorithm" else \
+                _join(*(lambda h, ps: (h, [x for x in ps if x not in common]))(*_split_label(label(r.config, levels=True))))
+            ax.set_title(panel_title(_join(own, p)), fontsize=PANEL_FONT)
         for ax in axes[len(talkers):]:
             ax.set_visible(False)
         for row in grid:
@@ -396,8 +426,8 @@ def comparison_figures(folders: list[str], out: str, name: str | None = None) ->
         if any(drawn):  # one legend, below the panels (inside one it covers the top of the fractions)
             handles, names = axes[drawn.index(True)].get_legend_handles_labels()
             fig.legend(handles, names, loc="lower center", ncol=len(names), fontsize=7, frameon=False)
-        fig.suptitle(textwrap.fill(f"utterance levels: {setting}, {task}, {teacher} teacher", int(width * 14)),
-                     fontsize=9)
+        fig.suptitle(textwrap.fill(f"utterance levels: {setting}, {task}, {teacher} teacher" + (f"; {said}" if said else ""),
+                                   int(width * 14)), fontsize=9)
         fig.tight_layout(rect=(0, LEGEND_INCHES / fig.get_figheight(), 1, 1))
         written.append(os.path.join(out, f"{lead}levels_{tag}.png"))
         fig.savefig(written[-1], dpi=110)

@@ -12,7 +12,8 @@ R=$RUNS
 rm -f docs/figures/*.png docs/figures/variants/*.png
 "$PY" experiments/plot.py "$R"/bake_pork_ceil_defaults "$R"/bake_pork_hil "$R"/scratch_topdown_ahil_s? \
   "$R"/scratch_fil "$R"/scratch_frl "$R"/scratch_perf_{ceil,ahil}_s? "$R"/scratch_perf_hil "$R"/scratch_perf_hil_s? \
-  "$R"/scratch_lang_{ceil,hil}_s? "$R"/adapt_{env,beef,silver}_{ceil,ahil,hil} --out docs/figures
+  "$R"/scratch_lang_{ceil,hil}_s? "$R"/adapt_{env,beef,silver}_{ceil,ahil,hil} --out docs/figures \
+  --labels algorithm --note "the committed runs of section 6's recipe (ceil and ahil by the gate, the paper's network; docs/runs.md)"
 # the variants, each a figure of its own named for the question it answers (docs/results.md)
 V=docs/figures/variants
 "$PY" experiments/plot.py "$R"/bake_pork_ceil_defaults "$R"/bake_pork_ceil_paper "$R"/ceil_replay_ratio4 \
@@ -33,7 +34,8 @@ V=docs/figures/variants
   "$R"/proxy_coal_ceil_gate "$R"/proxy_coal_hil "$R"/proxy_coal_ceil_head_own10x_tau05 "$R"/proxy_coal_ceil_head_own10x_tau05_ring2k \
   "$R"/proxy_coal_ceil_head_own10x_tau05_ring2k_mc "$R"/proxy_coal_ceil_head_own10x_tau03_ring2k_mc
 # the README's figure: ceil and hil from scratch, top-down teacher, 2 seeds x 600K requests
-"$PY" experiments/plot.py "$RUNS"/bake_pork_ceil_defaults "$RUNS"/bake_pork_hil --out docs/figures/readme
+"$PY" experiments/plot.py "$RUNS"/bake_pork_ceil_defaults "$RUNS"/bake_pork_hil --out docs/figures/readme \
+  --labels algorithm --note "section 6's recipe, the paper's network"
 # every committed run's outcome per seed, rho at the end (experiments/run_table.py)
 {
   echo "# Every committed run, per seed"

@@ -22,12 +22,16 @@ def main(argv=None):
     ap.add_argument("--out", default="figures")
     ap.add_argument("--name", default=None,
                     help="lead every file name with NAME_ (a figure of variants, named for the question it answers)")
+    ap.add_argument("--labels", choices=("recipe", "algorithm"), default="recipe",
+                    help="legend entries: the algorithm and what differs from today's defaults (the parts every "
+                         "run shares said once in the title), or the algorithm alone (with --note naming the recipe)")
+    ap.add_argument("--note", default=None, help="text added to every title (e.g. the runs' recipe)")
     args = ap.parse_args(argv)
     if args.name is not None and not args.name.replace("_", "").replace("-", "").isalnum():
         print(f"error: --name must be letters, digits, '_' or '-', got {args.name!r}", file=sys.stderr)
         return 2
     try:
-        written = PL.comparison_figures(args.runs, args.out, args.name)
+        written = PL.comparison_figures(args.runs, args.out, args.name, args.labels, args.note)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

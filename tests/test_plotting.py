@@ -247,3 +247,14 @@ def test_the_efficiency_figure_draws_each_runs_mean_effort_per_episode_against_r
     assert len(cost.collections) == 2  # a band per run of two seeds
     legend, = fig.legends
     assert [t.get_text() for t in legend.get_texts()] == ["ceil (2 seeds)", "hil (2 seeds)"]
+
+
+def test_the_parts_every_label_shares_are_said_once():
+    """A figure whose runs all differ from today's defaults in one way (the committed runs of an
+    earlier recipe) names that in its title, not in each legend entry; one run keeps its label."""
+    assert PL.common_parts(["ceil (a=1, b=2)", "hil (a=1)", "ahil (c=3, a=1)"]) == (["ceil (b=2)", "hil", "ahil (c=3)"],
+                                                                                  ["a=1"])
+    assert PL.common_parts(["ceil (a=1)", "hil"]) == (["ceil (a=1)", "hil"], [])
+    assert PL.common_parts(["ceil (a=1)"]) == (["ceil (a=1)"], [])
+    with pytest.raises(ValueError, match="labels must be 'recipe' or 'algorithm'"):
+        PL.comparison_figures([], "nowhere", labels="algo")
