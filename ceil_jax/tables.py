@@ -11,6 +11,7 @@ rho of every task of the main task's tree.  ``markdown(runs)`` writes them as ta
 from __future__ import annotations
 
 import math
+import os
 from collections import defaultdict
 
 import numpy as np
@@ -111,6 +112,12 @@ def ordered(runs: list[RunData]) -> list[RunData]:
         r.config["config"]["teacher"], r.config["config"]["algo"], r.label))
 
 
+def _name(run: RunData) -> str:
+    """A run's cell: its folder's name (the folders of its seeds, joined) and its label."""
+    folders = " + ".join(sorted(f"`{os.path.basename(os.path.normpath(f))}`" for f in run.folder.split("+")))
+    return f"{folders}: {run.label}"
+
+
 def markdown(runs: list[RunData]) -> str:
     """Two markdown tables over ``runs`` (``ordered``: the seeds of one experiment in several
     folders as one): the outcome per seed with each experiment's mean (and min-max of the success
@@ -121,15 +128,15 @@ def markdown(runs: list[RunData]) -> str:
     tables = [(run, sorted(run_table(run), key=lambda r: r["seed"])) for run in ordered(runs)]
     for run, rows in tables:
         for r in rows:
-            lines.append(f"| {run.label} | {where(run)} | {r['seed']} | " + " | ".join(_cell(r[c]) for c in cols) + " |")
+            lines.append(f"| {_name(run)} | {where(run)} | {r['seed']} | " + " | ".join(_cell(r[c]) for c in cols) + " |")
         if len(rows) > 1:
-            lines.append(f"| {run.label} | {where(run)} | mean | " + " | ".join(_mean_cell(rows, c) for c in cols) + " |")
+            lines.append(f"| {_name(run)} | {where(run)} | mean | " + " | ".join(_mean_cell(rows, c) for c in cols) + " |")
     rho = list(dict.fromkeys(c for _, rows in tables for r in rows for c in r if c.startswith("rho_")))
     rho_lines = ["| run | setting, task, teacher | seed | " + " | ".join(c[4:] for c in rho) + " |",
                  "|---|---|---|" + "---|" * len(rho)]
     for run, rows in tables:
         for r in rows:
-            rho_lines.append(f"| {run.label} | {where(run)} | {r['seed']} | " + " | ".join(_cell(r.get(c, math.nan)) for c in rho)
+            rho_lines.append(f"| {_name(run)} | {where(run)} | {r['seed']} | " + " | ".join(_cell(r.get(c, math.nan)) for c in rho)
                              + " |")
     return "\n".join(lines) + "\n\nrho at the end (the performance teacher's estimate of each task's execution " \
         "success):\n\n" + "\n".join(rho_lines) + "\n"

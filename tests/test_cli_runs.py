@@ -455,7 +455,7 @@ def test_a_sweep_trains_one_lane_per_value_from_common_keys_and_resumes_only_its
     plain, swept = (r.label for r in runs)
     assert "cost_wrong" not in plain and swept == plain[:-1] + ", cost_wrong=0.5)", (plain, swept)
     assert all(len(r.rows) == 3 for r in runs)
-    assert f"| {swept} | scratch bake_pork top_down | 0 |" in TB.markdown([PL.load(out)])
+    assert f"| `{os.path.basename(out)}`: {swept} | scratch bake_pork top_down | 0 |" in TB.markdown([PL.load(out)])
     # resume: another sweep, or another value than the run's, is refused before anything is built
     capsys.readouterr()
     other = ["--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume"]

@@ -53,12 +53,13 @@ def test_the_table_of_a_run_is_its_rows_computed_by_hand(tmp_path, capsys):
     # rho of the tasks of the main task's tree only (get_iron is known, not in the tree)
     assert s0["rho_bake_pork"] == 0.5 and s0["rho_get_wood"] == 0.9 and "rho_get_iron" not in s0
     text = TB.markdown([PL.load(folder)])
-    assert "| ceil | scratch bake_pork performance | 0 | 2,000 | 0.00 | 0.60 | 0.60 | 2,000 | never |" in text
-    assert "| ceil | scratch bake_pork performance | 1 | 2,001 | - | 0.40 | 0.70 | 1,001 | 1,001 |" in text
+    name = f"`{os.path.basename(os.path.normpath(folder))}`: ceil"  # the folder and the label
+    assert f"| {name} | scratch bake_pork performance | 0 | 2,000 | 0.00 | 0.60 | 0.60 | 2,000 | never |" in text
+    assert f"| {name} | scratch bake_pork performance | 1 | 2,001 | - | 0.40 | 0.70 | 1,001 | 1,001 |" in text
     # mean of 2,000 and 2,001 rounds to 2,000; seed 1 has no request-0 point, so no mean start;
     # final and best with their min-max over the seeds; 50% reached by both (mean 1,500.5 rounds
     # to 1,500), 70% by one of the two
-    assert "| ceil | scratch bake_pork performance | mean | 2,000 | - | 0.50 (0.40-0.60) | 0.65 (0.60-0.70) | 1,500 | " \
+    assert f"| {name} | scratch bake_pork performance | mean | 2,000 | - | 0.50 (0.40-0.60) | 0.65 (0.60-0.70) | 1,500 | " \
         "1/2 seeds | 50.50 | 4.00 | 0.55 |" in text
     main = _script("run_table").main
     assert main([folder]) == 0 and capsys.readouterr().out == text
@@ -76,7 +77,7 @@ def test_seeds_in_separate_folders_are_one_experiment_and_teachers_are_told_apar
     s1 = write_run_folder(tmp_path / "s1", argv + ["--first-seed", "1"], [r for r in rows if r["seed"] == 1])
     # the later seed's folder first: the rows still come out by seed, with one mean row
     split = TB.markdown([PL.load(s1), PL.load(s0)])
-    assert split == both and split.count("| mean |") == 1
+    assert split.replace("`s0` + `s1`", "`both`") == both and split.count("| mean |") == 1
     # hil with the top-down teacher is another experiment, ordered before nothing of ceil's: by
     # teacher first (performance < top_down), then algorithm
     td = write_run_folder(tmp_path / "td", ["--algo", "hil"], rows)
