@@ -3,7 +3,9 @@
 # session's was cut off.  Start it in the background and let it run across sessions:
 #   nohup bash research/queue.sh > runs/queue.log 2>&1 &
 # A finished run is skipped (its summary.json exists under runs/ or research/runs/); copy a
-# finished folder's outputs (not its checkpoints) into research/runs/ to commit them.
+# finished folder's outputs (not its checkpoints) into research/runs/ to commit them.  At a
+# session's end, `bash research/handoff.sh NAME` keeps the unfinished run's latest checkpoint
+# under research/checkpoints/NAME (commit it); run() below puts it back where runs/ lost it.
 # The queue of issue 22 (SPEC 7b; its runs are research/runs/*) is in git history at ef29357; its
 # unfinished runs of section 6's ceil (tau 0.3 to 2M, the 1M ring's continuation, ring_topdown,
 # top-down seeds 2-3) were superseded by issue 45 (SPEC 7c) and taken off.
@@ -16,6 +18,13 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
   local name=$1; shift
   local out=runs/$name
   if [ -f "$out/summary.json" ] || [ -f "research/$out/summary.json" ]; then echo "$(date -u +%FT%TZ) $name: done"; return 0; fi
+  # a run kept across sessions by research/handoff.sh (a checkout that lost runs/, as the restart
+  # before session 35 did): its checkpoint put back into runs/ to be resumed
+  local kept=research/checkpoints/$name
+  if [ -d "$kept/state" ] && [ ! -d "$out/checkpoints/state" ]; then
+    echo "$(date -u +%FT%TZ) $name: checkpoint $(ls "$kept/state") put back from $kept"
+    mkdir -p "$out/checkpoints" && cp "$kept/config.json" "$kept/metrics.csv" "$out/" && cp -r "$kept/state" "$out/checkpoints/state"
+  fi
   local resume=()
   if [ -d "$out/checkpoints/state" ] && [ -n "$(ls -A "$out/checkpoints/state" 2>/dev/null)" ]; then resume=(--resume);
   elif [ -d "$out" ] && [ -n "$(ls -A "$out")" ]; then  # stopped before its first checkpoint: nothing to resume
