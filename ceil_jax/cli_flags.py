@@ -157,7 +157,9 @@ VALUE_HELP = {
     "cost_evaluate": "cost of an evaluative request (one per ended execution)",
     "lr": "Adam's learning rate", "gamma": "discount", "margin": "the max-margin lambda",
     "eps_talk": "epsilon-greedy rate when talking", "eps_exec": "epsilon-greedy rate when executing",
-    "eps_do": "chance to open the [do] gate anyway", "tau": "the [do] gate's threshold on sigmoid(success logit)",
+    "eps_do": "chance to take [do] anyway where it is legal (exploration; ceil's do_explore 'open' only lets it "
+              "into the argmax)",
+    "tau": "the execution classifier's threshold on sigmoid(success logit): ceil's mask, ahil's gate",
     "td_weight": "weight of the TD term in the fused loss", "si_weight": "weight of the self-imitation term",
     "success_weight": "weight of the success head's term",
 }

@@ -326,8 +326,8 @@ class Values:
     cost_correct / cost_wrong: an instructive request on a correct / wrong decision;
     cost_evaluate: an evaluative request (one per ended execution); lr: Adam's learning rate;
     gamma: discount; margin: the max-margin lambda; eps_talk / eps_exec: epsilon-greedy rates when
-    talking / executing; eps_do: chance to open the [do] gate anyway; tau: the gate's threshold
-    on sigmoid(success logit); td_weight: the weight of the TD term in the fused loss (SPEC 6b: the
+    talking / executing; eps_do: chance to take [do] anyway where it is legal; tau: the
+    execution classifier's threshold on sigmoid(success logit) (ceil's mask, ahil's gate); td_weight: the weight of the TD term in the fused loss (SPEC 6b: the
     relative weight of J_com; 1 is SPEC 6's plain sum); si_weight / success_weight: the
     weights of the self-imitation and success-head terms (1 is SPEC 6's plain sum).  No field has
     a default: ``Config.values()`` gives a run's (the preset table's, ``preset_values``), and
