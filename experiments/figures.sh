@@ -27,7 +27,16 @@ V=docs/figures/variants
   --name adaptation_rho_carried_or_reset --out $V
 "$PY" experiments/plot.py "$R"/bake_pork_hil "$R"/shape_hil_* --name encoder_shape --out $V
 "$PY" experiments/plot.py "$R"/bake_pork_ceil_defaults "$R"/shape_ceil_* --name encoder_shape_ceil --out $V
-"$PY" experiments/plot.py "$R"/proxy_coal_* --name spec7c_recipe_on_get_coal --out $V
+# SPEC 7c's recipe on the get_coal proxy, one figure a question (docs/results.md, sessions 31-35)
+P="$R"/proxy_coal
+"$PY" experiments/plot.py "$P"_ceil "$P"_ceil_td1 "$P"_ceil_gate "$P"_ceil_head "$P"_hil \
+  --name spec7c_where_j_com_lives_get_coal --out $V
+"$PY" experiments/plot.py "$P"_ceil_head "$P"_ceil_head_paths "$P"_ceil_head_paths_tau05 "$P"_ceil_head_paths_tau02 \
+  "$P"_ceil_head_outcome_decay "$P"_ceil_head_own25 "$P"_ceil_head_own10g "$P"_ceil_head_own10g_tau05 "$P"_hil_decay \
+  --name spec7c_which_hindsight_labels_get_coal --out $V
+"$PY" experiments/plot.py "$P"_ceil_head_own10x_tau05 "$P"_ceil_head_own10x_tau05_ring2k "$P"_ceil_head_own10x_tau05_ring2k_bound \
+  "$P"_ceil_head_own10x_tau05_ring2k_mc "$P"_ceil_head_own10x_tau03_ring2k_mc "$P"_hil \
+  --name spec7c_own_executions_q_com_target_and_tau_get_coal --out $V
 # SPEC 7c's headline picture on the proxy: the teacher's effort per episode against requests
 "$PY" -c "import sys; from ceil_jax import plotting as PL; print('wrote', PL.efficiency_figure(sys.argv[2:], sys.argv[1], 'SPEC 7c on the get_coal proxy, performance teacher: the effort per training episode'))" \
   $V/spec7c_efficiency_get_coal.png "$R"/proxy_coal_ceil_head "$R"/proxy_coal_ceil_head_paths "$R"/proxy_coal_ceil_head_paths_tau02 \
