@@ -185,12 +185,13 @@ run perf_ahil_7c --algo ahil --teacher performance --seeds 4 --budget 600000 --t
 # (a ring that holds every transition of the 2M, as the section-6 level run had: 2.5M records split 0.8 /
 # 0.1992 / 0.0008, so the outcome ring keeps its 2,000 records)
 run levels_perf_ceil_7c_s0_t2m --algo ceil --teacher performance --seeds 1 --budget 2000000 --replay-capacity 2500000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.8,0.1992,0.0008)"
-# The first remedy on the same case (shape, seeds and key): ReDo every 1,000 updates (units
-# scoring at most 0.1 of their layer's mean recycled)
-run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 "${C64[@]}" redo_every=1000 redo_threshold=0.1
-# Issue 48, item 3's remedy on the controlled case: hil, performance teacher, seed 3, the paper's
-# shape (research/runs/scratch_perf_hil_s3: 0.00 at every point to 600K, 3 of 64 last-conv
-# channels alive under get_stone at 600K), with ReDo (recycle.py): every 1,000 updates the units
-# scoring at most 0.1 of their layer's mean recycled; everything else equal (key 0, seed 3)
+# Issue 48, item 3: the seed that fails on every shape and activation (hil, performance teacher,
+# seed 3: silenced under get_stone down to the stride-2 conv at 600K with leaky ReLU, session 35),
+# on the default recipe ((16,32,64,64), leaky ReLU) with ReDo (recycle.py): every 1,000 updates
+# the units scoring at most 0.1 of their layer's mean recycled; everything else as
+# perf_hil_c64_leaky's seed 3 (key 0).  ReDo's mixed-batch score did not single these units out
+# at 600K (session 34), so this tests whether recycling from the start keeps them from going
+# silent.  Then, if it learns, the 4 seeds (the others must stay where they were).
 run redo_perf_hil_s3 --algo hil --teacher performance --seeds 1 --first-seed 3 --budget 600000 --set redo_every=1000 redo_threshold=0.1
+run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 --set redo_every=1000 redo_threshold=0.1
 run shape_hil_no128 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,96,64)"
