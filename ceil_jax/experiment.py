@@ -135,8 +135,11 @@ def _init_policy(config, opts: dict):
 
 
 def _save(run, ckdir: str, where: dict):
-    """A checkpoint of the run as it is (``where["saved"]``: its requests, for an interrupt's line)."""
-    CK.save(ckdir, run)
+    """A checkpoint of the run as it is (``where["saved"]``: its requests, for an interrupt's line),
+    unless its step is there already (a run resumed after its last checkpoint, stopped before its
+    outputs were written: orbax refuses a second save of one step)."""
+    if int(DV.host(run.learner.proto.requests).sum()) not in CK.steps(ckdir):
+        CK.save(ckdir, run)
     where["saved"] = _per_seed(run.requests())
 
 

@@ -559,3 +559,19 @@ def test_evaluations_land_on_the_chunk_grain_and_the_docs_say_so(pretrained):
            "past it" in helped
     row, = [line for line in open(os.path.join(ROOT, "docs", "usage.md")) if line.startswith("| `--eval-every`")]
     assert "chunk" in row and "10,240" in row, row
+
+
+def test_a_finished_run_stopped_before_its_outputs_resumes_to_write_them(pretrained, tmp_path):
+    """A run whose last checkpoint is at its budget but whose summary.json was never written
+    (stopped while writing its outputs) resumes to write them: the checkpoint of that step is
+    kept, not saved again (orbax refused a second save of one step: a traceback, exit 1)."""
+    import shutil
+    out = str(tmp_path / "unfinished")
+    shutil.copytree(pretrained, out)
+    os.remove(os.path.join(out, "summary.json"))
+    ckdir = os.path.join(out, "checkpoints", "state")
+    before = CK.steps(ckdir)
+    assert run_cli("--algo", "ceil", "--budget", "96", "--eval-every", "48", "--resume", "--out", out) == 0
+    assert CK.steps(ckdir) == before and os.path.exists(os.path.join(out, "summary.json"))
+    timeless = lambda path: {k: v for k, v in json.load(open(path)).items() if not k.startswith("time")}  # noqa: E731
+    assert timeless(os.path.join(out, "summary.json")) == timeless(os.path.join(pretrained, "summary.json"))
