@@ -164,13 +164,6 @@ run perf_hil_c64_leaky --algo hil --teacher performance --seeds 4 --budget 60000
 # the cheapest shape; SPEC 7c's study (issue 45) on that recipe next, every field of the new
 # default preset written out (tau 0.3: the mask of the get_coal proxy at tau 0.3), so the run
 # does not depend on the commit it resumes under.
-S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
-run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
-# The control of the leaky-ReLU result: perf_hil_c64 (ReLU) ran on a Zen 3 (cpu_id 25/1/1), the
-# leaky run on this Zen 5 (26/2/1), and a run repeats to the bit only on one kind of CPU.  Seed 0
-# with ReLU on the Zen 5 to 300K (on the Zen 3: 0.00-0.01 at every point; leaky on the Zen 5:
-# 0.44 at 300K, 0.79 at 600K)
-run control_perf_hil_c64_relu_s0 --algo hil --teacher performance --seeds 1 --first-seed 0 --budget 300000 --set "encoder=(16,32,64,64)" activation=relu
 # The README's main command at the default recipe (issue 48, item 4), timed: exactly its options
 # (the default preset is the recipe above; its evaluations every 15K) with the budget that the
 # benchmark (964 requests/s for 4 seeds at the start, alone) and perf_ceil_7c's slowing (an
@@ -178,6 +171,15 @@ run control_perf_hil_c64_relu_s0 --algo hil --teacher performance --seeds 1 --fi
 # or benchmarks beside it.  Then the same run extended to 600K: ceil (7c) with the top-down
 # teacher, 4 seeds, the study's run.
 run main_command_7c --algo ceil --seeds 4 --budget 450000 --eval-every 15000
+# (session 36: perf_ceil_7c stopped at its lanes' ~180-300K and resumed after the main command
+# below, so that the main command runs alone within one session)
+S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
+run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
+# The control of the leaky-ReLU result: perf_hil_c64 (ReLU) ran on a Zen 3 (cpu_id 25/1/1), the
+# leaky run on this Zen 5 (26/2/1), and a run repeats to the bit only on one kind of CPU.  Seed 0
+# with ReLU on the Zen 5 to 300K (on the Zen 3: 0.00-0.01 at every point; leaky on the Zen 5:
+# 0.44 at 300K, 0.79 at 600K)
+run control_perf_hil_c64_relu_s0 --algo hil --teacher performance --seeds 1 --first-seed 0 --budget 300000 --set "encoder=(16,32,64,64)" activation=relu
 run topdown_ceil_7c --algo ceil --seeds 4 --budget 600000 --eval-every 15000 --extend runs/main_command_7c
 # SPEC 7c's study (issue 45), the rest, on the same recipe: ahil with the hindsight labels (its
 # gate at the same tau), one ceil seed to 2M for the level claim
