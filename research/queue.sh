@@ -172,7 +172,7 @@ run perf_hil_c64_leaky --algo hil --teacher performance --seeds 4 --budget 60000
 # teacher, 4 seeds, the study's run.
 run main_command_7c --algo ceil --seeds 4 --budget 450000 --eval-every 15000
 # (session 36: perf_ceil_7c stopped at its lanes' ~180-300K and resumed after the main command
-# below, so that the main command runs alone within one session)
+# above, so that the main command runs alone within one session)
 S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
 run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
 # The control of the leaky-ReLU result: perf_hil_c64 (ReLU) ran on a Zen 3 (cpu_id 25/1/1), the
