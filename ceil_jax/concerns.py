@@ -340,7 +340,7 @@ class ScheduleConfig:
     their outgoing weights zeroed (the network's output on that batch is unchanged), and their
     optimizer moments reset (``recycle``)."""
 
-    budget: int = 150_000
+    budget: int = 300_000
     seeds: int = 1
     replay_ratio: float | None = None
     update_unit: str | None = None

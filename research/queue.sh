@@ -170,7 +170,11 @@ run perf_hil_c64_leaky --algo hil --teacher performance --seeds 4 --budget 60000
 # execution's silent micro-steps cost acting time) put at about an hour.  RUN ALONE: no tests
 # or benchmarks beside it.  Then the same run extended to 600K: ceil (7c) with the top-down
 # teacher, 4 seeds, the study's run.
-run main_command_7c --algo ceil --seeds 4 --budget 450000 --eval-every 15000
+# Session 36: the default budget set to 300K (perf_ceil_7c's and this run's first 75K put 300K
+# at about an hour: updates ~0.014 s each, an execution's silent micro-step ~1.3e-4 s), and the
+# command run literally, alone, outside the queue (`experiments/run.py --algo ceil --seeds 4`), its
+# folder moved here; the line below would run it again with the queue's checkpoint cadence.
+run main_command_7c --algo ceil --seeds 4 --eval-every 15000
 # (session 36: perf_ceil_7c stopped at its lanes' ~180-300K and resumed after the main command
 # above, so that the main command runs alone within one session)
 S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
