@@ -175,22 +175,12 @@ run perf_hil_c64_leaky --algo hil --teacher performance --seeds 4 --budget 60000
 # command run literally, alone, outside the queue (`experiments/run.py --algo ceil --seeds 4`), its
 # folder moved here; the line below would run it again with the queue's checkpoint cadence.
 run main_command_7c --algo ceil --seeds 4 --eval-every 15000
-# (session 36: perf_ceil_7c stopped at its lanes' ~180-300K and resumed after the main command
-# above, so that the main command runs alone within one session)
-S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
-run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
+# (session 36: the two short runs of issue 48 first, each ~10 minutes, so they end in this session)
 # The control of the leaky-ReLU result: perf_hil_c64 (ReLU) ran on a Zen 3 (cpu_id 25/1/1), the
 # leaky run on this Zen 5 (26/2/1), and a run repeats to the bit only on one kind of CPU.  Seed 0
 # with ReLU on the Zen 5 to 300K (on the Zen 3: 0.00-0.01 at every point; leaky on the Zen 5:
 # 0.44 at 300K, 0.79 at 600K)
 run control_perf_hil_c64_relu_s0 --algo hil --teacher performance --seeds 1 --first-seed 0 --budget 300000 --set "encoder=(16,32,64,64)" activation=relu
-run topdown_ceil_7c --algo ceil --seeds 4 --budget 600000 --eval-every 15000 --extend runs/main_command_7c
-# SPEC 7c's study (issue 45), the rest, on the same recipe: ahil with the hindsight labels (its
-# gate at the same tau), one ceil seed to 2M for the level claim
-run perf_ahil_7c --algo ahil --teacher performance --seeds 4 --budget 600000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
-# (a ring that holds every transition of the 2M, as the section-6 level run had: 2.5M records split 0.8 /
-# 0.1992 / 0.0008, so the outcome ring keeps its 2,000 records)
-run levels_perf_ceil_7c_s0_t2m --algo ceil --teacher performance --seeds 1 --budget 2000000 --replay-capacity 2500000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.8,0.1992,0.0008)"
 # Issue 48, item 3: the seed that fails on every shape and activation (hil, performance teacher,
 # seed 3: silenced under get_stone down to the stride-2 conv at 600K with leaky ReLU, session 35),
 # on the default recipe ((16,32,64,64), leaky ReLU) with ReDo (recycle.py): every 1,000 updates
@@ -199,5 +189,16 @@ run levels_perf_ceil_7c_s0_t2m --algo ceil --teacher performance --seeds 1 --bud
 # at 600K (session 34), so this tests whether recycling from the start keeps them from going
 # silent.  Then, if it learns, the 4 seeds (the others must stay where they were).
 run redo_perf_hil_s3 --algo hil --teacher performance --seeds 1 --first-seed 3 --budget 600000 --set redo_every=1000 redo_threshold=0.1
+# (session 36: perf_ceil_7c stopped at its lanes' ~180-300K and resumed after the main command
+# above, so that the main command runs alone within one session)
+S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
+run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
+run topdown_ceil_7c --algo ceil --seeds 4 --budget 600000 --eval-every 15000 --extend runs/main_command_7c
+# SPEC 7c's study (issue 45), the rest, on the same recipe: ahil with the hindsight labels (its
+# gate at the same tau), one ceil seed to 2M for the level claim
+run perf_ahil_7c --algo ahil --teacher performance --seeds 4 --budget 600000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)"
+# (a ring that holds every transition of the 2M, as the section-6 level run had: 2.5M records split 0.8 /
+# 0.1992 / 0.0008, so the outcome ring keeps its 2,000 records)
+run levels_perf_ceil_7c_s0_t2m --algo ceil --teacher performance --seeds 1 --budget 2000000 --replay-capacity 2500000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.8,0.1992,0.0008)"
 run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 --set redo_every=1000 redo_threshold=0.1
 run shape_hil_no128 --algo hil --seeds 2 --budget 300000 --set "encoder=(16,32,64,96,64)"
