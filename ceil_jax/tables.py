@@ -17,7 +17,7 @@ from collections import defaultdict
 import numpy as np
 
 from . import tasks as T
-from .plotting import LEVELS, RunData, _join, distinct_parts, merge_seeds, per_seed, variants
+from .run_data import LEVELS, RunData, _join, distinct_parts, merge_seeds, per_seed, variants
 
 THRESHOLDS = (0.5, 0.7)
 

@@ -92,7 +92,7 @@ def test_the_seeds_of_one_experiment_in_separate_folders_are_one_run(tmp_path):
         return [r | {"seed": s} for r in _rows(1, 3, success=lambda _, i: success * i)]
     a = PL.load(_folder(tmp_path / "s0", ["--algo", "ceil"], seeded(0, 0.1)))
     b = PL.load(_folder(tmp_path / "s1", ["--algo", "ceil"], seeded(1, 0.3)))
-    longer = PL.load(_folder(tmp_path / "long", ["--algo", "ceil", "--budget", "300000"], seeded(1, 0.2)))
+    longer = PL.load(_folder(tmp_path / "long", ["--algo", "ceil", "--budget", "600000"], seeded(1, 0.2)))
     other = PL.load(_folder(tmp_path / "ahil", ["--algo", "ahil"], seeded(1, 0.2)))
     runs = PL.merge_seeds([a, longer, b, other])
     assert [r.folder for r in runs] == [f"{a.folder}+{b.folder}", longer.folder, other.folder]
