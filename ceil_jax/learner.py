@@ -107,6 +107,33 @@ def choose(q, logit, legal, values: Values, eps, key, *, rule: str, greedy: bool
     return Choice(u.astype(jnp.int32), gate, greedy_u.astype(jnp.int32))
 
 
+def _masks(r, td_corrected: bool, mc: bool) -> dict:
+    """The record masks [B] the loss terms average over: each kind, the labelled transitions, the
+    transitions whose episode return is known, TD's (without corrected decisions unless
+    ``td_corrected``; with ``mc`` only those whose return is known) and the spread's."""
+    kind = r.kind
+    is_t, is_x, is_o = kind == RB.TRANSITION, kind == RB.EXEC, kind == RB.OUTCOME
+    labelled = is_t & r.has_label
+    td = is_t if td_corrected else is_t & ~r.corrected
+    known = is_t & ~jnp.isnan(r.ret)
+    return dict(t=is_t, x=is_x, o=is_o, labelled=labelled, known=known,
+                td=td & known if mc else td,
+                spread=labelled & jnp.any(r.legal & NOT_DO, 1))
+
+
+def _td_errors(q, q_com, q_next, q_com_next, recs, v: Values, mc: bool, jcom_bound: str):
+    """J_com's per-record squared error [B]: with a head (``q_com``) and ``mc``, Q_com against the
+    return its episode paid; with a head, Q_com's TD error bootstrapped on what Q would do next
+    (``jcom_bound`` 'zero': that bootstrap at most 0); without one, Q's TD error."""
+    if q_com is not None and mc:
+        q_sa = jnp.take_along_axis(q_com, recs.decision[:, None], axis=1)[:, 0]
+        return (q_sa - jnp.nan_to_num(recs.ret)) ** 2
+    if q_com is not None:
+        return L.policy_td_errors(q_com, recs.decision, recs.reward, q_com_next, q_next, recs.next_legal,
+                                  recs.terminal, v.gamma, 0.0 if jcom_bound == "zero" else None)
+    return L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma)
+
+
 def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: bool = True,
                     margin_over: str = "all", margin_push: str = "both", jcom_bound: str = "none",
                     jcom_target: str = "td"):
@@ -142,18 +169,8 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
     def lane_losses(q, logit, q_next, recs, weight, v: Values, full=None):
         """Loss terms [5] and diagnostics [5] of one lane's batch (or of its slice)."""
 
-        def masks(r):
-            kind = r.kind
-            is_t, is_x, is_o = kind == RB.TRANSITION, kind == RB.EXEC, kind == RB.OUTCOME
-            labelled = is_t & r.has_label
-            td = is_t if td_corrected else is_t & ~r.corrected
-            known = is_t & ~jnp.isnan(r.ret)
-            return dict(t=is_t, x=is_x, o=is_o, labelled=labelled, known=known,
-                        td=td & known if mc else td,
-                        spread=labelled & jnp.any(r.legal & NOT_DO, 1))
-
-        m = masks(recs)
-        mf = m if full is None else masks(full)
+        m = _masks(recs, td_corrected, mc)
+        mf = m if full is None else _masks(full, td_corrected, mc)
         n_full = mf["t"].shape[0]
 
         def mean(x, k):  # this slice's sum over mask k / the whole batch's count of k
@@ -162,17 +179,7 @@ def lane_losses_for(terms: Terms, imitation_loss: str = "margin", td_corrected: 
         zero = jnp.float32(0)
         q, q_com = N.split_q(q)
         q_next, q_com_next = N.split_q(q_next)
-        if not terms.td:
-            td = zero
-        elif q_com is not None and mc:  # jcom 'head', target 'mc': Q_com regressed on the episode's return
-            q_sa = jnp.take_along_axis(q_com, recs.decision[:, None], axis=1)[:, 0]
-            td = mean((q_sa - jnp.nan_to_num(recs.ret)) ** 2, "td")
-        elif q_com is not None:  # jcom 'head': TD trains Q_com alone, bootstrapped on what Q would say
-            td = mean(L.policy_td_errors(q_com, recs.decision, recs.reward, q_com_next, q_next, recs.next_legal,
-                                         recs.terminal, v.gamma, 0.0 if jcom_bound == "zero" else None), "td")
-        else:
-            td = mean(L.td_errors(q, recs.decision, recs.reward, q_next, recs.next_legal, recs.terminal, v.gamma),
-                      "td")
+        td = mean(_td_errors(q, q_com, q_next, q_com_next, recs, v, mc, jcom_bound), "td") if terms.td else zero
         accept = recs.accept if margin_over == "wrong" else None
         if not terms.margin:
             margin = zero

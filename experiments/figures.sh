@@ -42,6 +42,14 @@ P="$R"/proxy_coal
   $V/spec7c_efficiency_get_coal.png "$R"/proxy_coal_ceil_head "$R"/proxy_coal_ceil_head_paths "$R"/proxy_coal_ceil_head_paths_tau02 \
   "$R"/proxy_coal_ceil_gate "$R"/proxy_coal_hil "$R"/proxy_coal_ceil_head_own10x_tau05 "$R"/proxy_coal_ceil_head_own10x_tau05_ring2k \
   "$R"/proxy_coal_ceil_head_own10x_tau05_ring2k_mc "$R"/proxy_coal_ceil_head_own10x_tau03_ring2k_mc
+# SPEC 7c's ceil on bake_pork, top-down teacher (the README's Quick start run, 4 seeds x 300K)
+# beside section 6's ceil and hil on the same shape (2 seeds x 300K, same key): success, and the
+# teacher's effort per training episode (issue 45's headline picture; the performance teacher's
+# joins when its study runs end)
+"$PY" experiments/plot.py "$R"/main_command_7c "$R"/shape_ceil_c64 "$R"/shape_hil_c64 \
+  --name spec7c_bake_pork_top_down_300k --out $V
+"$PY" -c "import sys; from ceil_jax import plotting as PL; print('wrote', PL.efficiency_figure(sys.argv[2:], sys.argv[1], 'bake_pork, top-down teacher, (16, 32, 64, 64): the effort per training episode'))" \
+  $V/spec7c_efficiency_bake_pork_top_down.png "$R"/main_command_7c "$R"/shape_ceil_c64 "$R"/shape_hil_c64
 # the README's figure: ceil and hil from scratch, top-down teacher, 2 seeds x 600K requests
 "$PY" experiments/plot.py "$RUNS"/bake_pork_ceil_defaults "$RUNS"/bake_pork_hil --out docs/figures/readme \
   --labels algorithm --note "section 6's recipe, the paper's network"
