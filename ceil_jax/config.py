@@ -203,6 +203,30 @@ class Config:
         if self.margin_push != "both" and self.algo != "ceil":
             raise ValueError(f"margin_push {self.margin_push!r} is only for ceil: {self.algo} has no TD term to set "
                              "the labels' values (its value must stay 'both')")
+        self._check_decision_rule()
+        if self.exec_noops != "imitate" and self.algo not in HAS_EXECUTIONS:
+            raise ValueError(f"exec_noops {self.exec_noops!r} is only for {' and '.join(HAS_EXECUTIONS)}: "
+                             f"{self.algo} writes no execution records (its value must stay 'imitate')")
+        g = self.grad_clip
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not (g >= 0 and math.isfinite(g)):
+            raise ValueError(f"grad_clip must be a finite number >= 0 (0: no clipping), got {g!r}")
+        if self.batch_shares != "uniform":
+            shares = _fractions("batch_shares", self.batch_shares, "'uniform' or ")
+            self._put("batch_shares", shares)
+            if self.algo not in HAS_EXECUTIONS and shares[0] != 1.0:
+                raise ValueError(f"batch_shares of {self.algo} must be 'uniform' or (1, 0, 0): it writes "
+                                 "no execution or outcome records")
+        if self.replay_split is not None:
+            split = _fractions("replay_split", self.replay_split)
+            if self.batch_shares != "uniform":
+                for share, frac, kind in zip(self.batch_shares, split, ("transition", "exec", "outcome")):
+                    if share > 0 and frac == 0:
+                        raise ValueError(f"replay_split holds no {kind} records but batch_shares samples them")
+            self._put("replay_split", split)
+
+    def _check_decision_rule(self):
+        """SPEC 7c against section 6: the rule that takes [do] (the algorithm's own where not
+        given) and where J_com lives (Q itself or a head of its own, with its TD bound and target)."""
         _choice("do_explore", self.do_explore, DO_EXPLORES)
         own_rule = ALGO_DO_RULE[self.algo]
         if self.do_rule is None:
@@ -229,25 +253,6 @@ class Config:
         if self.jcom_target == "mc" and self.jcom_bound != "none":
             raise ValueError(f"jcom_bound {self.jcom_bound!r} bounds a TD bootstrap, and jcom_target 'mc' has none: "
                              "use jcom_bound 'none' with it, or jcom_target 'td'")
-        if self.exec_noops != "imitate" and self.algo not in HAS_EXECUTIONS:
-            raise ValueError(f"exec_noops {self.exec_noops!r} is only for {' and '.join(HAS_EXECUTIONS)}: "
-                             f"{self.algo} writes no execution records (its value must stay 'imitate')")
-        g = self.grad_clip
-        if isinstance(g, bool) or not isinstance(g, (int, float)) or not (g >= 0 and math.isfinite(g)):
-            raise ValueError(f"grad_clip must be a finite number >= 0 (0: no clipping), got {g!r}")
-        if self.batch_shares != "uniform":
-            shares = _fractions("batch_shares", self.batch_shares, "'uniform' or ")
-            self._put("batch_shares", shares)
-            if self.algo not in HAS_EXECUTIONS and shares[0] != 1.0:
-                raise ValueError(f"batch_shares of {self.algo} must be 'uniform' or (1, 0, 0): it writes "
-                                 "no execution or outcome records")
-        if self.replay_split is not None:
-            split = _fractions("replay_split", self.replay_split)
-            if self.batch_shares != "uniform":
-                for share, frac, kind in zip(self.batch_shares, split, ("transition", "exec", "outcome")):
-                    if share > 0 and frac == 0:
-                        raise ValueError(f"replay_split holds no {kind} records but batch_shares samples them")
-            self._put("replay_split", split)
 
     preset_fields = staticmethod(preset_fields)
 
