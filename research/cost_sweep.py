@@ -72,6 +72,8 @@ def figure(lines: list[dict], path: str, title: str) -> str:
         ax.plot(prices, [np.nanmean([ln[m] for ln in lines if ln["cost_evaluate"] == p]) for p in prices], "-",
                 color="tab:blue")
         ax.set_xscale("log")
+        ax.set_xticks(prices, [f"{p:g}" for p in prices])
+        ax.minorticks_off()
         ax.set_xlabel("cost of an evaluative request")
         ax.set_title(m.replace("_", " "), fontsize=9)
         ax.grid(alpha=0.3)
@@ -98,7 +100,20 @@ def main(argv=None) -> int:
     ap.add_argument("--value", nargs="*", default=None, metavar="NAME=VALUE", help="Values other than the costs")
     ap.add_argument("--key", type=int, default=0)
     ap.add_argument("--out", required=True, help="a new folder for metrics.csv, summary.jsonl, cost_sweep.png")
+    ap.add_argument("--replot", action="store_true",
+                    help="only draw OUT/cost_sweep.png again from OUT/summary.jsonl (a finished sweep)")
     args = ap.parse_args(argv)
+    if args.replot:
+        try:
+            with open(os.path.join(args.out, "summary.jsonl")) as f:
+                lines = [json.loads(x) for x in f if x.strip()]
+            c = lines[0]["config"]
+        except (OSError, ValueError, KeyError, IndexError) as e:
+            print(f"error: --replot: {args.out!r} holds no finished sweep ({type(e).__name__}: {e})", file=sys.stderr)
+            return 2
+        print(figure(lines, os.path.join(args.out, "cost_sweep.png"), _title(c["algo"], c["task"], c["teacher"],
+                     c["seeds"], c["budget"], lines[0]["cost_correct"], lines[0]["cost_wrong"])))
+        return 0
     if os.path.exists(args.out) and os.listdir(args.out):
         print(f"error: {args.out!r} already holds results; choose another --out", file=sys.stderr)
         return 2
@@ -132,9 +147,13 @@ def main(argv=None) -> int:
                                default=str) + "\n")
             print(json.dumps(ln))
     figure(lines, os.path.join(args.out, "cost_sweep.png"),
-           f"{args.algo}, {args.task}, {args.teacher} teacher, {args.seeds} seeds x {args.budget:,} requests, "
-           f"instructive requests {costs[0][0]:g} / {costs[0][1]:g}")
+           _title(args.algo, args.task, args.teacher, args.seeds, args.budget, costs[0][0], costs[0][1]))
     return 0
+
+
+def _title(algo, task, teacher, seeds, budget, correct, wrong) -> str:
+    return (f"{algo}, {task}, {teacher} teacher, {seeds} seeds x {budget:,} requests, "
+            f"instructive requests {correct:g} / {wrong:g}")
 
 
 if __name__ == "__main__":

@@ -366,3 +366,15 @@ def test_the_cost_sweep_summarises_each_price_and_seed_by_its_last_interval():
     assert (first["final_success"], first["best_success"]) == (0.4, 0.6)  # the best is not the last
     assert second["execution_share"] == 5 / 95 and second["level_IV_share"] == 0.0
     assert (second["cost_evaluate"], second["cost_per_episode"], second["requests_per_episode"]) == (1.0, 1.5, 29.0)
+    # --replot draws the figure again from a finished sweep's summary.jsonl; a folder without one
+    # is refused with one line and exit 2
+    import json
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        with open(os.path.join(d, "summary.jsonl"), "w") as f:
+            for ln in lines:
+                cfg = {"algo": "ceil", "task": "get_coal", "teacher": "performance", "seeds": 1, "budget": 200}
+                f.write(json.dumps(ln | {"config": cfg}) + "\n")
+        assert cs.main(["--replot", "--out", d]) == 0
+        assert os.path.getsize(os.path.join(d, "cost_sweep.png")) > 1000
+        assert cs.main(["--replot", "--out", os.path.join(d, "none")]) == 2
