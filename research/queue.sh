@@ -200,7 +200,9 @@ run perf_ahil_7c --algo ahil --teacher performance --seeds 4 --budget 600000 --t
 # (a ring that holds every transition of the 2M, as the section-6 level run had: 2.5M records split 0.8 /
 # 0.1992 / 0.0008, so the outcome ring keeps its 2,000 records)
 run levels_perf_ceil_7c_s0_t2m --algo ceil --teacher performance --seeds 1 --budget 2000000 --replay-capacity 2500000 --tau 0.3 --set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.8,0.1992,0.0008)"
-run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 --set redo_every=1000 redo_threshold=0.1
+# Measured (session 36): redo_perf_hil_s3 0.00 at every point, live accuracy 0.47 (0.87 without
+# ReDo): not the remedy, so the 4 seeds are taken off.
+# (taken off: run perf_hil_c64_redo --algo hil --teacher performance --seeds 4 --budget 600000 --set redo_every=1000 redo_threshold=0.1)
 # Session 36: control_perf_hil_c64_relu_s0 reached 0.56 at 300K with ReLU on the Zen 5 (leaky
 # there 0.44; ReLU on the Zen 3 0.00), so leaky ReLU's gain on seed 0 was a draw of the machine.
 # The 4 ReLU seeds on one machine, beside perf_hil_c64_leaky's, settle the activation:
