@@ -50,6 +50,9 @@ P="$R"/proxy_coal
   --name spec7c_bake_pork_top_down_300k --out $V
 "$PY" -c "import sys; from ceil_jax import plotting as PL; print('wrote', PL.efficiency_figure(sys.argv[2:], sys.argv[1], 'bake_pork, top-down teacher, (16, 32, 64, 64): the effort per training episode'))" \
   $V/spec7c_efficiency_bake_pork_top_down.png "$R"/main_command_7c "$R"/shape_ceil_c64 "$R"/shape_hil_c64
+# issue 45's cost sweep (research/cost_sweep.py; its figure redrawn from its summary.jsonl)
+"$PY" research/cost_sweep.py --replot --out research/results/cost_sweep/get_coal_performance_120k >/dev/null
+cp research/results/cost_sweep/get_coal_performance_120k/cost_sweep.png $V/cost_sweep_get_coal_performance.png
 # the README's figure: ceil and hil from scratch, top-down teacher, 2 seeds x 600K requests
 "$PY" experiments/plot.py "$RUNS"/bake_pork_ceil_defaults "$RUNS"/bake_pork_hil --out docs/figures/readme \
   --labels algorithm --note "section 6's recipe, the paper's network"
