@@ -100,7 +100,8 @@ def config_dict(config: Config) -> dict:
 # gate and its classifier learnt from the outcomes of [do] alone.)
 ADDED_FIELDS = {"rho_rule": "pops", "level_rule": "depth", "kernels": "flax", "exec_noops": "imitate",
                 "encoder": list(PAPER_ENCODER), "jcom": "shared", "jcom_bound": "none", "jcom_target": "td", "activation": "relu", "do_explore": "take", "hindsight_judge": "teacher",
-                "margin_push": "both", "own_episodes": 0.0, "own_mode": "talk", "redo_every": 0, "redo_threshold": 0.1}
+                "margin_push": "both", "own_episodes": 0.0, "own_mode": "talk", "redo_every": 0, "redo_threshold": 0.1,
+                "idle_lanes": "compute"}
 
 
 def added_fields(saved: dict) -> dict:
@@ -110,12 +111,20 @@ def added_fields(saved: dict) -> dict:
                            "success_labels": "outcomes" if executes else "hindsight"}
 
 
-def config_differences(saved: dict, config: Config) -> dict:
+# Fields a --resume or --extend may change: they decide what is computed for a lane with nothing
+# due, never a lane's values (bitwise equal at XLA's default flags, tests/test_idle_lanes.py), so a
+# run written before them, or under the other value, continues under the one given.
+RESUME_FREE = ("idle_lanes",)
+
+
+def config_differences(saved: dict, config: Config, ignore: tuple[str, ...] = ()) -> dict:
     """{field: (saved value, given value)} where a saved configuration (a run's config.json or a
-    checkpoint's meta) and ``config`` differ; fields the saved one predates take ``added_fields``."""
+    checkpoint's meta) and ``config`` differ, but for the fields in ``ignore``; fields the saved
+    one predates take ``added_fields``."""
     given = json.loads(json.dumps(config_dict(config)))
     saved = added_fields(saved) | saved
-    return {k: (saved.get(k), given.get(k)) for k in sorted(set(saved) | set(given)) if saved.get(k) != given.get(k)}
+    return {k: (saved.get(k), given.get(k)) for k in sorted(set(saved) | set(given))
+            if saved.get(k) != given.get(k) and k not in ignore}
 
 
 def save(directory: str, run, max_to_keep: int | None = 2) -> int:
@@ -186,7 +195,7 @@ def restore(directory: str, run, step: int | None = None, other_budget: bool = F
     if "digest" in meta and meta["digest"] != _digest(out["state"], meta):
         raise ValueError(f"checkpoint {step} in {directory} does not match the digest saved with it "
                          "(edited or corrupt files)")
-    differ = config_differences(meta["config"], run.config)
+    differ = config_differences(meta["config"], run.config, ignore=RESUME_FREE)
     if other_budget:
         differ.pop("budget", None)
     if differ:

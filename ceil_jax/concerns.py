@@ -12,6 +12,11 @@ import numbers
 from . import tasks as T
 
 LANE_MAPS = ("unroll", "vmap")
+# What an update or an acting step does with a lane that has nothing due (its budget spent, or
+# fewer updates due in a chunk than another lane): 'compute' computes it and keeps its old state
+# (every run before session 37), 'skip' leaves its network's arithmetic out (lax.cond on its flag;
+# unrolled lanes only).  The same parameters either way (tests/test_idle_lanes.py).
+IDLE_LANES = ("compute", "skip")
 # How the network's layers are computed (the same parameters and function either way, to float32
 # rounding; network.py): 'fast' computes each convolution as one matrix product over its patches
 # and LayerNorm with its gradient written out; 'flax' uses flax.linen.Conv and LayerNorm (XLA's
@@ -377,10 +382,14 @@ class PlacementConfig:
     count is set before JAX starts, see ``ceil_jax.devices``).  Lanes are split over a (lane, batch)
     device mesh: gcd(lanes, devices) groups of lanes, and the rest of the devices split each
     update's batch, their gradients summed.  Over several processes (``jax.distributed``, started
-    by ``ceil_jax.devices``) the mesh spans every process's devices and devices must be None."""
+    by ``ceil_jax.devices``) the mesh spans every process's devices and devices must be None.
+    idle_lanes: IDLE_LANES, whether a lane with nothing due (budget spent, or fewer updates due in
+    a chunk than another lane) is computed and its result dropped ('compute') or left out
+    ('skip'; with lane_map 'unroll', else computed)."""
 
     lane_map: str = "unroll"
     devices: int | None = None
+    idle_lanes: str = "skip"
 
 
 CONCERNS = {"protocol": ProtocolConfig, "acting": ActingConfig, "network": NetworkConfig, "loss": LossConfig,

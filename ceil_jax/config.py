@@ -25,7 +25,7 @@ from . import world as W
 from .presets import ALGOS, PAPER_LR, PRESET_TABLE, PRESETS, SPEC_VALUES, preset_fields, preset_values  # noqa: F401
 from .concerns import (ALGO_DO_RULE, CONCERNS, DEFAULT_KNOWN, DEFAULTS, DO_EXPLORES, DO_RULES, EXEC_NOOPS,  # noqa: F401
                        FIELD_CONCERN, FIELDS, HAS_EXECUTIONS, HINDSIGHT_JUDGES, OWN_MODES, JCOM_BOUNDS, JCOM_TARGETS, IMITATION_LOSSES, INTENTION_INPUTS,
-                       JCOMS, KERNEL_INITS, KERNELS, LANE_MAPS, LEVEL_RULES, MARGIN_OVER, MARGIN_PUSHES, MAX_CHANNELS,
+                       IDLE_LANES, JCOMS, KERNEL_INITS, KERNELS, LANE_MAPS, LEVEL_RULES, MARGIN_OVER, MARGIN_PUSHES, MAX_CHANNELS,
                        MAX_LANES, NORMS, ACTIVATIONS, RHO_RULES, SETTING_DEFAULTS, SETTINGS, SUCCESS_HEADS, SUCCESS_LABELS, TEACHERS,
                        UPDATE_UNITS, ActingConfig, EvaluationConfig, LossConfig, NetworkConfig, PlacementConfig,
                        ProtocolConfig, ReplayConfig, ScheduleConfig, _choice, _encoder, _fractions, _number,
@@ -154,6 +154,7 @@ class Config:
         _choice("rho_rule", self.rho_rule, RHO_RULES)
         _choice("level_rule", self.level_rule, LEVEL_RULES)
         _choice("lane_map", self.lane_map, LANE_MAPS)
+        _choice("idle_lanes", self.idle_lanes, IDLE_LANES)
         _choice("kernel_init", self.kernel_init, KERNEL_INITS)
         _choice("kernels", self.kernels, KERNELS)
         _positive_int("devices", self.devices, allow_none=True)

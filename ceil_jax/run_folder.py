@@ -65,7 +65,7 @@ def extension(src: str, config: Config, values: Values, opts: dict) -> dict:
         old = saved["config"]["budget"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise RunError(f"--extend: {src!r}: config.json is unreadable ({type(e).__name__}: {e})") from None
-    diff = CK.config_differences(saved["config"], config)
+    diff = CK.config_differences(saved["config"], config, ignore=CK.RESUME_FREE)
     diff.pop("budget", None)
     diff |= _value_differences(saved, values)
     for k, default in (("setting", "scratch"), ("sweep", None), ("key", 0), ("first_seed", 0)):
@@ -236,12 +236,14 @@ def _per_seed(requests) -> str:
 def check_resume(out: str, config: Config, values: Values, opts: dict) -> str | None:
     """That --resume can continue the run folder ``out`` with these arguments: it holds a run,
     made with the same configuration, values and run settings, not complete, with a checkpoint.
-    Returns the note on a CPU other than the run's (``cpu_note``), or None; RunError otherwise."""
+    A field of ``CK.RESUME_FREE`` may differ: the run goes on under the value given.  Returns the
+    notes (one line each) on such a field and on a CPU other than the run's (``cpu_note``), or None;
+    RunError otherwise."""
     extend_hint = f"pass --extend {out} with a larger --budget and a new --out"
     if not os.path.exists(os.path.join(out, "config.json")):
         raise RunError(f"--resume: {out!r} holds no run (no config.json)")
     saved = json.load(open(os.path.join(out, "config.json")))
-    diff = CK.config_differences(saved["config"], config)
+    diff = CK.config_differences(saved["config"], config, ignore=CK.RESUME_FREE)
     diff |= _value_differences(saved, values)
     for k, default in (("sweep", None), ("key", 0), ("first_seed", 0), ("extend", None)):  # (a run from before a field: its default)
         if not _same_setting(k, saved.get(k, default), opts[k]):
@@ -257,7 +259,14 @@ def check_resume(out: str, config: Config, values: Values, opts: dict) -> str | 
     ckdir = os.path.join(out, "checkpoints", "state")
     if not CK.steps(ckdir):
         raise RunError(f"--resume: no checkpoint in {ckdir!r}")
-    return cpu_note(saved.get("versions") or {}, versions())
+    notes = free_notes(saved["config"], config) + [cpu_note(saved.get("versions") or {}, versions())]
+    return "\n".join(n for n in notes if n) or None
+
+
+def free_notes(saved: dict, config: Config) -> list[str]:
+    """One line per field of ``CK.RESUME_FREE`` where a saved configuration and ``config`` differ."""
+    return [f"note: {k} {a!r} when the run was written, {b!r} from here (it changes no lane's values)"
+            for k, (a, b) in CK.config_differences(saved, config).items() if k in CK.RESUME_FREE]
 
 
 def write_config(out: str, config: Config, values: Values, opts: dict, init_info: dict | None,

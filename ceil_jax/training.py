@@ -8,6 +8,7 @@ independent learner: a seed, or a seed x swept-values pair):
         a chunk of micro-steps (scan, forward passes only) for every world of every lane,
         inserted into the replay
   update(learner, values, active) -> (learner, losses)           one fused update per lane
+        (update_program.py)
 
 The Python driver (``driver.Run``) calls them between progress reports, evaluations and checkpoints: on
 XLA:CPU a convolution's backward pass inside ``lax.scan`` ran 13-20x slower than the same update
@@ -37,13 +38,14 @@ from . import recycle as RC
 from . import replay as RB
 from . import tasks as T
 from . import trees
+from . import update_program as UP
 from . import world as W
 from .algorithms import Terms
 from .config import Config, Values
-from .decisions import DO, N_DECISIONS, NOT_DO
+from .decisions import DO, NOT_DO
 from .evaluation_programs import evaluation_config
 from .evaluation_programs import programs as _evaluation  # looked up here by _build (a test replaces it)
-from .learner import LOSS_NAMES, Learner, choose, lane_losses_for
+from .learner import Learner, choose
 from .metric_rows import CALIB_PARTS, DO_COLUMNS, STAT_NAMES, metric_columns
 
 __all__ = ["Trainer", "program_config", "make_train", "stack_values",  # this module's
@@ -112,11 +114,15 @@ def _parts(config: Config, lanes: int) -> _Parts:
     layout = DV.Layout(lanes, batch, config.devices)
     local_batch = batch // layout.batch_splits
 
-    def net_lanes(params, grid, inventory, intention):
-        """The network for every lane: params [L, ...], inputs [L, B, ...]."""
+    def net_lanes(params, grid, inventory, intention, active=None):
+        """The network for every lane: params [L, ...], inputs [L, B, ...].  ``active`` [L]
+        (``idle_lanes='skip'``, unrolled lanes only): a lane that is not active gets zeros and
+        none of the arithmetic (``lax.cond`` on its flag)."""
         if vmap_lanes:
             return jax.vmap(lambda p, g, i, t: net.apply({"params": p}, g, i, t))(params, grid, inventory, intention)
-        outs = [net.apply({"params": jax.tree.map(lambda x: x[l], params)}, grid[l], inventory[l], intention[l])
+        outs = [trees.cond_or_zeros(lambda p, g, i, t: net.apply({"params": p}, g, i, t),
+                               None if active is None else active[l], jax.tree.map(lambda x: x[l], params),
+                               grid[l], inventory[l], intention[l])
                 for l in range(grid.shape[0])]
         return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
 
@@ -204,6 +210,7 @@ def _act_program(c: _Parts) -> Callable:
     nl, n_worlds, chunk = c.layout.lanes_per_group, c.config.n_worlds, c.config.chunk
     pick = functools.partial(choose, rule=c.config.do_rule, do_explore=c.config.do_explore)
     hindsight = c.config.success_labels == "hindsight" and algo.terms.success
+    skip = c.config.idle_lanes == "skip" and c.config.lane_map == "unroll"
 
     def act(learner: Learner, values: Values, eps_frl, beta, active, limit):
         """``eps_frl`` [L, 1]: frl's exploration rate; ``beta`` [L]: the follow-the-teacher
@@ -217,7 +224,7 @@ def _act_program(c: _Parts) -> Callable:
             conv = ps.conv
             legal = jax.vmap(proto.legal)(ps)
             q, logit = net_lanes(learner.params, planes(conv.world.cells, conv.world.agent), conv.world.inventory,
-                                 CV.intention(conv))
+                                 CV.intention(conv), active if skip else None)
             if algo.silent:
                 eps = jnp.broadcast_to(eps_frl, (nl, n_worlds))
             else:
@@ -272,79 +279,11 @@ def _act_program(c: _Parts) -> Callable:
     return jax.jit(c.on_mesh(act, 6), donate_argnums=(0,))
 
 
-def _update_program(c: _Parts) -> Callable:
-    """``update(learner, values, active) -> (learner, loss terms [L, 11])``: one fused update of
-    every active lane on a batch drawn from its replay."""
-    config, terms, shares, adam = c.config, c.proto.algo.terms, c.shares, c.adam
-    net_lanes, planes, local_batch = c.net_lanes, c.planes, c.local_batch
-    batch, nl, splits = config.batch_size, c.layout.lanes_per_group, c.layout.batch_splits
-    lane_losses = lane_losses_for(terms, config.imitation_loss, config.td_corrected, config.margin_over,
-                                  config.margin_push, config.jcom_bound, config.jcom_target)
-    # kernels='fast' also leaves out arithmetic whose result no loss term reads, where a batch's
-    # kinds sit at known places (fixed batch_shares: transitions, then executions, then outcomes,
-    # and no batch split): the target network's forward pass on non-TRANSITION records, and the
-    # backward pass of OUTCOME records through the shared layers when the success head is detached.
-    known_parts = config.kernels == "fast" and shares is not None and splits == 1
-    counts = RB.share_counts(batch, shares) if known_parts else (0, 0, 0)
-    n_transition = counts[0]
-    n_outcome = counts[2] if config.success_head == "detached" and counts[2] < batch else 0
-
-    def update(learner: Learner, values: Values, active):
-        keys = jax.vmap(jax.random.split)(learner.key)
-        draw = functools.partial(RB.sample, batch=batch, shares=shares, drop_noops=config.exec_noops == "drop")
-        full, full_weight = jax.vmap(draw)(learner.replay, keys[:, 1])
-        if splits > 1:  # every device of a group draws the whole batch (same key) and takes its slice
-            start = jax.lax.axis_index(DV.BATCH) * local_batch
-            recs, weight = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, local_batch, axis=1),
-                                        (full, full_weight))
-        else:
-            recs, weight = full, full_weight
-        grid = planes(recs.cells, recs.agent.astype(jnp.int32))
-        if terms.td and not (config.jcom == "head" and config.jcom_target == "mc"):  # 'mc': no bootstrap
-            nt = n_transition or local_batch  # only TRANSITION records have a TD target
-            head = lambda x: x[:, :nt]  # noqa: E731
-            q_next, _ = net_lanes(learner.target, planes(head(recs.next_cells), head(recs.next_agent).astype(jnp.int32)),
-                                  head(recs.next_inventory), head(recs.next_intention))
-            q_next = jnp.pad(jax.lax.stop_gradient(q_next), ((0, 0), (0, local_batch - nt), (0, 0)))
-        else:
-            q_next = jnp.zeros((nl, local_batch, N_DECISIONS))
-
-        def network(params):
-            """Q-values and success logits of the batch; with ``n_outcome`` the OUTCOME records'
-            Q-values (which no loss term reads) are cut from the gradient, so that nothing is
-            back-propagated through the shared layers for them (their detached success head
-            reads the features without training them)."""
-            if not n_outcome:
-                return net_lanes(params, grid, recs.inventory, recs.intention)
-            k = local_batch - n_outcome
-            q_a, logit_a = net_lanes(params, grid[:, :k], recs.inventory[:, :k], recs.intention[:, :k])
-            q_b, logit_b = net_lanes(params, grid[:, k:], recs.inventory[:, k:], recs.intention[:, k:])
-            return jnp.concatenate([q_a, jax.lax.stop_gradient(q_b)], 1), jnp.concatenate([logit_a, logit_b], 1)
-
-        def loss_fn(params):
-            q, logit = network(params)
-            terms_ = jax.vmap(lane_losses)(q, logit, q_next, recs, weight, values, full if splits > 1 else None)
-            return terms_[:, len(LOSS_NAMES) - 1].sum(), terms_  # [L, 11]
-
-        grads, terms_ = jax.grad(loss_fn, has_aux=True)(learner.params)
-        if splits > 1:  # the slices' gradients (and terms) add up to the whole batch's
-            grads, terms_ = jax.lax.psum((grads, terms_), DV.BATCH)
-        step, opt_state = jax.vmap(adam.update)(grads, learner.opt_state)
-        params = jax.tree.map(lambda p, s: p - values.lr.reshape((-1,) + (1,) * (p.ndim - 1)) * s,
-                              learner.params, step)
-        params = trees.where(active, params, learner.params)
-        opt_state = trees.where(active, opt_state, learner.opt_state)
-        return learner.replace(params=params, opt_state=opt_state, key=keys[:, 0],
-                               updates=learner.updates + active.astype(jnp.int32)), terms_
-
-    return jax.jit(c.on_mesh(update, 3), donate_argnums=(0,))
-
-
 @functools.lru_cache(maxsize=16)
 def _build(config: Config, lanes: int) -> Trainer:
     c = _parts(config, lanes)
     proto, layout = c.proto, c.layout
-    init, act, update = _init_program(c), _act_program(c), _update_program(c)
+    init, act, update = _init_program(c), _act_program(c), UP.program(c)
 
     @functools.partial(jax.jit, donate_argnums=(0,))
     def sync_target(learner: Learner, active):

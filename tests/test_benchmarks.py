@@ -9,7 +9,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BENCHMARKS = ["benchmarks." + b for b in ("world_throughput", "protocol_throughput", "train_throughput",
-                                          "learning_throughput", "update_throughput")]
+                                          "learning_throughput", "update_throughput", "idle_lanes")]
 
 
 @pytest.mark.parametrize("name", BENCHMARKS)
@@ -21,3 +21,10 @@ def test_each_script_imports_and_answers_help(name, monkeypatch, capsys):
         module.main()
     assert stop.value.code == 0
     assert "usage:" in capsys.readouterr().out
+
+
+def test_idle_lanes_refuses_a_single_lane_before_starting_jax(monkeypatch):
+    monkeypatch.syspath_prepend(ROOT)
+    module = importlib.import_module("benchmarks.idle_lanes")
+    with pytest.raises(SystemExit, match="--lanes 1: at least 2"):
+        module.main(["--lanes", "1"])

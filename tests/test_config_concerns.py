@@ -30,7 +30,7 @@ OTHER = dict(
     lane_map="vmap", devices=1, do_rule="gate", do_explore="open", encoder=(16, 32, 64, 96, 64),
     success_labels="outcomes", margin_push="down", hindsight_judge="shortest", jcom="head", jcom_bound="zero", jcom_target="mc",
     own_episodes=0.25,
-    own_mode="execute")
+    own_mode="execute", idle_lanes="compute")
 
 
 def test_every_field_lives_in_exactly_one_concern():
