@@ -28,6 +28,7 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from . import conversation as CV
@@ -202,15 +203,15 @@ def _own_decisions(ch, own, conv, legal, logit, tau, do_rule: str, own_mode: str
     return ch._replace(u=u, gate=gate)
 
 
-def _act_program(c: _Parts) -> Callable:
+def _act_program(c: _Parts, skip: bool = False) -> Callable:
     """``act(learner, values, eps_frl, beta, active, limit)``: one chunk of micro-steps of every
-    world of every lane, inserted into the replay (see ``act``'s own docstring)."""
+    world of every lane, inserted into the replay (see ``act``'s own docstring); ``skip``: a lane
+    that is not active has its network's forward passes left out (lax.cond, unrolled lanes)."""
     proto, net_lanes, planes = c.proto, c.net_lanes, c.planes
     algo = proto.algo
     nl, n_worlds, chunk = c.layout.lanes_per_group, c.config.n_worlds, c.config.chunk
     pick = functools.partial(choose, rule=c.config.do_rule, do_explore=c.config.do_explore)
     hindsight = c.config.success_labels == "hindsight" and algo.terms.success
-    skip = c.config.idle_lanes == "skip" and c.config.lane_map == "unroll"
 
     def act(learner: Learner, values: Values, eps_frl, beta, active, limit):
         """``eps_frl`` [L, 1]: frl's exploration rate; ``beta`` [L]: the follow-the-teacher
@@ -284,6 +285,10 @@ def _build(config: Config, lanes: int) -> Trainer:
     c = _parts(config, lanes)
     proto, layout = c.proto, c.layout
     init, act, update = _init_program(c), _act_program(c), UP.program(c)
+    # idle_lanes='skip': act's lax.cond per lane and micro-step cost 1.29x a chunk with every lane
+    # active (benchmarks/idle_lanes.py), so that program runs only once a lane has spent its
+    # budget (compiled then); the update's per-lane cond is the faster even with all active
+    act_some = _act_program(c, skip=True) if config.idle_lanes == "skip" and config.lane_map == "unroll" else None
 
     @functools.partial(jax.jit, donate_argnums=(0,))
     def sync_target(learner: Learner, active):
@@ -303,8 +308,20 @@ def _build(config: Config, lanes: int) -> Trainer:
 
     if layout.processes > 1:  # the host-made arguments as host values (Layout.host_args)
         act, update, sync_target, recycle = (_with_host_args(f, layout) for f in (act, update, sync_target, recycle))
+        act_some = None if act_some is None else _with_host_args(act_some, layout)
+    if act_some is not None:
+        act = _act_dispatch(act, act_some)
     return Trainer(config=config, proto=proto, terms=proto.algo.terms, lanes=lanes, init=init, act=act, update=update,
                    sync_target=sync_target, recycle=recycle, evaluate=evaluate, heldout=heldout, layout=layout, place=layout.place)
+
+
+def _act_dispatch(act_all: Callable, act_some: Callable) -> Callable:
+    """``act``: ``act_all`` when every lane is active (``active``: the host-made mask the driver
+    passes), else ``act_some``, which leaves the idle lanes' forward passes out."""
+    def act(learner, values, eps_frl, beta, active, limit):
+        program = act_all if bool(np.all(np.asarray(active))) else act_some
+        return program(learner, values, eps_frl, beta, active, limit)
+    return act
 
 
 def _with_host_args(program, layout: DV.Layout) -> Callable:
