@@ -73,20 +73,23 @@ def _flops(compiled):
 
 
 class Timed:
-    """A callable's first call (compile + run) and later calls, each waited for."""
+    """A callable's first call (compile + run) and later calls, each waited for; a callable that
+    dispatches to several compiled programs (``fn.variant(*args)`` names the one a call runs, as
+    ``act`` under ``idle_lanes='skip'``) has the first call of each counted as compile."""
 
     def __init__(self, fn, name, times):
         self.fn, self.name, self.times = fn, name, times
-        self.calls = 0
+        self.seen = set()
 
     def __call__(self, *a, **kw):
         import jax
+        variant = self.fn.variant(*a, **kw) if hasattr(self.fn, "variant") else None
         t0 = time.perf_counter()
         out = jax.block_until_ready(self.fn(*a, **kw))
         dt = time.perf_counter() - t0
-        key = "compile" if self.calls == 0 else "run"
+        key = "run" if variant in self.seen else "compile"
         self.times[self.name][key] += dt
-        self.calls += 1
+        self.seen.add(variant)
         return out
 
 
@@ -110,7 +113,7 @@ def measure(args, lanes: int) -> dict:
               eval_every=args.eval_every, eval_layouts=args.eval_layouts)
     for name, value in (("devices", args.devices), ("replay_ratio", args.replay_ratio),
                         ("batch_size", args.batch_size), ("kernels", args.kernels), ("eval_batched", args.eval_batched),
-                        ("encoder", args.encoder)):
+                        ("encoder", args.encoder), ("idle_lanes", args.idle_lanes)):
         if value is not None:
             if name not in fields:
                 raise SystemExit(f"this commit's Config has no field {name!r}")
@@ -166,6 +169,7 @@ def measure(args, lanes: int) -> dict:
             "devices": trainer.layout.devices if hasattr(trainer, "layout") else 1, "host_devices": len(jax.devices()),
             "worlds": config.n_worlds, "chunk": config.chunk, "batch": config.batch_size,
             "replay_ratio": config.replay_ratio, "kernels": getattr(config, "kernels", "flax"),
+            "idle_lanes": getattr(config, "idle_lanes", "compute"),
             "requests": requests, "updates": updates, "micro_steps": micro, "evaluations": evals,
             "wall_s": wall, "init_s": init_s, "compile_s": compile_s,
             "compile": {n: times[n]["compile"] for n in names},
@@ -200,6 +204,7 @@ def main(argv=None):
     ap.add_argument("--eval-batched", default=None, type=lambda s: s == "yes")
     ap.add_argument("--encoder", default=None, type=lambda s: tuple(int(c) for c in s.split(",")),
                     help="Config.encoder as comma-separated channels, e.g. 16,32,64,64 (commits that have it)")
+    ap.add_argument("--idle-lanes", default=None, help="Config.idle_lanes (commits that have it)")
     ap.add_argument("--key", type=int, default=0)
     ap.add_argument("--label", default="")
     args = ap.parse_args(argv)

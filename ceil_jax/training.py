@@ -14,7 +14,9 @@ The Python driver (``driver.Run``) calls them between progress reports, evaluati
 XLA:CPU a convolution's backward pass inside ``lax.scan`` ran 13-20x slower than the same update
 called from Python (measured on the pinned JAX, docs/presets.md), so updates are never scanned.
 The network's convolutions are unrolled per lane (``Config.lane_map='unroll'``): vmapping them
-over per-lane weights ran 2-3x slower.
+over per-lane weights ran 2-3x slower.  With ``Config.idle_lanes='skip'`` a lane with nothing due
+(its budget spent, or fewer updates due in the chunk than another lane's) is left out of the
+arithmetic by ``lax.cond`` on its flag (docs/performance.md, "Idle lanes").
 
 The names of act's statistics and of a metric row's columns (``STAT_NAMES``, ``metric_columns``,
 ``DO_COLUMNS``, ``CALIB_PARTS``) live in metric_rows.py, the compiled test-time evaluation
@@ -121,9 +123,9 @@ def _parts(config: Config, lanes: int) -> _Parts:
         none of the arithmetic (``lax.cond`` on its flag)."""
         if vmap_lanes:
             return jax.vmap(lambda p, g, i, t: net.apply({"params": p}, g, i, t))(params, grid, inventory, intention)
-        outs = [trees.cond_or_zeros(lambda p, g, i, t: net.apply({"params": p}, g, i, t),
-                               None if active is None else active[l], jax.tree.map(lambda x: x[l], params),
-                               grid[l], inventory[l], intention[l])
+        apply = lambda p, g, i, t: net.apply({"params": p}, g, i, t)  # noqa: E731
+        outs = [trees.cond_or_zeros(apply, None if active is None else active[l], jax.tree.map(lambda x: x[l], params),
+                                    grid[l], inventory[l], intention[l])
                 for l in range(grid.shape[0])]
         return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
 
@@ -318,9 +320,14 @@ def _build(config: Config, lanes: int) -> Trainer:
 def _act_dispatch(act_all: Callable, act_some: Callable) -> Callable:
     """``act``: ``act_all`` when every lane is active (``active``: the host-made mask the driver
     passes), else ``act_some``, which leaves the idle lanes' forward passes out."""
+    def variant(learner, values, eps_frl, beta, active, limit) -> str:
+        """Which program a call runs: 'all' or 'some' (a benchmark times each one's compile apart)."""
+        return "all" if bool(np.all(np.asarray(active))) else "some"
+
     def act(learner, values, eps_frl, beta, active, limit):
-        program = act_all if bool(np.all(np.asarray(active))) else act_some
+        program = act_all if variant(learner, values, eps_frl, beta, active, limit) == "all" else act_some
         return program(learner, values, eps_frl, beta, active, limit)
+    act.variant = variant
     return act
 
 
