@@ -120,15 +120,29 @@ def compare(a_path: str, b_path: str) -> int:
     return 1 if bad else 0
 
 
+def _field(text: str) -> tuple:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise SystemExit(f"--field {text!r}: give NAME=VALUE")
+    try:
+        return name, json.loads(value)
+    except ValueError:
+        return name, value
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--compare", nargs=2, metavar=("BEFORE", "AFTER"), help="compare two outputs")
     ap.add_argument("--only", nargs="*", choices=sorted(RUNS) + ["cli"], help="run only these")
+    ap.add_argument("--field", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="Config fields over every run's but the CLI's (VALUE read as JSON, else a string), "
+                         "e.g. seeds=3 idle_lanes=compute")
     args = ap.parse_args(argv)
     if args.compare:
         return compare(*args.compare)
+    extra = dict(_field(f) for f in args.field)
     for name in args.only or list(RUNS) + ["cli"]:
-        print(json.dumps(fingerprint_cli() if name == "cli" else fingerprint(name, RUNS[name])), flush=True)
+        print(json.dumps(fingerprint_cli() if name == "cli" else fingerprint(name, RUNS[name] | extra)), flush=True)
     return 0
 
 

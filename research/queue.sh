@@ -37,6 +37,18 @@ run() {  # run NAME ARGS...: one run folder under runs/, resumed if it has a che
   echo "$(date -u +%FT%TZ) $name: exit $rc"
 }
 
+source_again() {  # source_again NAME ARGS...: a finished run an --extend reads, run again into
+  # runs/NAME where the checkout lost its checkpoints (its committed outputs stay in research/runs;
+  # on the same kind of CPU the run repeats to the bit)
+  local name=$1; shift
+  local out=runs/$name
+  if [ -f "$out/summary.json" ] && [ -d "$out/checkpoints/state" ]; then return 0; fi
+  [ -e "$out" ] && mv "$out" "$out.stale-$(date -u +%Y%m%dT%H%M%S)"
+  echo "$(date -u +%FT%TZ) $name: run again for its checkpoints"
+  "$PY" experiments/run.py --quiet "$@" --out "$out"
+  echo "$(date -u +%FT%TZ) $name: exit $?"
+}
+
 # Issue 48, the encoder's shape: a screen with hil, top-down teacher, bake_pork, 2 seeds x 300K,
 # key 0 (the committed reference with the paper's shape: research/runs/bake_pork_hil, 600K, the
 # same key and seeds: 0.13 / 0.02 at 150K, 0.65 / 0.21 at 300K).  Cheapest first; forward MFLOP
@@ -193,6 +205,9 @@ run redo_perf_hil_s3 --algo hil --teacher performance --seeds 1 --first-seed 3 -
 # above, so that the main command runs alone within one session)
 S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
 run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
+# (session 38: main_command_7c run again at 7640dd0, bit for bit session 36's in 50 minutes, for
+# its checkpoints, which the checkout had lost; the line below does that where they are gone)
+source_again main_command_7c --algo ceil --seeds 4
 run topdown_ceil_7c --algo ceil --seeds 4 --budget 600000 --eval-every 15000 --extend runs/main_command_7c
 # SPEC 7c's study (issue 45), the rest, on the same recipe: ahil with the hindsight labels (its
 # gate at the same tau), one ceil seed to 2M for the level claim
