@@ -378,3 +378,22 @@ def test_the_cost_sweep_summarises_each_price_and_seed_by_its_last_interval():
         assert cs.main(["--replot", "--out", d]) == 0
         assert os.path.getsize(os.path.join(d, "cost_sweep.png")) > 1000
         assert cs.main(["--replot", "--out", os.path.join(d, "none")]) == 2
+
+
+def test_fingerprint_fields_and_compare(tmp_path, capsys):
+    """research/fingerprint.py: --field NAME=VALUE read as JSON else a string, refused without
+    '='; --compare names the leaves that differ and exits 1, 0 where all agree."""
+    fp = _load(os.path.join("research", "fingerprint.py"))
+    assert fp._field("seeds=3") == ("seeds", 3) and fp._field("idle_lanes=skip") == ("idle_lanes", "skip")
+    assert fp._field("encoder=[16,32,64,64]") == ("encoder", [16, 32, 64, 64])
+    with pytest.raises(SystemExit, match="give NAME=VALUE"):
+        fp._field("seeds")
+    line = lambda leaves, rows: json.dumps({"run": "ceil", "leaves": leaves, "rows": rows})  # noqa: E731
+    a, b, c = (tmp_path / n for n in ("a.jsonl", "b.jsonl", "c.jsonl"))
+    a.write_text(line({"params['w']": "1", "replay['x']": "2"}, "r") + "\n")
+    b.write_text("done: not json\n" + line({"params['w']": "1", "replay['x']": "2"}, "r") + "\n")
+    c.write_text(line({"params['w']": "9", "replay['x']": "2"}, "r") + "\n")
+    assert fp.compare(str(a), str(b)) == 0
+    assert "ceil: 2 leaves, 0 differ; metric rows identical" in capsys.readouterr().out
+    assert fp.compare(str(a), str(c)) == 1
+    assert "ceil: 2 leaves, 1 differ; metric rows identical (params['w'])" in capsys.readouterr().out
