@@ -328,6 +328,8 @@ def _act_dispatch(act_all: Callable, act_some: Callable) -> Callable:
         program = act_all if variant(learner, values, eps_frl, beta, active, limit) == "all" else act_some
         return program(learner, values, eps_frl, beta, active, limit)
     act.variant = variant
+    act.programs = (act_all, act_some)  # (jitted: ``_cache_size()`` counts each one's compilations)
+    act._cache_size = lambda: act_all._cache_size() + act_some._cache_size()
     return act
 
 

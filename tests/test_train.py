@@ -31,6 +31,14 @@ def _finite_rows(rows):
                 assert np.isfinite(v) or (k.startswith("loss_") and r["updates"] == 0), (k, v)
 
 
+def _compiled(tr) -> tuple:
+    """How often each compiled program of the trainer's act and update was compiled: (act's
+    programs ..., update); act under idle_lanes='skip' runs one program while every lane is
+    active and another for a chunk with an idle lane (``act.programs``; None: not built)."""
+    programs = [p for p in getattr(tr.act, "programs", (tr.act,)) if p is not None]
+    return tuple(p._cache_size() for p in programs) + (tr.update._cache_size(),)
+
+
 def _spy_act(tr, calls):
     """The trainer with its act recording (requests before the chunk, eps_frl) at each call."""
     def act(learner, values, eps_frl, beta, active, limit):
@@ -71,7 +79,7 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
     run = DR.Run(cfg, jax.random.PRNGKey(0), values, trainer=_spy_act(tr, calls)).run()
     # programs compiled by now (the trainer may be shared with other modules' runs of this
     # configuration, tests/conftest.py): none of the checks below may add one
-    compiled = (tr.act._cache_size(), tr.update._cache_size())
+    compiled = _compiled(tr)
     assert run.finished() and int(run.requests()[0]) == cfg.budget  # exactly (SPEC 7b)
     assert run.counters["updates"] > 0
     rows = run.rows
@@ -129,7 +137,7 @@ def test_every_algorithm_trains_for_a_tiny_budget(algo):
         assert (np.asarray(rep.size)[0, 1:] > 0).all()  # execution and outcome records are stored
     _, terms = tr.update(run.learner.replace(replay=rep), run.values, jnp.ones(1, bool))
     terms = np.asarray(terms)[0]
-    assert (tr.act._cache_size(), tr.update._cache_size()) == compiled  # these checks compiled nothing new
+    assert _compiled(tr) == compiled  # these checks compiled nothing new
     for i, (name, on) in enumerate(zip(LR.LOSS_NAMES, A.ALGORITHMS[algo].terms)):
         if on:
             assert np.isfinite(terms[i]) and terms[i] > 0, (name, terms[i])
@@ -152,7 +160,7 @@ def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
     cfg = tiny(seeds=2)
     tr = trainer(cfg, 2)
     # the trainer may come compiled from another module's run of this configuration
-    before = (tr.act._cache_size(), tr.update._cache_size())
+    before = _compiled(tr)
     a = DR.Run(cfg, jax.random.PRNGKey(1), trainer=tr).run()
     b = DR.Run(cfg, jax.random.PRNGKey(1), trainer=tr).run()
     pa, pb = (jax.tree.leaves(x.learner.params) for x in (a, b))
@@ -161,9 +169,10 @@ def test_seeds_are_different_learners_and_a_key_reproduces_its_run():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
     np.testing.assert_equal(strip(a.rows), strip(b.rows))  # NaN-aware
-    # no retracing across chunks or runs: each jitted piece compiled once, here or before
-    after = (tr.act._cache_size(), tr.update._cache_size())
-    assert all(n == max(m, 1) for m, n in zip(before, after)), (before, after)
+    # no retracing across chunks or runs: each jitted piece compiled once, here or before (act's
+    # program for a chunk with an idle lane only if a lane ended before another, here or before)
+    after = _compiled(tr)
+    assert after[0] == after[-1] == 1 and all(m <= n <= 1 for m, n in zip(before, after)), (before, after)
 
 
 @pytest.mark.parametrize("lane_map,n_costs,seeds", [
@@ -195,7 +204,8 @@ def test_sweep_costs_and_seeds_in_one_compiled_program(monkeypatch, lane_map, n_
     assert res.run.trainer is TR.make_train(cfg.replace(budget=7, target_every=9), lanes)  # shared program
     assert res.eval_success.shape[:2] == (n_costs, seeds) and res.requests.shape == res.eval_success.shape
     assert res.run.lanes == lanes
-    assert res.run.trainer.act._cache_size() == 1 and res.run.trainer.update._cache_size() == 1
+    act_all, *act_some, update = _compiled(res.run.trainer)
+    assert act_all == update == 1 and all(n <= 1 for n in act_some)
     rows = res.table
     assert {(r["cost_index"], r["seed"]) for r in rows} == {(c, s) for c in range(n_costs) for s in range(seeds)}
     assert {r["cost_evaluate"] for r in rows if r["cost_index"] == 1} == {1.0}
