@@ -45,16 +45,17 @@ def _rows(run):
 
 @pytest.mark.parametrize("algo", ["ceil", "ahil"])  # hil: one request a micro-step, lanes in step
 def test_skipping_idle_lanes_changes_no_parameter_and_no_metric(algo, tmp_path):
-    """... and a run written under 'compute' resumes under 'skip' (CK.RESUME_FREE) to the same end."""
+    """... and (ceil) a run written under 'compute' resumes under 'skip' (CK.RESUME_FREE) to the same end."""
     computed, _ = _run(algo, "compute")
     skipped, masks = _run(algo, "skip")
-    half = DR.Run(tiny(algo=algo, seeds=3, idle_lanes="compute"), jax.random.PRNGKey(0))
-    half.run(stop_after_chunks=2)
-    assert 0 < half.requests().min() and half.requests().max() < 96
-    CK.save(str(tmp_path / "ck"), half)
-    resumed, _ = _run(algo, "skip", resume_from=str(tmp_path / "ck"))
-    _same(computed, resumed)
     _same(computed, skipped)
+    if algo == "ceil":  # (one algorithm: the resume is the driver's, whatever the learner)
+        half = DR.Run(tiny(algo=algo, seeds=3, idle_lanes="compute"), jax.random.PRNGKey(0))
+        half.run(stop_after_chunks=2)
+        assert 0 < half.requests().min() and half.requests().max() < 96
+        CK.save(str(tmp_path / "ck"), half)
+        resumed, _ = _run(algo, "skip", resume_from=str(tmp_path / "ck"))
+        _same(computed, resumed)
     # the lanes got out of step: some update call and some act chunk ran with a lane left out
     assert any(0 < m.sum() < m.size for m in masks["update"]), masks["update"]
     assert any(0 < m.sum() < m.size for m in masks["act"]), masks["act"]
