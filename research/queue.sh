@@ -204,6 +204,8 @@ run redo_perf_hil_s3 --algo hil --teacher performance --seeds 1 --first-seed 3 -
 # (session 36: perf_ceil_7c stopped at its lanes' ~180-300K and resumed after the main command
 # above, so that the main command runs alone within one session)
 S7C=(--set "encoder=(16,32,64,64)" activation=leaky_relu jcom=head jcom_target=mc hindsight_judge=outcome own_episodes=0.1 own_mode=execute "replay_split=(0.5,0.498,0.002)")
+# (session 38: resumed under idle_lanes=skip, the new default, from the kept step 1,192,929; a
+# resume may change that field, checkpoint.RESUME_FREE)
 run perf_ceil_7c --algo ceil --teacher performance --seeds 4 --budget 600000 --tau 0.3 "${S7C[@]}"
 # (session 38: main_command_7c run again at 7640dd0, bit for bit session 36's in 50 minutes, for
 # its checkpoints, which the checkout had lost; the line below does that where they are gone)
